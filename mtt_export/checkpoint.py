@@ -1,0 +1,198 @@
+"""Building, saving and loading MT-Track checkpoints, with one clear error per way they go bad."""
+
+from __future__ import annotations
+
+import math
+import os
+import pickle
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from mtt_runtime.errors import MttError
+
+from .config import ModelConfig
+from .model import MTTrack
+
+CHECKPOINT_FORMAT = "mtt-checkpoint"
+# The parts MT-Track adds to the TCTrack lineage: a TCTrack checkpoint has none of them.
+MTTRACK_ONLY_PREFIXES = ("grader.mtf.", "grader.transformer.")
+_SHOWN = 3  # how many offending keys an error names
+
+
+class CheckpointError(MttError):
+    """A checkpoint that cannot be loaded; the message says why in one line."""
+
+
+@dataclass
+class LoadReport:
+    """What a partial load did: keys left at their initial values and keys it ignored."""
+
+    initialised: list[str] = field(default_factory=list)
+    ignored: list[str] = field(default_factory=list)
+
+
+def build_model(seed: int | None = None, config: ModelConfig | None = None) -> MTTrack:
+    """A freshly initialised MT-Track in eval mode; a seed makes the weights reproducible."""
+    if seed is None:
+        return MTTrack(config).eval()
+    state = torch.random.get_rng_state()
+    try:
+        torch.manual_seed(seed)
+        return MTTrack(config).eval()
+    finally:
+        torch.random.set_rng_state(state)
+
+
+def save_checkpoint(model: MTTrack, path: str | os.PathLike) -> Path:
+    """Write ``{"format", "config", "state_dict"}`` atomically (a temp file renamed into place)."""
+    path = Path(path)
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "config": model.config.to_dict(),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _read(path: Path) -> object:
+    if not path.exists():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint is a folder, not a file: {path}")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        text = str(exc)
+        if "Weights only load failed" in text:
+            # torch names the offending global, e.g. "Unsupported global: GLOBAL os.system".
+            culprit = next(
+                (line.split("GLOBAL", 1)[1].strip().split()[0].rstrip(".,")
+                 for line in text.splitlines() if "GLOBAL" in line),
+                "a non-tensor object",
+            )
+            raise CheckpointError(
+                f"refusing to load {path}: it holds pickled code ({culprit}), not only weights"
+            ) from None
+        raise CheckpointError(f"not a PyTorch checkpoint: {path} ({_first_line(exc)})") from None
+    except Exception as exc:  # torch raises many types for text, random bytes and truncation
+        raise CheckpointError(f"not a PyTorch checkpoint: {path} ({_first_line(exc)})") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return (text[0] if text else type(exc).__name__)[:160]
+
+
+def _state_dict_of(obj: object, path: Path) -> tuple[dict[str, torch.Tensor], ModelConfig]:
+    config = ModelConfig()
+    if isinstance(obj, Mapping) and "config" in obj and isinstance(obj["config"], Mapping):
+        try:
+            config = ModelConfig.from_dict(dict(obj["config"]))
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(f"checkpoint {path} has a bad model config: {exc}") from None
+    for key in ("state_dict", "model"):
+        if isinstance(obj, Mapping) and isinstance(obj.get(key), Mapping):
+            obj = obj[key]
+            break
+    if not isinstance(obj, Mapping) or not obj:
+        raise CheckpointError(f"checkpoint {path} holds no state dict")
+    bad = [k for k, v in obj.items() if not isinstance(v, torch.Tensor)]
+    if bad:
+        raise CheckpointError(
+            f"checkpoint {path} is not a state dict: non-tensor entries {_names(bad)}"
+        )
+    state = {}
+    for key, value in obj.items():
+        name = str(key)
+        if name.startswith("module."):  # saved from DataParallel / DistributedDataParallel
+            name = name[len("module."):]
+        state[name] = value
+    return state, config
+
+
+def _names(keys: list[str]) -> str:
+    shown = ", ".join(keys[:_SHOWN])
+    return shown + (f" and {len(keys) - _SHOWN} more" if len(keys) > _SHOWN else "")
+
+
+def load_checkpoint(
+    path: str | os.PathLike, allow_partial: bool = False
+) -> MTTrack | tuple[MTTrack, LoadReport]:
+    """Load a checkpoint into a new MT-Track in eval mode.
+
+    Accepts a raw state dict, ``{"state_dict": ...}`` or ``{"model": ...}``, with or without a
+    ``module.`` prefix. ``allow_partial`` accepts a TCTrack-lineage checkpoint that has only the
+    shared parts (backbone, conv2, heads): the MT-Track-only parts keep their initial values, and
+    the call returns ``(model, LoadReport)`` saying which.
+    """
+    path = Path(path)
+    state, config = _state_dict_of(_read(path), path)
+    model = MTTrack(config).eval()
+    expected = model.state_dict()
+
+    report = LoadReport()
+    unexpected = [k for k in state if k not in expected]
+    missing = [k for k in expected if k not in state]
+    wrong_shape = [
+        f"{k} {tuple(state[k].shape)} != {tuple(expected[k].shape)}"
+        for k in state
+        if k in expected and state[k].shape != expected[k].shape
+    ]
+    if allow_partial:
+        report.ignored = unexpected
+        report.initialised = [k for k in missing if k.startswith(MTTRACK_ONLY_PREFIXES)]
+        missing = [k for k in missing if not k.startswith(MTTRACK_ONLY_PREFIXES)]
+        unexpected = []
+    if missing:
+        raise CheckpointError(
+            f"checkpoint {path} is missing {len(missing)} keys: {_names(missing)}"
+        )
+    if unexpected:
+        raise CheckpointError(
+            f"checkpoint {path} has {len(unexpected)} unexpected keys: {_names(unexpected)}"
+        )
+    if wrong_shape:
+        raise CheckpointError(
+            f"checkpoint {path} has {len(wrong_shape)} wrongly shaped keys: {_names(wrong_shape)}"
+        )
+    not_finite = [
+        k for k, v in state.items()
+        if k in expected and v.is_floating_point() and not bool(torch.isfinite(v).all())
+    ]
+    if not_finite:
+        raise CheckpointError(
+            f"checkpoint {path} has NaN or Inf in {len(not_finite)} weights: {_names(not_finite)}"
+        )
+    loadable = {k: v for k, v in state.items() if k in expected}
+    model.load_state_dict(loadable, strict=not allow_partial)
+    return (model, report) if allow_partial else model
+
+
+def exercise_weights(model: MTTrack, seed: int = 0, scale: float = 0.05) -> MTTrack:
+    """Give the zero-initialised parameters (TAdaConv calibration, beta) random values.
+
+    A freshly built model computes the temporal paths with zeros (beta = 0, identity
+    calibration), so a parity check on it could not see a broken memory or TAdaConv state.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for conv in (model.backbone.temporalconv1, model.backbone.temporalconv2):
+            for sub in (conv.temporalconv, conv.fc):
+                fan_in = sub.weight[0].numel()
+                sub.weight.copy_(torch.randn(sub.weight.shape, generator=gen) / math.sqrt(fan_in))
+                sub.bias.copy_(torch.randn(sub.bias.shape, generator=gen) * scale)
+        model.grader.mtf.beta.fill_(0.5)
+    return model

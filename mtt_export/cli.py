@@ -1,0 +1,214 @@
+"""Command-line entry points of mtt_export: ``mtt-checkpoint``, ``mtt-export``, ``mtt-verify``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from mtt_runtime.cli_support import parse_box_option, user_errors
+from mtt_runtime.errors import InputError
+
+from .checkpoint import CheckpointError, LoadReport, load_checkpoint, save_checkpoint
+from .config import ModelConfig
+
+
+def _load(ckpt: Path, allow_partial: bool):
+    if not allow_partial:
+        return load_checkpoint(ckpt)
+    model, report = load_checkpoint(ckpt, allow_partial=True)
+    _print_partial(report)
+    return model
+
+
+def _print_partial(report: LoadReport) -> None:
+    if report.initialised:
+        click.echo(
+            f"partial checkpoint: {len(report.initialised)} MT-Track-only tensors left at their "
+            "initial values:", err=True,
+        )
+        for key in report.initialised:
+            click.echo(f"  {key}", err=True)
+    if report.ignored:
+        click.echo(f"ignored {len(report.ignored)} tensors the network does not have:", err=True)
+        for key in report.ignored:
+            click.echo(f"  {key}", err=True)
+
+
+# ---------------------------------------------------------------------------------------------
+@click.group(help="Make and inspect MT-Track checkpoints.")
+def checkpoint_main() -> None:
+    pass
+
+
+@checkpoint_main.command("random")
+@click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--seed", default=0, show_default=True, help="Seed of every random weight.")
+@click.option("--width", default=1.0, show_default=True,
+              help="Channel width relative to the paper's network (1.0 = full size).")
+@user_errors("mtt-checkpoint")
+def random_command(out: Path, seed: int, width: float) -> None:
+    """Write a seeded random-weight checkpoint to OUT, for trying the tools untrained.
+
+    Every weight is random (the same for the same seed) and batch-norm statistics are measured
+    on generated crops, so all stages carry signal; it does not track anything in particular.
+
+    \b
+    Example:
+      mtt-checkpoint random ckpt.pt --seed 0 && mtt-export ckpt.pt model/
+    """
+    from .random_init import seeded_random_model
+
+    if not (0.05 <= width <= 4.0):
+        raise InputError(f"--width {width}: must lie in 0.05..4")
+    if out.parent and not out.parent.is_dir():
+        raise InputError(f"folder does not exist: {out.parent}")
+    config = ModelConfig() if width == 1.0 else ModelConfig.scaled(width)
+    save_checkpoint(seeded_random_model(seed, config), out)
+    click.echo(f"wrote {out} (seed {seed}, width {width})")
+
+
+@checkpoint_main.command("info")
+@click.argument("ckpt", type=click.Path(path_type=Path))
+@click.option("--allow-partial", is_flag=True,
+              help="Accept a TCTrack-lineage checkpoint holding only the shared parts.")
+@user_errors("mtt-checkpoint")
+def info_command(ckpt: Path, allow_partial: bool) -> None:
+    """Load CKPT, check every tensor, and print what it holds."""
+    model = _load(ckpt, allow_partial)
+    params = sum(p.numel() for p in model.parameters())
+    click.echo(json.dumps({"checkpoint": str(ckpt), "params": params,
+                           "config": model.config.to_dict()}))
+
+
+# ---------------------------------------------------------------------------------------------
+@click.command()
+@click.argument("ckpt", type=click.Path(path_type=Path))
+@click.argument("out", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--force", is_flag=True, help="Replace OUT if it exists and is not empty.")
+@click.option("--no-check", is_flag=True,
+              help="Skip the comparison of the graphs against PyTorch (not recommended).")
+@click.option("--allow-partial", is_flag=True,
+              help="Accept a TCTrack-lineage checkpoint holding only the shared parts.")
+@click.option("--check-frames", default=30, show_default=True,
+              help="Frames of the generated clip the verification tracks.")
+@user_errors("mtt-export")
+def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
+                check_frames: int) -> None:
+    """Export checkpoint CKPT to three ONNX graphs and manifest.json in folder OUT.
+
+    \b
+    OUT/template_embed.onnx        (template crop, first search crop) -> initial state
+    OUT/temporal_correlation.onnx  (search crop, state) -> correlation map, feature, state
+    OUT/mutual_transformer.onnx    (correlation map, history) -> heads, history
+    OUT/manifest.json              tensors, state bindings, constants, hashes, FLOPs
+
+    After writing, every graph is run in onnxruntime against the PyTorch model on random
+    inputs and along a generated clip; the export fails (and leaves nothing) if any output
+    differs by more than 1e-4 of its scale.
+
+    \b
+    Example:
+      mtt-checkpoint random ckpt.pt && mtt-export ckpt.pt model/
+    """
+    from .export import ExportError, export_model, prepare_destination
+
+    prepare_destination(out, force)  # refuse early, before the slow checkpoint load
+    if check_frames < 2:
+        raise InputError("--check-frames must be at least 2")
+    model = _load(ckpt, allow_partial)
+    verify = None
+    result: dict = {}
+    if not no_check:
+        def verify(model, folder):  # noqa: F811 - the export calls this before renaming
+            from .verify import verify_export
+
+            frames, box = _check_clip(check_frames)
+            try:
+                result["diffs"] = verify_export(model, folder, frames, box, tau=_check_tau())
+            except ValueError as exc:
+                raise ExportError(f"verification failed: {exc}") from None
+
+    def progress(message: str) -> None:
+        click.echo(f"  {message} ...", err=True)
+
+    manifest = export_model(model, out, force=force, verify=verify, progress=progress)
+    _print_summary(manifest, result.get("diffs"), out)
+
+
+def _check_clip(frames: int):
+    from mtt_runtime.synthetic import ClipSpec, generate_clip
+
+    clip = generate_clip(ClipSpec(frames=frames, scale_change=0.2, distractor=True, seed=7))
+    return clip.frames, tuple(float(v) for v in clip.boxes[0])
+
+
+def _check_tau() -> float | None:
+    # The clip check should exercise the memory update; with tau = 3.0 an untrained model never
+    # updates it. A low tau makes the update fire on most frames (both engines see the same
+    # decision, since the PyTorch outputs drive the trajectory).
+    return 0.0
+
+
+def _print_summary(manifest, diffs, out: Path) -> None:
+    from mtt_export.graph_stats import format_macs
+
+    per_graph = diffs.per_graph() if diffs is not None else {}
+    click.echo(f"exported to {out}/ (opset {manifest.producer['opset']})")
+    click.echo(f"{'graph':<22}{'MACs':>10}{'params':>10}{'max rel diff':>15}")
+    for name, g in manifest.graphs.items():
+        d = per_graph.get(name)
+        shown = f"{d:.2e}" if d is not None else "not checked"
+        click.echo(f"{name:<22}{format_macs(g.macs):>10}{g.params / 1e6:>9.3f}M{shown:>15}")
+    if "region_of_interest" in per_graph:
+        click.echo(f"{'region_of_interest':<22}{'':>20}{per_graph['region_of_interest']:>15.2e}")
+    click.echo(f"per-frame step: {format_macs(manifest.total_macs())} MACs per target")
+
+
+# ---------------------------------------------------------------------------------------------
+@click.command()
+@click.argument("ckpt", type=click.Path(path_type=Path))
+@click.argument("model_dir", type=click.Path(path_type=Path))
+@click.argument("video")
+@click.option("--init", "init_box", required=True, help="Initial box x,y,w,h (0-based pixels).")
+@click.option("--frames", "max_frames", type=int, default=None, help="Stop after N frames.")
+@click.option("--tau", type=float, default=None, help="Memory threshold (default: manifest's).")
+@click.option("--tolerance-px", default=0.5, show_default=True,
+              help="Largest box corner difference that passes.")
+@click.option("--allow-partial", is_flag=True,
+              help="Accept a TCTrack-lineage checkpoint holding only the shared parts.")
+@user_errors("mtt-verify")
+def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_frames: int | None,
+                tau: float | None, tolerance_px: float, allow_partial: bool) -> None:
+    """Track VIDEO with the PyTorch reference (CKPT) and the runtime (MODEL_DIR) side by side.
+
+    \b
+    Prints one JSON object on its last line:
+      {"frames": F, "max_box_diff_px": D,
+       "graphs": {NAME: {"max_abs_diff": E, "max_rel_diff": R}}}
+    D is the largest box-corner difference between the two trackers (pixels); E and R are the
+    largest difference of any output of each graph along the reference trajectory, absolute
+    and relative to the output's largest magnitude. Exit code 1 when D is over --tolerance-px
+    or any R over 1e-4.
+
+    \b
+    Example:
+      mtt-verify ckpt.pt model/ clip.mp4 --init 300,160,48,32 --frames 200
+    """
+    from .verify import TOLERANCE, compare_tracks
+
+    box = parse_box_option(init_box)
+    if max_frames is not None and max_frames < 1:
+        raise InputError("--frames must be at least 1")
+    model = _load(ckpt, allow_partial)
+    report = compare_tracks(model, model_dir, video, box, max_frames=max_frames, tau=tau)
+    click.echo(json.dumps(report))
+    bad = report["max_box_diff_px"] > tolerance_px or any(
+        g["max_rel_diff"] > TOLERANCE for g in report["graphs"].values()
+    )
+    sys.exit(1 if bad else 0)
+
+
+__all__ = ["checkpoint_main", "export_main", "verify_main", "CheckpointError"]

@@ -1,0 +1,304 @@
+"""``mtt-export``: trace MT-Track's tracking steps into three ONNX graphs and a manifest.
+
+Every piece of temporal state is an explicit graph input and output; the runtime owns it. The
+export is written to a temporary folder beside the destination and renamed into place only after
+every check passed, so a failed export leaves nothing behind.
+
+Exporter: the TorchScript-based ``torch.onnx.export(dynamo=False)``. The step functions are plain
+tensor code with no data-dependent control flow, which is exactly what tracing handles; it needs
+no extra dependency (the dynamo exporter needs onnxscript), exports in about a second, and with
+the two export-friendly rewrites in the model (channel-scaled TAdaConv, shifted-product
+correlation) yields graphs of standard ONNX ops only, with BatchNorm folded into the convs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+import warnings
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+import onnx
+import torch
+from torch import nn
+
+from mtt_runtime.errors import MttError
+from mtt_runtime.manifest import (
+    MANIFEST_NAME,
+    GraphSpec,
+    Manifest,
+    StateSpec,
+    TensorSpec,
+    sha256_of,
+)
+
+from .graph_stats import count_graph
+from .model import SEARCH_SIZE, TEMPLATE_SIZE, MTTrack
+from .reference import tracking_constants
+
+OPSET = 17
+BATCH = "N"
+
+
+class ExportError(MttError):
+    """The export could not be written or did not pass its checks."""
+
+
+# ---- the three graphs as modules the tracer can call ----
+class TemplateEmbedGraph(nn.Module):
+    def __init__(self, model: MTTrack) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, template_crop: torch.Tensor, search_crop: torch.Tensor):
+        return self.model.embed_template(template_crop, search_crop)
+
+
+class TemporalCorrelationGraph(nn.Module):
+    def __init__(self, model: MTTrack) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, search_crop, backbone_state1, backbone_state2, template, memory, previous):
+        return self.model.correlate(
+            search_crop, backbone_state1, backbone_state2, template, memory, previous
+        )
+
+
+class MutualTransformerGraph(nn.Module):
+    def __init__(self, model: MTTrack) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, correlation_map, history):
+        return self.model.refine(correlation_map, history)
+
+
+@dataclass(frozen=True)
+class GraphPlan:
+    name: str
+    module: Callable[[MTTrack], nn.Module]
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+
+
+PLANS = (
+    GraphPlan(
+        "template_embed", TemplateEmbedGraph, ("template_crop", "search_crop"),
+        ("template", "backbone_state1", "backbone_state2", "memory", "previous", "history"),
+    ),
+    GraphPlan(
+        "temporal_correlation", TemporalCorrelationGraph,
+        ("search_crop", "backbone_state1", "backbone_state2", "template", "memory", "previous"),
+        ("correlation_map", "search_feature", "backbone_state1_next", "backbone_state2_next"),
+    ),
+    GraphPlan(
+        "mutual_transformer", MutualTransformerGraph, ("correlation_map", "history"),
+        ("cls", "quality", "loc", "history_next"),
+    ),
+)
+
+
+def example_inputs(model: MTTrack, n: int = 1, seed: int = 0) -> dict[str, dict[str, torch.Tensor]]:
+    """Inputs of every graph for n targets: random crops, and the states they lead to."""
+    gen = torch.Generator().manual_seed(seed)
+    template_crop = torch.rand(n, 3, TEMPLATE_SIZE, TEMPLATE_SIZE, generator=gen) * 255
+    first = torch.rand(n, 3, SEARCH_SIZE, SEARCH_SIZE, generator=gen) * 255
+    search = torch.rand(n, 3, SEARCH_SIZE, SEARCH_SIZE, generator=gen) * 255
+    with torch.no_grad():
+        t0, s1, s2, memory, previous, history = model.embed_template(template_crop, first)
+        corr_map, _, _, _ = model.correlate(search, s1, s2, t0, memory, previous)
+    return {
+        "template_embed": {"template_crop": template_crop, "search_crop": first},
+        "temporal_correlation": {
+            "search_crop": search, "backbone_state1": s1, "backbone_state2": s2,
+            "template": t0, "memory": memory, "previous": previous,
+        },
+        "mutual_transformer": {"correlation_map": corr_map, "history": history},
+    }
+
+
+@contextlib.contextmanager
+def _export_mode() -> Iterator[None]:
+    # nn.MultiheadAttention's inference fast path is a fused op with no ONNX form.
+    was = torch.backends.mha.get_fastpath_enabled()
+    torch.backends.mha.set_fastpath_enabled(False)
+    try:
+        with warnings.catch_warnings(), torch.no_grad():
+            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notices
+            yield
+    finally:
+        torch.backends.mha.set_fastpath_enabled(was)
+
+
+def export_graph(model: MTTrack, plan: GraphPlan, inputs: dict[str, torch.Tensor], path: Path):
+    module = plan.module(model).eval()
+    args = tuple(inputs[name] for name in plan.inputs)
+    with _export_mode():
+        torch.onnx.export(
+            module, args, str(path), dynamo=False, opset_version=OPSET,
+            input_names=list(plan.inputs), output_names=list(plan.outputs),
+            dynamic_axes={name: {0: BATCH} for name in (*plan.inputs, *plan.outputs)},
+            do_constant_folding=True,
+        )
+
+
+def check_graph(path: Path) -> onnx.ModelProto:
+    """Full ONNX check, shapes inferred end to end, standard ops only. Returns the graph."""
+    onnx.checker.check_model(str(path), full_check=True)
+    graph = onnx.shape_inference.infer_shapes(onnx.load(str(path)), strict_mode=True)
+    foreign = sorted({f"{n.domain}::{n.op_type}" for n in graph.graph.node
+                      if n.domain not in ("", "ai.onnx") or n.op_type.lower().startswith("aten")})
+    if foreign:
+        raise ExportError(f"{path.name} uses non-standard ops: {', '.join(foreign)}")
+    for value in (*graph.graph.value_info, *graph.graph.output):
+        dims = value.type.tensor_type.shape.dim
+        if not value.type.tensor_type.HasField("shape"):
+            raise ExportError(f"{path.name}: no shape inferred for {value.name}")
+        unknown = [d for d in dims[1:] if not d.HasField("dim_value")]
+        if unknown:
+            raise ExportError(f"{path.name}: {value.name} has a dynamic non-batch axis")
+    return graph
+
+
+def _tensor_specs(graph: onnx.ModelProto, values) -> tuple[TensorSpec, ...]:
+    specs = []
+    for v in values:
+        dims = v.type.tensor_type.shape.dim
+        shape = tuple(d.dim_param if d.dim_param else int(d.dim_value) for d in dims)
+        dtype = onnx.helper.tensor_dtype_to_np_dtype(v.type.tensor_type.elem_type).name
+        specs.append(TensorSpec(v.name, shape, dtype))
+    return tuple(specs)
+
+
+def _package_version() -> str:
+    try:
+        return version("mtt")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def build_manifest(model: MTTrack, folder: Path, **constant_overrides: float) -> Manifest:
+    graphs: dict[str, GraphSpec] = {}
+    for plan in PLANS:
+        path = folder / f"{plan.name}.onnx"
+        proto = onnx.load(str(path))
+        stats = count_graph(proto, batch=1)
+        graphs[plan.name] = GraphSpec(
+            file=path.name,
+            sha256=sha256_of(path),
+            inputs=_tensor_specs(proto, proto.graph.input),
+            outputs=_tensor_specs(proto, proto.graph.output),
+            macs=stats.macs,
+            params=stats.params,
+        )
+
+    def shape_of(graph: str, name: str) -> tuple[int | str, ...]:
+        return graphs[graph].output(name).shape
+
+    embed, corr, refine = (p.name for p in PLANS)
+    state = (
+        *(
+            StateSpec(f"backbone_state{i}", "backbone", shape_of(embed, f"backbone_state{i}"),
+                      "float32", f"{embed}:backbone_state{i}", f"{corr}:backbone_state{i}",
+                      f"{corr}:backbone_state{i}_next")
+            for i in (1, 2)
+        ),
+        StateSpec("template", "template", shape_of(embed, "template"), "float32",
+                  f"{embed}:template", f"{corr}:template", None),
+        StateSpec("memory", "memory", shape_of(embed, "memory"), "float32",
+                  f"{embed}:memory", f"{corr}:memory", "runtime:tau_rule"),
+        StateSpec("previous", "previous", shape_of(embed, "previous"), "float32",
+                  f"{embed}:previous", f"{corr}:previous", "runtime:tau_rule"),
+        StateSpec("history", "history", shape_of(embed, "history"), "float32",
+                  f"{embed}:history", f"{refine}:history", f"{refine}:history_next"),
+    )
+    return Manifest(
+        graphs=graphs,
+        state=state,
+        feeds={
+            f"{corr}:correlation_map": f"{refine}:correlation_map",
+            f"{corr}:search_feature": "runtime:roi",
+        },
+        runtime_inputs={
+            "template_crop": f"{embed}:template_crop",
+            "first_search_crop": f"{embed}:search_crop",
+            "search_crop": f"{corr}:search_crop",
+        },
+        runtime_outputs={
+            "search_feature": f"{corr}:search_feature",
+            "cls": f"{refine}:cls",
+            "quality": f"{refine}:quality",
+            "loc": f"{refine}:loc",
+        },
+        constants=tracking_constants(model, **constant_overrides),
+        model_config=model.config.to_dict(),
+        producer={
+            "name": "mtt_export",
+            "version": _package_version(),
+            "torch": torch.__version__,
+            "onnx": onnx.__version__,
+            "exporter": "torch.onnx.export (TorchScript-based, dynamo=False)",
+            "opset": OPSET,
+        },
+    )
+
+
+def prepare_destination(out: Path, force: bool) -> None:
+    """Refuse a non-empty destination unless forced; fail early if its parent is unwritable."""
+    if out.exists() and not out.is_dir():
+        raise ExportError(f"output exists and is not a folder: {out}")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise ExportError(f"output folder is not empty: {out} (use --force to replace it)")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise ExportError(f"parent folder does not exist: {parent}")
+    if not os.access(parent, os.W_OK):
+        raise ExportError(f"cannot write to {parent}")
+
+
+def _move_into_place(tmp: Path, out: Path) -> None:
+    if out.is_dir():
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.replace(out, old)
+        os.replace(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
+
+
+def export_model(
+    model: MTTrack,
+    out: str | Path,
+    force: bool = False,
+    verify: Callable[[MTTrack, Path], object] | None = None,
+    progress: Callable[[str], None] = lambda _: None,
+) -> Manifest:
+    """Write the three graphs and the manifest into ``out``; ``verify`` runs before the rename."""
+    out = Path(out)
+    prepare_destination(out, force)
+    model = model.eval()
+    tmp = Path(tempfile.mkdtemp(dir=out.parent if str(out.parent) else ".",
+                                prefix=f".{out.name}.partial-"))
+    try:
+        inputs = example_inputs(model, n=1)
+        for plan in PLANS:
+            progress(f"tracing {plan.name}")
+            path = tmp / f"{plan.name}.onnx"
+            export_graph(model, plan, inputs[plan.name], path)
+            check_graph(path)
+        manifest = build_manifest(model, tmp)
+        (tmp / MANIFEST_NAME).write_text(manifest.to_json())
+        if verify is not None:
+            progress("verifying against PyTorch")
+            verify(model, tmp)
+        _move_into_place(tmp, out)
+        return manifest
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

@@ -1,0 +1,68 @@
+"""A seeded random-weight MT-Track that is numerically sane, for trying the tools untrained.
+
+A freshly built network fed raw 0..255 pixels with batch-norm statistics of 0 and 1 produces
+activations in the thousands and a correlation in the 1e12s, and its zero-initialised temporal
+parts (TAdaConv calibration, beta) compute nothing. Such a model is useless for checking an
+export. This one has every parameter random, and batch-norm statistics measured on crops of a
+generated clip, so every stage carries order-one signal; it tracks nothing in particular.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from mtt_runtime.geometry import box_to_center, channel_mean, crop, crop_sides
+from mtt_runtime.synthetic import ClipSpec, generate_clip
+
+from .checkpoint import build_model, exercise_weights
+from .config import ModelConfig
+from .model import MTTrack
+from .reference import tracking_constants
+
+
+def clip_crops(
+    model: MTTrack, clips: int = 4, frames: int = 4, seed: int = 0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Template crops (B,3,127,127) and search clips (B,T,3,287,287) around generated targets."""
+    c = tracking_constants(model)
+    templates, searches = [], []
+    for k in range(clips):
+        clip = generate_clip(ClipSpec(frames=frames, seed=seed + k, distractor=True))
+        cx, cy, w, h = box_to_center(tuple(clip.boxes[0]))
+        s_z, s_x, _ = crop_sides(w, h, c)
+        templates.append(crop(clip.frames[0], (cx, cy), s_z, c.template_size,
+                              channel_mean(clip.frames[0])))
+        seq = []
+        for frame, box in zip(clip.frames, clip.boxes, strict=True):
+            bx, by, bw, bh = box_to_center(tuple(box))
+            seq.append(crop(frame, (bx, by), s_x, c.search_size, channel_mean(frame)))
+        searches.append(np.stack(seq))
+    return torch.from_numpy(np.stack(templates)), torch.from_numpy(np.stack(searches))
+
+
+@torch.no_grad()
+def calibrate_batchnorm(model: MTTrack, templates: torch.Tensor, searches: torch.Tensor) -> None:
+    """Set every BatchNorm's running statistics to those of these crops (cumulative average)."""
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    for bn in norms:
+        bn.reset_running_stats()
+        bn.momentum = None  # cumulative: each layer's statistic over every batch it saw
+    model.train()
+    # One batch: in train mode each layer normalises with this batch's statistics, so every
+    # layer is measured on exactly the inputs it will see in eval mode on these crops.
+    model.forward_clip(templates, searches)
+    for bn in norms:
+        bn.momentum = 0.1
+    model.eval()
+
+
+def seeded_random_model(seed: int = 0, config: ModelConfig | None = None) -> MTTrack:
+    """Random weights everywhere (reproducible from ``seed``) and calibrated batch norms."""
+    model = exercise_weights(build_model(seed=seed, config=config), seed=seed)
+    with torch.no_grad():
+        # Box regression biased so untrained boxes are target-sized (atanh(0.2) * 143 ~ 29 px).
+        model.grader.convloc[-1].bias.fill_(0.2)
+    templates, searches = clip_crops(model, seed=seed)
+    calibrate_batchnorm(model, templates, searches)
+    return model

@@ -1,0 +1,186 @@
+"""What runs the three graphs: the ``Engine`` interface and its onnxruntime implementation.
+
+The tracker's state machine (``tracker.py``) talks only to an ``Engine``, in NumPy arrays with a
+leading batch axis N. ``OnnxEngine`` runs the exported graphs; the PyTorch reference tracker in
+``mtt_export`` implements the same interface on the PyTorch model, so both trackers share every
+line of crop, decode and update logic and differ only in the network that computes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import onnxruntime as ort
+
+from .constants import TrackingConstants
+from .errors import ModelError
+from .geometry import roi_windows
+from .manifest import GRAPH_NAMES, Manifest, load_manifest, split_binding
+
+
+@dataclass
+class StateBatch:
+    """Every state tensor of N targets, each with a leading batch axis N."""
+
+    backbone: tuple[np.ndarray, ...]  # last two descriptors of each TAdaConv layer
+    template: np.ndarray  # T_0, constant over a track
+    memory: np.ndarray  # (N, M, C) MTF descriptor memory, oldest first
+    previous: np.ndarray  # T_prev, the last reliable target window
+    history: np.ndarray  # (N, L, d) the mutual transformer's history H_{t-1}
+
+
+@dataclass
+class Correlation:
+    corr_map: np.ndarray  # M_t
+    feature: np.ndarray  # F_t, read by the region of interest
+    backbone: tuple[np.ndarray, ...]  # next backbone state
+
+
+@dataclass
+class Heads:
+    cls: np.ndarray
+    quality: np.ndarray
+    loc: np.ndarray
+    history: np.ndarray  # next history H_t
+
+
+class Engine(Protocol):
+    constants: TrackingConstants
+
+    def embed(self, template_crops: np.ndarray, search_crops: np.ndarray) -> StateBatch: ...
+
+    def correlate(self, search_crops: np.ndarray, state: StateBatch) -> Correlation: ...
+
+    def refine(self, corr_map: np.ndarray, history: np.ndarray) -> Heads: ...
+
+    def roi(self, feature: np.ndarray, centers: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """How onnxruntime runs the graphs. Defaults: CPU, onnxruntime's own thread count."""
+
+    threads: int = 0  # intra-op threads; 0 lets onnxruntime choose
+    providers: tuple[str, ...] = ("CPUExecutionProvider",)
+    optimization: str = "all"  # disable | basic | extended | all
+
+    def session_options(self) -> ort.SessionOptions:
+        levels = {
+            "disable": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
+            "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
+            "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
+            "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
+        }
+        if self.optimization not in levels:
+            raise ValueError(f"optimization must be one of {', '.join(levels)}")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = self.threads
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.graph_optimization_level = levels[self.optimization]
+        opts.log_severity_level = 3  # warnings from onnxruntime are not the user's business
+        return opts
+
+
+class OnnxEngine:
+    """The three exported graphs in onnxruntime, wired by the manifest's bindings."""
+
+    def __init__(
+        self, model_dir: str | Path, session: SessionConfig | None = None,
+        manifest: Manifest | None = None,
+    ) -> None:
+        self.model_dir = Path(model_dir)
+        self.manifest = manifest or load_manifest(self.model_dir)
+        self.constants = self.manifest.constants
+        self.session_config = session or SessionConfig()
+        available = set(ort.get_available_providers())
+        unknown = [p for p in self.session_config.providers if p not in available]
+        if unknown:
+            raise ModelError(
+                f"execution provider not available: {', '.join(unknown)} "
+                f"(available: {', '.join(sorted(available))})"
+            )
+        opts = self.session_config.session_options()
+        self.sessions: dict[str, ort.InferenceSession] = {}
+        for name in GRAPH_NAMES:
+            path = self.model_dir / self.manifest.graphs[name].file
+            try:
+                self.sessions[name] = ort.InferenceSession(
+                    str(path), sess_options=opts, providers=list(self.session_config.providers)
+                )
+            except Exception as exc:  # onnxruntime raises its own exception types
+                raise ModelError(f"onnxruntime cannot load {path}: {exc}") from None
+        self._bind()
+
+    def _bind(self) -> None:
+        """Resolve every name the per-frame calls need once, so frames only index lists."""
+        m = self.manifest
+
+        def tensor(binding: str, graph: str) -> str:
+            g, t = split_binding(binding)
+            if g != graph:
+                raise ModelError(f"manifest binds {binding} where {graph} was expected")
+            return t
+
+        backbone = m.states("backbone")
+        singles = {role: m.states(role) for role in ("template", "memory", "previous", "history")}
+        if not backbone or any(len(v) != 1 for v in singles.values()):
+            raise ModelError(
+                "manifest state must hold backbone, template, memory, previous and history"
+            )
+        template, memory, previous, history = (singles[r][0] for r in singles)
+        embed, corr, refine = GRAPH_NAMES
+
+        self._embed_inputs = [
+            tensor(m.runtime_inputs["template_crop"], embed),
+            tensor(m.runtime_inputs["first_search_crop"], embed),
+        ]
+        self._embed_outputs = [tensor(s.init, embed) for s in backbone] + [
+            tensor(s.init, embed) for s in (template, memory, previous, history)
+        ]
+        self._n_backbone = len(backbone)
+
+        self._corr_search = tensor(m.runtime_inputs["search_crop"], corr)
+        self._corr_state_inputs = [tensor(s.input, corr) for s in backbone] + [
+            tensor(s.input, corr) for s in (template, memory, previous)
+        ]
+        corr_map_out, refine_map_in = next(
+            (split_binding(src)[1], split_binding(dst)[1])
+            for src, dst in m.feeds.items()
+            if split_binding(src)[0] == corr and split_binding(dst)[0] == refine
+        )
+        self._corr_outputs = [
+            corr_map_out,
+            tensor(m.runtime_outputs["search_feature"], corr),
+            *[tensor(s.next, corr) for s in backbone],
+        ]
+        self._refine_inputs = [refine_map_in, tensor(history.input, refine)]
+        self._refine_outputs = [
+            tensor(m.runtime_outputs[r], refine) for r in ("cls", "quality", "loc")
+        ] + [tensor(history.next, refine)]
+
+    def embed(self, template_crops: np.ndarray, search_crops: np.ndarray) -> StateBatch:
+        feeds = dict(zip(self._embed_inputs, (template_crops, search_crops), strict=True))
+        out = self.sessions["template_embed"].run(self._embed_outputs, feeds)
+        k = self._n_backbone
+        return StateBatch(tuple(out[:k]), out[k], out[k + 1], out[k + 2], out[k + 3])
+
+    def correlate(self, search_crops: np.ndarray, state: StateBatch) -> Correlation:
+        values = (*state.backbone, state.template, state.memory, state.previous)
+        feeds = dict(zip(self._corr_state_inputs, values, strict=True))
+        feeds[self._corr_search] = search_crops
+        out = self.sessions["temporal_correlation"].run(self._corr_outputs, feeds)
+        return Correlation(out[0], out[1], tuple(out[2:]))
+
+    def refine(self, corr_map: np.ndarray, history: np.ndarray) -> Heads:
+        feeds = dict(zip(self._refine_inputs, (corr_map, history), strict=True))
+        cls, quality, loc, history = self.sessions["mutual_transformer"].run(
+            self._refine_outputs, feeds
+        )
+        return Heads(cls, quality, loc, history)
+
+    def roi(self, feature: np.ndarray, centers: np.ndarray) -> np.ndarray:
+        return roi_windows(feature, centers, self.constants)

@@ -1,0 +1,21 @@
+"""User-facing errors of the MT-Track runtime.
+
+CLI contract: every error that is the user's to fix (a bad video, a bad argument, a bad model
+folder) is raised as a subclass of :class:`MttError` whose message is one self-contained line.
+The command-line entry points catch ``MttError``, print ``mtt: error: <message>`` on one line to
+stderr and exit with status 2; anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+
+class MttError(Exception):
+    """Base class of errors the user can fix; ``str(err)`` is the one-line message."""
+
+
+class InputError(MttError):
+    """Bad input video/frames/camera, or a bad argument (box, output path, option value)."""
+
+
+class ModelError(MttError):
+    """Bad model folder: missing or unreadable files, wrong format, mismatching metadata."""

@@ -1,0 +1,562 @@
+"""Seeded generator of small UAV-like test clips with exact ground truth.
+
+One generator serves the tests, the demo, the benchmarks and training, so it is deterministic:
+the same :class:`ClipSpec` gives bit-identical frames and boxes on every run and machine (numpy's
+seeded generators and cv2's deterministic resampling only). Each ingredient (background, target,
+target path, camera, distractor, occluder) draws from its own random stream spawned from the seed,
+so switching the distractor or the occluder on or off leaves everything else unchanged.
+
+Scene: a textured aerial-looking ground (colour noise at several scales, roads, blobs) seen by a
+camera that can pan and shake; a saturated, bordered target patch moving on a smooth random path
+(a sum of sines) with an optional smooth size change; optionally a similar-looking distractor, a
+partial occluder and an illumination ramp. Ground truth is the target's true rectangle as drawn:
+the patch is resampled onto the sub-pixel box [x, x+w) x [y, y+h) (pixel i spans [i, i+1)), so
+pixels fully inside the box are pure target and pixels fully outside are untouched.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from mtt_runtime.errors import InputError, MttError
+from mtt_runtime.video import IMAGE_EXTENSIONS, open_writer
+
+MOTIONS: tuple[str, ...] = ("static", "smooth", "fast")
+
+# Attribute names follow the UAV123 / paper challenge list.
+SCALE_VARIATION = "Scale Variation"
+FAST_MOTION = "Fast Motion"
+SIMILAR_OBJECT = "Similar Object"
+CAMERA_MOTION = "Camera Motion"
+PARTIAL_OCCLUSION = "Partial Occlusion"
+ILLUMINATION_VARIATION = "Illumination Variation"
+LOW_RESOLUTION = "Low Resolution"
+
+# Thresholds for tagging attributes from the realised ground truth. Fast motion and low
+# resolution use UAV123's definitions (centre moves > 20 px between frames; box < 400 px).
+# UAV123's scale rule (size ratio outside [0.5, 2]) suits minute-long videos; our clips are
+# short, so a size change of 20% already counts.
+FAST_MOTION_PX = 20.0
+LOW_RESOLUTION_AREA = 400.0
+SCALE_VARIATION_RATIO = 1.2
+
+# Periods (frames) of the sine components of the target's path. Smooth: slow drifts, a few px
+# per frame on a 640x360 clip. Fast: adds short periods, tens of px per frame.
+_SMOOTH_PERIODS = (120.0, 400.0)
+_FAST_PERIODS = (16.0, 32.0)
+
+# Base colours of the ground (BGR): grass, soil, asphalt, sand, dry field.
+_TERRAIN_BGR = ((70, 125, 95), (70, 100, 130), (115, 115, 110), (125, 160, 175), (90, 140, 150))
+
+_STREAMS = ("background", "target", "path", "camera", "distractor", "occluder")
+
+
+@dataclass(frozen=True)
+class ClipSpec:
+    """What to generate. Sizes in pixels; ``target_size`` is (width, height) at frame 0.
+
+    motion: 'static' (only camera shake moves the target), 'smooth' or 'fast'.
+    scale_change: total relative size change over the clip (0.3: the last frame's target is
+        1.3 times the first's; -0.3: 0.7 times), applied as a smooth ramp.
+    distractor: add a similar-looking object (same hue family and size) moving elsewhere.
+    camera_jitter: standard deviation in px of per-frame camera shake (moves the whole image).
+    camera_pan: total background pan in px over the clip, in a random direction (the camera
+        follows the target, so the target's own path is not panned).
+    illumination_change: the frame brightness ramps down to (1 - this) of the start.
+    occlusion: an object crosses in front of the target around the middle of the clip,
+        covering part of it (the ground truth stays the target's full rectangle).
+    target_color: draw the target (and distractor) as one solid BGR colour, with no texture or
+        border: a test mode in which the drawn rectangle can be checked exactly.
+    seed: non-negative integer; everything random derives from it.
+    """
+
+    frames: int = 100
+    width: int = 640
+    height: int = 360
+    target_size: tuple[float, float] = (48, 32)
+    motion: str = "smooth"
+    scale_change: float = 0.0
+    distractor: bool = False
+    camera_jitter: float = 0.0
+    camera_pan: float = 0.0
+    illumination_change: float = 0.0
+    occlusion: bool = False
+    target_color: tuple[int, int, int] | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        def bad(message: str) -> InputError:
+            return InputError(f"invalid clip spec: {message}")
+
+        for name in ("frames", "width", "height"):
+            value = getattr(self, name)
+            if not isinstance(value, int | np.integer) or value < 1:
+                raise bad(f"{name} must be a positive integer, got {value!r}")
+        if self.width < 16 or self.height < 16:
+            raise bad(f"frame {self.width}x{self.height} is too small (16x16 at least)")
+        if len(self.target_size) != 2 or not all(
+            math.isfinite(v) and v >= 2 for v in self.target_size
+        ):
+            raise bad(f"target_size must be (width, height), at least 2 px, not {self.target_size}")
+        if self.motion not in MOTIONS:
+            raise bad(f"motion must be one of {', '.join(MOTIONS)}, got {self.motion!r}")
+        if not (math.isfinite(self.scale_change) and self.scale_change > -0.9):
+            raise bad(f"scale_change must be > -0.9, got {self.scale_change}")
+        if not (math.isfinite(self.camera_jitter) and self.camera_jitter >= 0):
+            raise bad(f"camera_jitter must be >= 0, got {self.camera_jitter}")
+        if not (math.isfinite(self.camera_pan) and self.camera_pan >= 0):
+            raise bad(f"camera_pan must be >= 0, got {self.camera_pan}")
+        if not (math.isfinite(self.illumination_change) and 0 <= self.illumination_change < 1):
+            raise bad(f"illumination_change must be in [0, 1), got {self.illumination_change}")
+        if self.target_color is not None and (
+            len(self.target_color) != 3 or not all(0 <= int(c) <= 255 for c in self.target_color)
+        ):
+            raise bad(f"target_color must be 3 values in 0..255, got {self.target_color}")
+        if not isinstance(self.seed, int | np.integer) or self.seed < 0:
+            raise bad(f"seed must be a non-negative integer, got {self.seed!r}")
+        w, h = self.target_size
+        grow = max(1.0, 1.0 + self.scale_change)
+        room = 2 * (3 * self.camera_jitter + 1)
+        if w * grow + room > self.width or h * grow + room > self.height:
+            raise bad(
+                f"a target of up to {w * grow:.0f}x{h * grow:.0f} px (plus camera shake) does "
+                f"not fit a {self.width}x{self.height} frame"
+            )
+
+
+@dataclass(eq=False)
+class Clip:
+    """A generated clip: ``frames`` (HxWx3 uint8 BGR), ``boxes`` (F, 4) float64 x,y,w,h of
+    the target as drawn (0-based, sub-pixel), ``attributes`` (challenge names such as
+    'Scale Variation'), and the distractor's boxes when there is one."""
+
+    frames: list[np.ndarray]
+    boxes: np.ndarray
+    attributes: list[str]
+    spec: ClipSpec
+    distractor_boxes: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+# -- random ingredients ----------------------------------------------------------------------
+
+
+def _ramp(frames: int) -> np.ndarray:
+    """0 -> 1 over the clip, with zero slope at both ends (no jerk at start or end)."""
+    if frames == 1:
+        return np.zeros(1)
+    u = np.arange(frames) / (frames - 1)
+    return (1.0 - np.cos(np.pi * u)) / 2.0
+
+
+def _unit_path(rng: np.random.Generator, frames: int, motion: str) -> np.ndarray:
+    """A smooth random path in [-1, 1], one value per frame, built from sines."""
+    t = np.arange(frames, dtype=np.float64)
+    if motion == "static":
+        return np.full(frames, rng.uniform(-0.6, 0.6))
+    periods = list(rng.uniform(*_SMOOTH_PERIODS, size=3))
+    if motion == "fast":
+        periods = list(rng.uniform(*_FAST_PERIODS, size=2)) + periods[:1]
+    weights = rng.uniform(0.5, 1.0, size=len(periods))
+    phases = rng.uniform(0.0, 2.0 * np.pi, size=len(periods))
+    path = sum(
+        w * np.sin(2.0 * np.pi * t / p + ph)
+        for w, p, ph in zip(weights, periods, phases, strict=True)
+    )
+    # Dividing by the weights' sum bounds the path by 1 whatever the phases.
+    return np.asarray(path / weights.sum())
+
+
+def _object_path(
+    rng: np.random.Generator,
+    spec: ClipSpec,
+    sizes: np.ndarray,
+    margin: float,
+) -> np.ndarray:
+    """Centres (F, 2) of an object of the given sizes (F, 2) that keep it in the frame."""
+    centres = np.empty((spec.frames, 2))
+    for axis, extent in enumerate((spec.width, spec.height)):
+        half_room = (extent - sizes[:, axis].max()) / 2.0 - margin
+        centres[:, axis] = extent / 2.0 + max(half_room, 0.0) * _unit_path(
+            rng, spec.frames, spec.motion
+        )
+    return centres
+
+
+def _noise_layer(
+    rng: np.random.Generator, width: int, height: int, cell: int, channels: int
+) -> np.ndarray:
+    """Smooth noise with features about ``cell`` px wide: coarse random grid, cubic upsampling."""
+    grid_w, grid_h = width // cell + 3, height // cell + 3
+    grid = rng.standard_normal((grid_h, grid_w, channels)).astype(np.float32)
+    up = cv2.resize(grid, (grid_w * cell, grid_h * cell), interpolation=cv2.INTER_CUBIC)
+    up = up.reshape(grid_h * cell, grid_w * cell, channels)
+    return up[cell : cell + height, cell : cell + width]  # skip the grid's edge rows
+
+
+def _background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
+    """An aerial-looking ground texture, uint8 BGR, muted colours (unlike the target)."""
+    palette = _TERRAIN_BGR[int(rng.integers(len(_TERRAIN_BGR)))]
+    base = (np.asarray(palette) + rng.uniform(-15.0, 15.0, size=3)).astype(np.float32)
+    image = np.empty((height, width, 3), np.float32)
+    image[:] = base
+    for cell, amplitude in ((96, 35.0), (24, 20.0), (6, 10.0)):
+        noise = _noise_layer(rng, width, height, cell, 3)
+        # Mostly shared across channels (terrain varies in brightness more than in hue),
+        # which keeps the ground desaturated.
+        luma = noise[..., :1]
+        image += amplitude * (0.75 * luma + 0.25 * noise)
+    # Roads and field boundaries: long straight structures, as seen from a UAV.
+    for _ in range(int(rng.integers(2, 5))):
+        p1 = (int(rng.integers(0, width)), int(rng.integers(0, height)))
+        p2 = (int(rng.integers(0, width)), int(rng.integers(0, height)))
+        grey = float(rng.uniform(110, 170))
+        cv2.line(image, p1, p2, (grey, grey, grey), int(rng.integers(3, 9)), cv2.LINE_AA)
+    # Bushes, roofs, puddles: blobs of muted colour.
+    for _ in range(max(4, width * height // 15000)):
+        centre = (int(rng.integers(0, width)), int(rng.integers(0, height)))
+        axes = (int(rng.integers(4, 24)), int(rng.integers(4, 24)))
+        colour = tuple(float(c) for c in base * rng.uniform(0.5, 1.3) + rng.uniform(-15, 15, 3))
+        angle = float(rng.uniform(0, 180))
+        cv2.ellipse(image, centre, axes, angle, 0, 360, colour, -1, cv2.LINE_AA)
+    image += rng.normal(0.0, 3.0, size=image.shape).astype(np.float32)  # sensor grain
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
+def _hsv_to_bgr(hue: float, saturation: float, value: float) -> np.ndarray:
+    pixel = np.array([[[hue, saturation, value]]], dtype=np.uint8)
+    return cv2.cvtColor(pixel, cv2.COLOR_HSV2BGR)[0, 0].astype(np.float32)
+
+
+def _object_texture(
+    rng: np.random.Generator,
+    width: int,
+    height: int,
+    hue: float,
+    solid: tuple[int, int, int] | None,
+) -> np.ndarray:
+    """A vehicle-like patch as premultiplied BGRA float32 (alpha 1 everywhere)."""
+    texture = np.ones((height, width, 4), np.float32)
+    if solid is not None:
+        texture[..., :3] = np.asarray(solid, np.float32)
+        return texture
+    base = _hsv_to_bgr(hue, rng.uniform(170, 255), rng.uniform(150, 230))
+    shade = 1.0 + 0.15 * _noise_layer(rng, width, height, max(2, min(width, height) // 3), 1)
+    colour = base * shade
+    # Panels (windows, roof stripes) give the patch inner structure to lock on to.
+    for _ in range(int(rng.integers(2, 5))):
+        x0, x1 = sorted(rng.integers(0, width, size=2))
+        y0, y1 = sorted(rng.integers(0, height, size=2))
+        colour[y0 : y1 + 1, x0 : x1 + 1] *= rng.uniform(0.5, 1.3)
+    colour += rng.normal(0.0, 5.0, size=colour.shape).astype(np.float32)
+    # A dark border, as a car's outline or shadow, separates the patch from the ground.
+    border = max(1, round(0.08 * min(width, height)))
+    dark = base * 0.3
+    colour[:border] = dark
+    colour[-border:] = dark
+    colour[:, :border] = dark
+    colour[:, -border:] = dark
+    texture[..., :3] = np.clip(colour, 0, 255)
+    return texture
+
+
+def _occluder_texture(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
+    """A tree-crown-like dark green blob as premultiplied BGRA float32 with a soft oval alpha."""
+    alpha = np.zeros((height, width), np.float32)
+    cv2.ellipse(alpha, (width // 2, height // 2), (width // 2, height // 2), 0, 0, 360, 1.0, -1)
+    alpha = cv2.GaussianBlur(alpha, (0, 0), max(0.8, min(width, height) / 20))
+    green = np.array([40.0, 90.0, 45.0], np.float32) * rng.uniform(0.8, 1.2)
+    colour = green * (1.0 + 0.25 * _noise_layer(rng, width, height, 4, 1))
+    texture = np.empty((height, width, 4), np.float32)
+    texture[..., :3] = np.clip(colour, 0, 255) * alpha[..., None]
+    texture[..., 3] = alpha
+    return texture
+
+
+# -- rendering -------------------------------------------------------------------------------
+
+
+def _paste(frame: np.ndarray, texture: np.ndarray, box: np.ndarray) -> None:
+    """Composite a premultiplied BGRA texture onto ``frame`` over the sub-pixel box, in place.
+
+    Only the box's pixel bounds are touched. The texture is never smaller than the box (it is
+    made at the largest size the object reaches, and reduced with area averaging when much
+    larger), so bilinear sampling with a zero border gives each pixel its coverage: 1 fully
+    inside, 0 fully outside, a fraction on the edge. Upsampling would smear edges outward.
+    """
+    x, y, w, h = (float(v) for v in box)
+    frame_h, frame_w = frame.shape[:2]
+    x0, y0 = max(math.floor(x), 0), max(math.floor(y), 0)
+    x1, y1 = min(math.ceil(x + w), frame_w), min(math.ceil(y + h), frame_h)
+    if x1 <= x0 or y1 <= y0:
+        return
+    need_w, need_h = math.ceil(w), math.ceil(h)
+    source = texture
+    if texture.shape[1] > 1.5 * need_w or texture.shape[0] > 1.5 * need_h:
+        source = cv2.resize(texture, (need_w, need_h), interpolation=cv2.INTER_AREA)
+    sx, sy = source.shape[1] / w, source.shape[0] / h
+    # Inverse map, destination pixel centre -> source pixel centre, both pixel-centre based.
+    matrix = np.array(
+        [[sx, 0.0, (x0 + 0.5 - x) * sx - 0.5], [0.0, sy, (y0 + 0.5 - y) * sy - 0.5]]
+    )
+    patch = cv2.warpAffine(
+        source,
+        matrix,
+        (x1 - x0, y1 - y0),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=(0.0, 0.0, 0.0, 0.0),
+    )
+    roi = frame[y0:y1, x0:x1].astype(np.float32)
+    out = patch[..., :3] + (1.0 - patch[..., 3:4]) * roi
+    frame[y0:y1, x0:x1] = np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def _camera_offsets(rng: np.random.Generator, spec: ClipSpec) -> tuple[np.ndarray, np.ndarray]:
+    """(pan, shake), each (F, 2) px: where the camera looks relative to frame 0."""
+    direction = rng.uniform(0.0, 2.0 * np.pi)
+    progress = np.arange(spec.frames) / max(spec.frames - 1, 1)
+    pan = spec.camera_pan * progress[:, None] * np.array([np.cos(direction), np.sin(direction)])
+    # Clipped at 3 sigma so that the in-frame margin for the target is a hard bound.
+    shake = spec.camera_jitter * np.clip(rng.standard_normal((spec.frames, 2)), -3.0, 3.0)
+    return pan, shake
+
+
+def _attributes(spec: ClipSpec, boxes: np.ndarray) -> list[str]:
+    areas = boxes[:, 2] * boxes[:, 3]
+    ratio = np.sqrt(areas / areas[0])
+    centres = boxes[:, :2] + boxes[:, 2:] / 2.0
+    steps = np.linalg.norm(np.diff(centres, axis=0), axis=1) if len(boxes) > 1 else np.zeros(1)
+    tags = []
+    if max(ratio.max(), 1.0 / ratio.min()) >= SCALE_VARIATION_RATIO:
+        tags.append(SCALE_VARIATION)
+    if steps.max() > FAST_MOTION_PX:
+        tags.append(FAST_MOTION)
+    if spec.distractor:
+        tags.append(SIMILAR_OBJECT)
+    if spec.camera_jitter > 0 or spec.camera_pan > 0:
+        tags.append(CAMERA_MOTION)
+    if spec.occlusion:
+        tags.append(PARTIAL_OCCLUSION)
+    if spec.illumination_change > 0:
+        tags.append(ILLUMINATION_VARIATION)
+    if areas.min() < LOW_RESOLUTION_AREA:
+        tags.append(LOW_RESOLUTION)
+    return tags
+
+
+def _boxes(centres: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    return np.concatenate([centres - sizes / 2.0, sizes], axis=1)
+
+
+def _overlap(a: np.ndarray, b: np.ndarray, inflate: float) -> bool:
+    """Whether boxes a and b, each grown by ``inflate`` times its size around its centre, meet."""
+    ca, cb = a[:2] + a[2:] / 2, b[:2] + b[2:] / 2
+    reach = (a[2:] + b[2:]) / 2 * inflate
+    return bool(np.all(np.abs(ca - cb) < reach))
+
+
+def generate_clip(spec: ClipSpec) -> Clip:
+    """Render the clip ``spec`` describes (deterministic; see the module docstring)."""
+    children = np.random.SeedSequence(int(spec.seed)).spawn(len(_STREAMS))
+    rngs = {
+        name: np.random.default_rng(child) for name, child in zip(_STREAMS, children, strict=True)
+    }
+    frames_n, width, height = spec.frames, spec.width, spec.height
+    scale = 1.0 + spec.scale_change * _ramp(frames_n)
+    base_size = np.asarray(spec.target_size, np.float64)
+    sizes = scale[:, None] * base_size
+    pan, shake = _camera_offsets(rngs["camera"], spec)
+    shake_bound = 3.0 * spec.camera_jitter
+    # The target's own path leaves room for the shake added on top; +1 px keeps edge pixels
+    # that are only partly covered inside the frame as well.
+    margin = shake_bound + 1.0
+    boxes = _boxes(_object_path(rngs["path"], spec, sizes, margin) + shake, sizes)
+
+    target_hue = float(rngs["target"].uniform(0, 180))
+    target_tex = _object_texture(
+        rngs["target"],
+        math.ceil(sizes[:, 0].max()),
+        math.ceil(sizes[:, 1].max()),
+        target_hue,
+        spec.target_color,
+    )
+
+    distractor_boxes = None
+    distractor_tex = None
+    if spec.distractor:
+        drng = rngs["distractor"]
+        d_sizes = sizes * drng.uniform(0.85, 1.15)
+        # A few tries for a start well clear of the target, so the first frame (where the
+        # tracker is initialised) is unambiguous; afterwards the paths may cross.
+        for _ in range(20):
+            d_boxes = _boxes(_object_path(drng, spec, d_sizes, margin) + shake, d_sizes)
+            if not _overlap(boxes[0], d_boxes[0], inflate=1.5):
+                break
+        distractor_boxes = d_boxes
+        hue = (target_hue + drng.uniform(-8, 8)) % 180
+        distractor_tex = _object_texture(
+            drng,
+            math.ceil(d_sizes[:, 0].max()),
+            math.ceil(d_sizes[:, 1].max()),
+            hue,
+            spec.target_color,
+        )
+
+    occluder_boxes: dict[int, np.ndarray] = {}
+    occluder_tex = None
+    if spec.occlusion:
+        orng = rngs["occluder"]
+        o_w, o_h = 0.6 * base_size[0], 1.5 * base_size[1]
+        occluder_tex = _occluder_texture(orng, math.ceil(o_w), math.ceil(o_h))
+        start, stop = int(0.35 * frames_n), max(int(0.65 * frames_n), int(0.35 * frames_n) + 1)
+        side = 1.0 if orng.uniform() < 0.5 else -1.0  # crossing left-to-right or back
+        for t in range(start, stop):
+            u = (t - start) / max(stop - start - 1, 1)
+            cx, cy = boxes[t, :2] + boxes[t, 2:] / 2
+            reach = (boxes[t, 2] + o_w) / 2
+            ox = cx + side * reach * (2 * u - 1)
+            occluder_boxes[t] = np.array([ox - o_w / 2, cy - o_h / 2, o_w, o_h])
+
+    # Background canvas covering every camera position, so each frame is a translated view.
+    camera = pan + shake
+    left = math.floor(camera[:, 0].min()) - 1
+    top = math.floor(camera[:, 1].min()) - 1
+    canvas_w = math.ceil(camera[:, 0].max()) - left + width + 2
+    canvas_h = math.ceil(camera[:, 1].max()) - top + height + 2
+    canvas = _background(rngs["background"], canvas_w, canvas_h)
+    gains = 1.0 - spec.illumination_change * _ramp(frames_n)
+
+    frames: list[np.ndarray] = []
+    for t in range(frames_n):
+        dx, dy = camera[t, 0] - left, camera[t, 1] - top
+        if dx.is_integer() and dy.is_integer():
+            # Whole-pixel offset (e.g. a still camera): a crop, no resampling blur.
+            frame = canvas[int(dy) : int(dy) + height, int(dx) : int(dx) + width].copy()
+        else:
+            view = np.array([[1.0, 0.0, dx], [0.0, 1.0, dy]])
+            frame = cv2.warpAffine(
+                canvas, view, (width, height), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+            )
+        if distractor_tex is not None and distractor_boxes is not None:
+            _paste(frame, distractor_tex, distractor_boxes[t])
+        # The target goes on top of the distractor: its rectangle is always fully visible.
+        _paste(frame, target_tex, boxes[t])
+        if occluder_tex is not None and t in occluder_boxes:
+            _paste(frame, occluder_tex, occluder_boxes[t])
+        if gains[t] != 1.0:
+            frame = cv2.convertScaleAbs(frame, alpha=float(gains[t]))
+        frames.append(frame)
+
+    return Clip(
+        frames=frames,
+        boxes=boxes,
+        attributes=_attributes(spec, boxes),
+        spec=spec,
+        distractor_boxes=distractor_boxes,
+    )
+
+
+# -- writing ---------------------------------------------------------------------------------
+
+
+def write_video(clip: Clip, path: str | os.PathLike[str], fps: float = 30.0) -> Path:
+    """Write the clip as .mp4 (mp4v) or .avi (MJPG) and check it reads back whole.
+
+    Raises InputError if the file cannot be written, MttError if the written video does not
+    read back with the clip's frame count (a broken or missing codec). Compression changes
+    pixel values; the boxes still apply.
+    """
+    height, width = clip.frames[0].shape[:2]
+    with open_writer(path, fps, (width, height)) as writer:
+        for frame in clip.frames:
+            writer.write(frame)
+        file = writer.path
+    capture = cv2.VideoCapture(str(file))
+    count = 0
+    try:
+        while capture.grab():
+            count += 1
+    finally:
+        capture.release()
+    if count != len(clip.frames):
+        raise MttError(
+            f"{file}: wrote {len(clip.frames)} frames but {count} read back (codec problem?)"
+        )
+    return file
+
+
+def _prepare_image_folder(folder: Path, overwrite: bool) -> None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{folder}: cannot create folder ({exc.strerror or exc})") from None
+    old = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()]
+    if old and not overwrite:
+        # Stale frames from a longer clip would be read as part of this one.
+        raise InputError(
+            f"{folder}: already holds {len(old)} images; choose an empty folder or overwrite"
+        )
+    for p in old:
+        p.unlink()
+
+
+def _write_image(path: Path, image: np.ndarray, params: list[int]) -> None:
+    ok, data = cv2.imencode(path.suffix, image, params)
+    if not ok:
+        raise InputError(f"{path}: cannot encode image")
+    try:
+        path.write_bytes(data.tobytes())
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+
+
+def write_otb_sequence(
+    clip: Clip, folder: str | os.PathLike[str], overwrite: bool = False
+) -> Path:
+    """Write an OTB-style sequence: ``folder/img/0001.jpg ...`` and ``groundtruth_rect.txt``.
+
+    Ground-truth lines are "x,y,w,h" with the clip's 0-based sub-pixel values (3 decimals), as
+    :func:`mtt_runtime.video.read_boxes` reads them. Frames are numbered from 1 as in OTB. With
+    ``overwrite``, images already in ``img/`` are deleted first; otherwise they are an error.
+    """
+    root = Path(folder)
+    images = root / "img"
+    _prepare_image_folder(images, overwrite)
+    digits = max(4, len(str(len(clip.frames))))
+    for number, frame in enumerate(clip.frames, start=1):
+        _write_image(images / f"{number:0{digits}d}.jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    lines = "".join(",".join(f"{v:.3f}" for v in box) + "\n" for box in clip.boxes)
+    try:
+        (root / "groundtruth_rect.txt").write_text(lines, encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"{root}: cannot write groundtruth ({exc.strerror or exc})") from None
+    return root
+
+
+def write_frames_folder(
+    clip: Clip, folder: str | os.PathLike[str], ext: str = ".png", overwrite: bool = False
+) -> Path:
+    """Write the frames as ``folder/00000.png ...``, numbered from 0 like ``Frame.index``.
+
+    PNG (the default) is lossless, so the frames read back bit-exact. ``ext`` is one of
+    .png/.jpg/.jpeg/.bmp. ``overwrite`` as in :func:`write_otb_sequence`.
+    """
+    suffix = ext if ext.startswith(".") else f".{ext}"
+    if suffix.lower() not in IMAGE_EXTENSIONS:
+        raise InputError(f"unsupported image extension {ext!r}; use {', '.join(IMAGE_EXTENSIONS)}")
+    root = Path(folder)
+    _prepare_image_folder(root, overwrite)
+    digits = max(5, len(str(len(clip.frames) - 1)))
+    params = [cv2.IMWRITE_JPEG_QUALITY, 95] if suffix.lower() in (".jpg", ".jpeg") else []
+    for index, frame in enumerate(clip.frames):
+        _write_image(root / f"{index:0{digits}d}{suffix}", frame, params)
+    return root
