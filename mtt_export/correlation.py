@@ -16,9 +16,10 @@ def depthwise_correlation(search: Tensor, kernel: Tensor) -> Tensor:
     the same numbers, but no graph attribute depends on N, and it costs k*k multiply-adds per
     output element, as the grouped conv does.
     """
-    k_h, k_w = kernel.shape[2], kernel.shape[3]
-    out_h = search.shape[2] - k_h + 1
-    out_w = search.shape[3] - k_w + 1
+    # int(): the spatial sizes are static, so the tracer records constant slices, not Shape ops.
+    k_h, k_w = int(kernel.shape[2]), int(kernel.shape[3])
+    out_h = int(search.shape[2]) - k_h + 1
+    out_w = int(search.shape[3]) - k_w + 1
     out = search[:, :, :out_h, :out_w] * kernel[:, :, 0:1, 0:1]
     for i in range(k_h):
         for j in range(k_w):
@@ -40,7 +41,8 @@ class MultiTemplateFusion(nn.Module):
 
     def forward(self, template: Tensor, memory: Tensor, previous: Tensor) -> Tensor:
         """template, previous (N,C,k,k); memory (N,M,C) oldest first -> fused template."""
-        alpha = self.linear(memory.reshape(memory.shape[0], -1))
+        # -1 for the batch, a constant for the rest: a static reshape in the exported graph.
+        alpha = self.linear(memory.reshape(-1, int(memory.shape[1]) * int(memory.shape[2])))
         return template + self.beta * (alpha[:, :, None, None] * previous)
 
 

@@ -125,15 +125,9 @@ def example_inputs(model: MTTrack, n: int = 1, seed: int = 0) -> dict[str, dict[
 
 @contextlib.contextmanager
 def _export_mode() -> Iterator[None]:
-    # nn.MultiheadAttention's inference fast path is a fused op with no ONNX form.
-    was = torch.backends.mha.get_fastpath_enabled()
-    torch.backends.mha.set_fastpath_enabled(False)
-    try:
-        with warnings.catch_warnings(), torch.no_grad():
-            warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notices
-            yield
-    finally:
-        torch.backends.mha.set_fastpath_enabled(was)
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notices
+        yield
 
 
 def export_graph(model: MTTrack, plan: GraphPlan, inputs: dict[str, torch.Tensor], path: Path):
@@ -151,18 +145,22 @@ def export_graph(model: MTTrack, plan: GraphPlan, inputs: dict[str, torch.Tensor
 def check_graph(path: Path) -> onnx.ModelProto:
     """Full ONNX check, shapes inferred end to end, standard ops only. Returns the graph."""
     onnx.checker.check_model(str(path), full_check=True)
-    graph = onnx.shape_inference.infer_shapes(onnx.load(str(path)), strict_mode=True)
+    graph = onnx.shape_inference.infer_shapes(
+        onnx.load(str(path)), strict_mode=True, data_prop=True
+    )
     foreign = sorted({f"{n.domain}::{n.op_type}" for n in graph.graph.node
                       if n.domain not in ("", "ai.onnx") or n.op_type.lower().startswith("aten")})
     if foreign:
         raise ExportError(f"{path.name} uses non-standard ops: {', '.join(foreign)}")
-    for value in (*graph.graph.value_info, *graph.graph.output):
-        dims = value.type.tensor_type.shape.dim
+    for value in graph.graph.value_info:  # every intermediate: a known rank
         if not value.type.tensor_type.HasField("shape"):
             raise ExportError(f"{path.name}: no shape inferred for {value.name}")
-        unknown = [d for d in dims[1:] if not d.HasField("dim_value")]
-        if unknown:
-            raise ExportError(f"{path.name}: {value.name} has a dynamic non-batch axis")
+    for value in graph.graph.output:  # every output: static but for the batch axis
+        dims = value.type.tensor_type.shape.dim
+        if not value.type.tensor_type.HasField("shape") or not dims:
+            raise ExportError(f"{path.name}: no shape inferred for output {value.name}")
+        if any(not d.HasField("dim_value") for d in dims[1:]):
+            raise ExportError(f"{path.name}: output {value.name} has a dynamic non-batch axis")
     return graph
 
 
@@ -285,6 +283,9 @@ def export_model(
     model = model.eval()
     tmp = Path(tempfile.mkdtemp(dir=out.parent if str(out.parent) else ".",
                                 prefix=f".{out.name}.partial-"))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the export is an ordinary folder
     try:
         inputs = example_inputs(model, n=1)
         for plan in PLANS:

@@ -73,14 +73,17 @@ class Grader(nn.Module):
         return self.cls1(cls_feat), self.cls2(cls_feat), self.convloc(refined)
 
 
+# Reshapes spell out every axis but the batch as a Python int (and the batch as -1), so the
+# traced graph carries constant target shapes and ONNX shape inference resolves them statically.
 def to_tokens(corr_map: Tensor) -> Tensor:
     """(N, d, H, W) -> (N, H*W, d)."""
-    return corr_map.flatten(2).transpose(1, 2)
+    d, h, w = (int(v) for v in corr_map.shape[1:])
+    return corr_map.reshape(-1, d, h * w).transpose(1, 2)
 
 
 def from_tokens(tokens: Tensor, height: int, width: int) -> Tensor:
     """(N, H*W, d) -> (N, d, H, W)."""
-    return tokens.transpose(1, 2).reshape(tokens.shape[0], tokens.shape[2], height, width)
+    return tokens.transpose(1, 2).reshape(-1, int(tokens.shape[2]), height, width)
 
 
 def push_memory(memory: Tensor, descriptor: Tensor, update: Tensor) -> Tensor:
@@ -119,7 +122,7 @@ class MTTrack(nn.Module):
     def _initial_memory(self, feature0: Tensor) -> tuple[Tensor, Tensor]:
         """Memory of the first frame: 3 copies of GAP(centre window), T_prev = centre window."""
         k = self.template_feature_size
-        start = (feature0.shape[-1] - k) // 2
+        start = (self.feature_size - k) // 2
         window = feature0[:, :, start : start + k, start : start + k]
         descriptor = window.mean(dim=(2, 3))
         memory = descriptor[:, None, :].expand(-1, self.config.memory_length, -1).contiguous()
@@ -152,7 +155,7 @@ class MTTrack(nn.Module):
 
     def refine(self, corr_map: Tensor, history: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """-> cls logits, quality logit, loc, next history H_t (tokens)."""
-        h, w = corr_map.shape[2:]
+        h, w = int(corr_map.shape[2]), int(corr_map.shape[3])  # static: constants when traced
         refined, history = self.grader.transformer(to_tokens(corr_map), history)
         cls, quality, loc = self.grader.heads(from_tokens(refined, h, w))
         return cls, quality, loc, history

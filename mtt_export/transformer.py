@@ -13,19 +13,42 @@ import torch
 from torch import Tensor, nn
 
 
+class SelfAttention(nn.MultiheadAttention):
+    """nn.MultiheadAttention (same parameters and keys) computed with static reshapes.
+
+    PyTorch's own forward reshapes with run-time sizes that ONNX shape inference cannot
+    follow; this one spells every axis but the batch as a constant. It stays a subclass so
+    that thop, which does not look inside nn.MultiheadAttention, keeps the paper's FLOPs
+    convention. Self-attention only, batch first, no masks, no dropout.
+    """
+
+    def __init__(self, dim: int, heads: int) -> None:
+        super().__init__(dim, heads, batch_first=True)
+
+    def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]
+        tokens, dim = int(x.shape[1]), int(x.shape[2])
+        q, k, v = nn.functional.linear(x, self.in_proj_weight, self.in_proj_bias).chunk(3, dim=-1)
+
+        def split(t: Tensor) -> Tensor:
+            return t.reshape(-1, tokens, self.num_heads, self.head_dim).transpose(1, 2)
+
+        attn = torch.softmax(
+            torch.matmul(split(q), split(k).transpose(-1, -2)) / math.sqrt(self.head_dim), dim=-1
+        )
+        merged = torch.matmul(attn, split(v)).transpose(1, 2).reshape(-1, tokens, dim)
+        return self.out_proj(merged)
+
+
 class Encoder(nn.Module):
     """``x = LayerNorm(x + MHA(x, x, x))``, the same weights for both branches."""
 
     def __init__(self, dim: int, heads: int) -> None:
         super().__init__()
-        # nn.MultiheadAttention (not hand-written projections) so that thop, which does not see
-        # inside it, reproduces the paper's FLOPs convention.
-        self.attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.attn = SelfAttention(dim, heads)
         self.norm = nn.LayerNorm(dim)
 
     def forward(self, x: Tensor) -> Tensor:
-        out, _ = self.attn(x, x, x, need_weights=False)
-        return self.norm(x + out)
+        return self.norm(x + self.attn(x))
 
 
 class Filter(nn.Module):
@@ -62,12 +85,11 @@ class MutualAttention(nn.Module):
         self.out_current = nn.Linear(dim, dim)
 
     def split(self, x: Tensor) -> Tensor:
-        n, tokens, _ = x.shape
-        return x.reshape(n, tokens, self.heads, self.head_dim).transpose(1, 2)
+        # Static sizes but the batch (-1): constant reshape targets in the exported graph.
+        return x.reshape(-1, int(x.shape[1]), self.heads, self.head_dim).transpose(1, 2)
 
     def merge(self, x: Tensor) -> Tensor:
-        n, _, tokens, _ = x.shape
-        return x.transpose(1, 2).reshape(n, tokens, self.heads * self.head_dim)
+        return x.transpose(1, 2).reshape(-1, int(x.shape[2]), self.heads * self.head_dim)
 
     def similarity(self, current: Tensor, history: Tensor) -> Tensor:
         """(N, heads, L_h, L_c) scaled dot products of history queries and current keys."""

@@ -200,7 +200,7 @@ class FrameSource:
         Raises InputError if the source yields no frame at all.
         """
         if self._closed:
-            raise InputError(f"{self.name}: source is closed")
+            raise ValueError(f"{self.name}: source is closed")
         if self._first is None:
             frame = next(self._current_stream(), None)
             if frame is None:
@@ -211,7 +211,7 @@ class FrameSource:
 
     def __iter__(self) -> Iterator[Frame]:
         if self._closed:
-            raise InputError(f"{self.name}: source is closed")
+            raise ValueError(f"{self.name}: source is closed")
         if self._iterated and self._rewindable:
             self._restart()
         self._iterated = True

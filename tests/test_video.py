@@ -193,8 +193,8 @@ def test_grayscale_images_become_bgr(tmp_path: Path) -> None:
     assert all(f.image.shape == (20, 30, 3) for f in frames)
 
 
-def _corrupt_mjpeg_frame(path: Path, frame: int) -> None:
-    """Zero the JPEG payload of one frame of an MJPG .avi, leaving the container intact."""
+def _corrupt_mjpeg_frames(path: Path, *frames: int) -> None:
+    """Zero the JPEG payload of some frames of an MJPG .avi, leaving the container intact."""
     data = bytearray(path.read_bytes())
     # Frame chunks are "00dc" + little-endian size + a JPEG (starting FF D8); other "00dc"
     # occurrences (index entries) are not followed by a JPEG.
@@ -205,14 +205,15 @@ def _corrupt_mjpeg_frame(path: Path, frame: int) -> None:
             chunks.append(pos)
         start = pos + 4
     assert len(chunks) == FRAMES
-    size = int.from_bytes(data[chunks[frame] + 4 : chunks[frame] + 8], "little")
-    data[chunks[frame] + 8 : chunks[frame] + 8 + size] = bytes(size)
+    for frame in frames:
+        size = int.from_bytes(data[chunks[frame] + 4 : chunks[frame] + 8], "little")
+        data[chunks[frame] + 8 : chunks[frame] + 8 + size] = bytes(size)
     path.write_bytes(bytes(data))
 
 
 def test_undecodable_frame_mid_video_is_reported_and_skipped(tmp_path: Path, clip: Clip) -> None:
     path = write_video(clip, tmp_path / "clip.avi")
-    _corrupt_mjpeg_frame(path, 4)
+    _corrupt_mjpeg_frames(path, 4)
     bad = Collector()
     with open_source(str(path), on_bad_frame=bad) as source:
         frames = list(source)
@@ -407,3 +408,15 @@ def test_writer_rejects_bad_fps(tmp_path: Path) -> None:
 def test_frame_is_index_and_image() -> None:
     frame = Frame(3, np.zeros((2, 2, 3), np.uint8))
     assert frame.index == 3 and frame.image.shape == (2, 2, 3)
+
+
+def test_video_ending_early_is_reported_once(tmp_path: Path, clip: Clip) -> None:
+    path = write_video(clip, tmp_path / "clip.avi")
+    _corrupt_mjpeg_frames(path, FRAMES - 3, FRAMES - 2, FRAMES - 1)
+    bad = Collector()
+    with open_source(str(path), on_bad_frame=bad) as source:
+        frames = list(source)
+    assert [f.index for f in frames] == list(range(FRAMES - 3))
+    # One report for the missing tail, not one per frame.
+    assert len(bad.calls) == 1
+    assert bad.calls[0][0] == FRAMES - 3 and f"announces {FRAMES} frames" in bad.calls[0][1]
