@@ -81,11 +81,17 @@ def _read(path: Path) -> object:
             culprit = next(
                 (line.split("GLOBAL", 1)[1].strip().split()[0].rstrip(".,")
                  for line in text.splitlines() if "GLOBAL" in line),
-                "a non-tensor object",
+                None,
             )
-            raise CheckpointError(
-                f"refusing to load {path}: it holds pickled code ({culprit}), not only weights"
-            ) from None
+            if culprit is not None:
+                raise CheckpointError(
+                    f"refusing to load {path}: it holds pickled code ({culprit}), not only weights"
+                ) from None
+            # No global named: garbage the weights-only unpickler could not parse (random bytes).
+            _, marker, rest = text.partition("WeightsUnpickler error:")
+            detail = next((ln.strip() for ln in rest.splitlines() if ln.strip()), "")
+            detail = detail if marker and detail else "unreadable pickle"
+            raise CheckpointError(f"not a PyTorch checkpoint: {path} ({detail[:160]})") from None
         raise CheckpointError(f"not a PyTorch checkpoint: {path} ({_first_line(exc)})") from None
     except Exception as exc:  # torch raises many types for text, random bytes and truncation
         raise CheckpointError(f"not a PyTorch checkpoint: {path} ({_first_line(exc)})") from None

@@ -134,12 +134,27 @@ def export_graph(model: MTTrack, plan: GraphPlan, inputs: dict[str, torch.Tensor
     module = plan.module(model).eval()
     args = tuple(inputs[name] for name in plan.inputs)
     with _export_mode():
+        outputs = module(*args)
         torch.onnx.export(
             module, args, str(path), dynamo=False, opset_version=OPSET,
             input_names=list(plan.inputs), output_names=list(plan.outputs),
             dynamic_axes={name: {0: BATCH} for name in (*plan.inputs, *plan.outputs)},
             do_constant_folding=True,
         )
+    # The tracer sometimes declares an output axis as a made-up symbol (e.g. after a
+    # transpose); every axis but the batch is static, so write the true sizes into the graph.
+    proto = onnx.load(str(path))
+    shapes = {**{n: t.shape for n, t in zip(plan.inputs, args, strict=True)},
+              **{n: t.shape for n, t in zip(plan.outputs, outputs, strict=True)}}
+    for value in (*proto.graph.input, *proto.graph.output):
+        dims = value.type.tensor_type.shape.dim
+        for axis, size in enumerate(shapes[value.name]):
+            dims[axis].Clear()
+            if axis == 0:
+                dims[axis].dim_param = BATCH
+            else:
+                dims[axis].dim_value = int(size)
+    onnx.save(proto, str(path))
 
 
 def check_graph(path: Path) -> onnx.ModelProto:

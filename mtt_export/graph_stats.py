@@ -7,8 +7,10 @@ Shapes
 ------
 The dynamic batch axis is fixed before anything is counted: every symbolic dimension named in
 ``batch_dims`` (by default the ``dim_param`` names on axis 0 of the graph inputs, ``"N"`` in our
-exports) is replaced by ``batch`` on the graph inputs, outputs and value_info, and
-``onnx.shape_inference.infer_shapes(model, strict_mode=True, data_prop=True)`` is run. ONNX's
+exports) is replaced by ``batch`` on the graph inputs and outputs, the exporter's value_info is
+dropped, and ``onnx.shape_inference.infer_shapes(model, strict_mode=True, data_prop=True)``
+rebuilds every shape from there. A graph without symbolic batch dims counts the same at any
+``batch``. ONNX's
 inference leaves some shapes open even then: ``Slice``, ``Reshape``, ``Expand``... only read
 starts, ends and shapes that are constants, while the TorchScript exporter computes them at run
 time from ``Shape`` (the depth-wise correlation's shifted slices, for one). So the shape
@@ -39,7 +41,7 @@ MAC rules (one MAC = one multiply and one add; bias adds are not MACs)
 - Every other op counts 0: Add, Sub, Div, Relu, Sigmoid, Softmax, LayerNormalization,
   BatchNormalization, pooling, ReduceMean, GridSample, reshapes, slices and the like.
 - Ops that do multiply-accumulates these rules do not cover (Einsum, RNN/GRU/LSTM, the integer
-  and quantised convs and matmuls, DeformConv), ops from other domains or model-local
+  and quantised convs and matmuls, DeformConv, Attention), ops from other domains, model-local
   functions, and nodes with sub-graphs (If, Loop, Scan) raise ``NotImplementedError`` rather
   than be silently counted as 0. Our graphs have none.
 
@@ -48,7 +50,10 @@ Parameters
 The number of elements of the floating-point initializers (dense, and the stored values of
 sparse ones) plus those of floating-point ``Constant``-node tensors with more than one element.
 Scalar constants (epsilons, 1/sqrt(d), the exporter's folded literals) are not parameters;
-integer tensors (shapes, axes, indices) never are.
+integer tensors (shapes, axes, indices) never are. This counts what the graph stores, which can
+differ from ``sum(p.numel() for p in module.parameters())``: BatchNorm running statistics left
+as ``BatchNormalization`` inputs are counted, and the TorchScript exporter stores tensors with
+identical values once (fresh LayerNorm weights, tied to the others by ``Identity`` nodes).
 """
 
 from __future__ import annotations
@@ -221,11 +226,19 @@ def _resolve(model: onnx.ModelProto, batch: int, symbols: frozenset[str]) -> dic
             for t in weights
             if t.name not in declared
         )
+    # Values known so far, kept across rounds (decoding every Constant each round is most of
+    # the time); small initializers are decoded when a fold first asks for them.
+    known: dict[str, np.ndarray] = {}
+    lazy = {
+        t.name: t
+        for t in graph.initializer
+        if _numel(t.dims) <= _FOLD_LIMIT and t.data_location != TensorProto.EXTERNAL
+    }
     # Each round turns at least one more node into a Constant, so this ends.
     while True:
         inferred = onnx.shape_inference.infer_shapes(work, strict_mode=True, data_prop=True)
         infos = _infos(inferred.graph)
-        folded = _fold(graph, infos)
+        folded = _fold(graph, infos, known, lazy)
         if not folded:
             _add_initializer_infos(model.graph, infos)
             return infos
@@ -311,27 +324,31 @@ def _concrete(node: onnx.NodeProto, name: str, infos: Mapping[str, Info]) -> tup
 # ---- constant folding of the shape sub-graphs ----
 
 
-def _fold(graph: onnx.GraphProto, infos: Mapping[str, Info]) -> dict[str, np.ndarray]:
-    """Values of the non-Constant node outputs that are computable now, small tensors only."""
-    values: dict[str, np.ndarray] = {}
-    small = {
-        t.name: t
-        for t in graph.initializer
-        if _numel(t.dims) <= _FOLD_LIMIT and t.data_location != TensorProto.EXTERNAL
-    }
+def _fold(
+    graph: onnx.GraphProto,
+    infos: Mapping[str, Info],
+    known: dict[str, np.ndarray],
+    lazy: dict[str, TensorProto],
+) -> dict[str, np.ndarray]:
+    """Values of the non-Constant node outputs that are computable now, small tensors only.
+
+    ``known`` (values found so far) and ``lazy`` (small initializers not yet decoded) carry
+    over between rounds and are updated here.
+    """
     folded: dict[str, np.ndarray] = {}
 
     def value(name: str) -> np.ndarray | None:
-        if name not in values and name in small:
-            values[name] = numpy_helper.to_array(small.pop(name))
-        return values.get(name)
+        if name not in known and name in lazy:
+            known[name] = numpy_helper.to_array(lazy.pop(name))
+        return known.get(name)
 
     for node in graph.node:
         op = node.op_type
         if op == "Constant":
-            arr = _constant_value(node)
-            if arr is not None:
-                values[node.output[0]] = arr
+            if node.output[0] not in known:
+                arr = _constant_value(node)
+                if arr is not None:
+                    known[node.output[0]] = arr
             continue
         if op in ("Shape", "Size"):
             shape = infos.get(node.input[0], (0, None))[1]
@@ -359,7 +376,7 @@ def _fold(graph: onnx.GraphProto, infos: Mapping[str, Info]) -> dict[str, np.nda
                 continue
         if out.size > _FOLD_LIMIT or out.dtype == object:
             continue
-        values[node.output[0]] = out
+        known[node.output[0]] = out
         folded[node.output[0]] = out
     return folded
 

@@ -20,6 +20,8 @@ from .config import ModelConfig
 from .model import MTTrack
 from .reference import tracking_constants
 
+HEAD_DAMPING = 3e-4
+
 
 def clip_crops(
     model: MTTrack, clips: int = 4, frames: int = 4, seed: int = 0
@@ -60,9 +62,25 @@ def calibrate_batchnorm(model: MTTrack, templates: torch.Tensor, searches: torch
 def seeded_random_model(seed: int = 0, config: ModelConfig | None = None) -> MTTrack:
     """Random weights everywhere (reproducible from ``seed``) and calibrated batch norms."""
     model = exercise_weights(build_model(seed=seed, config=config), seed=seed)
-    with torch.no_grad():
-        # Box regression biased so untrained boxes are target-sized (atanh(0.2) * 143 ~ 29 px).
-        model.grader.convloc[-1].bias.fill_(0.2)
     templates, searches = clip_crops(model, seed=seed)
     calibrate_batchnorm(model, templates, searches)
+    damp_heads(model)
     return model
+
+
+@torch.no_grad()
+def damp_heads(model: MTTrack, factor: float = HEAD_DAMPING) -> None:
+    """Make the untrained heads gentle: small weights, a box bias of template size.
+
+    A random network does not follow the target, so it moves the box by whatever its head
+    says; with full-size random head weights that is tens of pixels a frame, driven by the
+    crop's content, and two engines that differ in the sixth digit drift apart within a few
+    frames (the map from box to next box expands differences). With the last convs' weights
+    scaled down, the box drifts smoothly and a tiny difference stays tiny, so a 300-frame
+    comparison of two engines measures the engines, not this chaos. The scores still depend
+    on every state tensor (just with smaller swings).
+    """
+    model.grader.convloc[-1].weight.mul_(factor)
+    # atanh(0.22) * 143 ~ 32 px a side: about the template-equivalent size (127 / 2 crop px
+    # across), so an untrained box keeps roughly its size instead of collapsing.
+    model.grader.convloc[-1].bias.fill_(0.22)

@@ -12,6 +12,7 @@ Several targets in one frame run through each graph as one batch. The functional
 from __future__ import annotations
 
 import io
+import os
 import threading
 import time
 from collections.abc import Sequence
@@ -139,7 +140,7 @@ class Tracker:
         providers: Sequence[str] = ("CPUExecutionProvider",),
         optimization: str = "all",
     ) -> None:
-        if isinstance(model, (str, Path)):
+        if isinstance(model, (str, os.PathLike)):
             model = OnnxEngine(
                 model, SessionConfig(threads, tuple(providers), optimization)
             )
@@ -249,7 +250,7 @@ class Tracker:
             box = center_to_box(centers[i][0], centers[i][1], sizes[i][0], sizes[i][1])
             results.append(
                 TrackResult(tuple(float(v) for v in box), float(confidences[i]),
-                            bool(update[i]), timings)
+                            bool(update[i]), dict(timings))
             )
         return new_states, results
 

@@ -6,12 +6,14 @@ from pathlib import Path
 
 import pytest
 
-torch = pytest.importorskip("torch")
+# Fixtures that need torch skip themselves where it is missing, so the torch-free tests
+# (geometry, video, scoring) still run in a runtime-only environment.
 
 
 @pytest.fixture(scope="session")
 def random_model():
     """Random weights in every part (temporal paths included), calibrated batch norms."""
+    pytest.importorskip("torch")
     from mtt_export.random_init import seeded_random_model
 
     return seeded_random_model(seed=0)
@@ -20,6 +22,7 @@ def random_model():
 @pytest.fixture(scope="session")
 def fresh_model():
     """A freshly built model (training init: beta = 0, identity TAdaConv calibration)."""
+    pytest.importorskip("torch")
     from mtt_export.checkpoint import build_model
 
     return build_model(seed=0)
@@ -47,3 +50,39 @@ def model_dir(random_model, tmp_path_factory) -> Path:
 
     export_model(random_model, out, verify=verify)
     return out
+
+
+@pytest.fixture(scope="session")
+def small_model():
+    """The same network at a quarter of the width: for long sequences (16x fewer MACs)."""
+    pytest.importorskip("torch")
+    from mtt_export.config import ModelConfig
+    from mtt_export.random_init import seeded_random_model
+
+    return seeded_random_model(seed=1, config=ModelConfig.scaled(0.25))
+
+
+@pytest.fixture(scope="session")
+def small_checkpoint(small_model, tmp_path_factory) -> Path:
+    from mtt_export.checkpoint import save_checkpoint
+
+    return save_checkpoint(small_model, tmp_path_factory.mktemp("ckpt") / "small.pt")
+
+
+@pytest.fixture(scope="session")
+def small_model_dir(small_model, tmp_path_factory) -> Path:
+    from mtt_export.export import export_model
+
+    out = tmp_path_factory.mktemp("export") / "small"
+    export_model(small_model, out)  # verified by the tests that use it
+    return out
+
+
+@pytest.fixture(scope="session")
+def parity_clip():
+    """300 frames with motion, scale change and a distractor (issue: sequence parity)."""
+    from mtt_runtime.synthetic import ClipSpec, generate_clip
+
+    return generate_clip(
+        ClipSpec(frames=300, scale_change=0.4, distractor=True, camera_jitter=1.0, seed=11)
+    )

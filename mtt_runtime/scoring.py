@@ -1,0 +1,111 @@
+"""OTB-protocol scores of one tracked sequence: precision at 20 px and success AUC.
+
+Conventions (those of the pysot toolkit, so numbers compare with the pysot/TCTrack lineage):
+
+* Boxes are (F, 4) arrays of x, y, w, h in 0-based pixels, row i = frame i.
+* Centre of a box: (x + (w-1)/2, y + (h-1)/2), the same formula for prediction and ground truth.
+* IoU: the boxes as continuous rectangles [x, x+w) x [y, y+h) (pysot's ``overlap_ratio``, whose
+  ``right - left + 1`` on ``x + w - 1`` corners is the same thing).
+* Precision at P px: fraction of frames whose centre error is <= P.
+* Success: for each IoU threshold t in ``SUCCESS_THRESHOLDS`` (0, 0.05, ..., 1), the fraction of
+  frames whose IoU is > t; the AUC is the mean of those 21 rates. (With ">" at t = 1 no frame
+  passes, so a perfect tracker scores 20/21; this is the published convention.)
+
+Frames without usable ground truth -- a NaN row (target absent, as UAV123 marks it) or a
+non-positive width or height -- are *excluded from both scores*: ``center_errors`` and ``ious``
+give NaN for them and the score functions skip NaN. pysot instead keeps them in the frame count
+and counts them as hits for precision and misses for success, which makes both scores depend on
+how a dataset marks absence; excluding them does not. A *prediction* that is NaN or has a
+non-positive size is a tracker failure, not a missing frame: its centre error is +inf and its
+IoU is 0, so it counts against the tracker.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SUCCESS_THRESHOLDS = np.linspace(0.0, 1.0, 21)
+PRECISION_PX = 20.0
+
+
+def _boxes(name: str, boxes: np.ndarray | list) -> np.ndarray:
+    array = np.asarray(boxes, dtype=np.float64)
+    if array.ndim != 2 or array.shape[1] != 4:
+        raise ValueError(f"{name} must have shape (F, 4), got {array.shape}")
+    return array
+
+
+def _pair(pred: np.ndarray | list, gt: np.ndarray | list) -> tuple[np.ndarray, np.ndarray]:
+    p, g = _boxes("pred", pred), _boxes("gt", gt)
+    if len(p) != len(g):
+        raise ValueError(f"pred has {len(p)} boxes but gt has {len(g)}")
+    return p, g
+
+
+def _usable(boxes: np.ndarray) -> np.ndarray:
+    """Rows with four finite numbers and a positive width and height."""
+    return np.isfinite(boxes).all(axis=1) & (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
+
+
+def _centers(boxes: np.ndarray) -> np.ndarray:
+    return boxes[:, :2] + (boxes[:, 2:] - 1.0) / 2.0
+
+
+def center_errors(pred: np.ndarray | list, gt: np.ndarray | list) -> np.ndarray:
+    """Euclidean distance (px) between centres per frame; NaN where gt is unusable."""
+    p, g = _pair(pred, gt)
+    with np.errstate(invalid="ignore"):
+        errors = np.linalg.norm(_centers(p) - _centers(g), axis=1)
+    errors[~_usable(p)] = np.inf
+    errors[~_usable(g)] = np.nan
+    return errors
+
+
+def ious(pred: np.ndarray | list, gt: np.ndarray | list) -> np.ndarray:
+    """Intersection over union per frame, in [0, 1]; NaN where gt is unusable."""
+    p, g = _pair(pred, gt)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        left = np.maximum(p[:, 0], g[:, 0])
+        right = np.minimum(p[:, 0] + p[:, 2], g[:, 0] + g[:, 2])
+        top = np.maximum(p[:, 1], g[:, 1])
+        bottom = np.minimum(p[:, 1] + p[:, 3], g[:, 1] + g[:, 3])
+        inter = np.clip(right - left, 0.0, None) * np.clip(bottom - top, 0.0, None)
+        union = p[:, 2] * p[:, 3] + g[:, 2] * g[:, 3] - inter
+        result = np.clip(inter / union, 0.0, 1.0)
+    result[~_usable(p)] = 0.0
+    result[~_usable(g)] = np.nan
+    return result
+
+
+def precision_at(errors: np.ndarray | list, px: float = PRECISION_PX) -> float:
+    """Fraction of scored frames (non-NaN errors) with centre error <= ``px``; NaN if none."""
+    e = np.asarray(errors, dtype=np.float64).reshape(-1)
+    e = e[~np.isnan(e)]
+    return float(np.mean(e <= px)) if e.size else float("nan")
+
+
+def success_curve(overlaps: np.ndarray | list) -> np.ndarray:
+    """Success rate at each of ``SUCCESS_THRESHOLDS`` over scored frames (non-NaN IoUs)."""
+    o = np.asarray(overlaps, dtype=np.float64).reshape(-1)
+    o = o[~np.isnan(o)]
+    if not o.size:
+        return np.full(len(SUCCESS_THRESHOLDS), np.nan)
+    return (o[None, :] > SUCCESS_THRESHOLDS[:, None]).mean(axis=1)
+
+
+def success_auc(overlaps: np.ndarray | list) -> float:
+    """Mean of :func:`success_curve` (the OTB success plot's AUC); NaN if no frame is scored."""
+    return float(np.mean(success_curve(overlaps)))
+
+
+def score_sequence(pred: np.ndarray | list, gt: np.ndarray | list) -> dict[str, float | int]:
+    """``{"precision": P@20px, "success_auc": S, "frames": F}``, F = frames scored.
+
+    ``pred`` and ``gt`` must have the same number of rows; P and S are NaN when F is 0.
+    """
+    errors = center_errors(pred, gt)
+    return {
+        "precision": precision_at(errors),
+        "success_auc": success_auc(ious(pred, gt)),
+        "frames": int(np.count_nonzero(~np.isnan(errors))),
+    }

@@ -1,0 +1,220 @@
+"""mtt-export: files, manifest, graph hygiene, parity with PyTorch, FLOPs, error paths."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+from mtt_export.export import PLANS, ExportError, example_inputs, export_model
+from mtt_export.graph_stats import count_graph
+from mtt_runtime.manifest import MANIFEST_NAME, load_manifest
+
+BIN = Path(sys.executable).parent
+SCHEMA = Path(__file__).parent / "data" / "manifest.schema.json"
+
+
+def test_export_writes_four_files_and_a_valid_manifest(model_dir: Path) -> None:
+    import jsonschema
+
+    assert sorted(p.name for p in model_dir.iterdir()) == [
+        MANIFEST_NAME, "mutual_transformer.onnx", "template_embed.onnx",
+        "temporal_correlation.onnx",
+    ]
+    raw = json.loads((model_dir / MANIFEST_NAME).read_text())
+    jsonschema.validate(raw, json.loads(SCHEMA.read_text()))
+    manifest = load_manifest(model_dir)  # checks every SHA-256 too
+    # Every state binding names a real graph tensor.
+    for state in manifest.state:
+        for binding in (state.init, state.input, state.next):
+            if binding is None or binding.startswith("runtime:"):
+                continue
+            graph, name = binding.split(":")
+            spec = manifest.graphs[graph]
+            assert name in {t.name for t in (*spec.inputs, *spec.outputs)}, binding
+            tensor = next(t for t in (*spec.inputs, *spec.outputs) if t.name == name)
+            assert tensor.shape == state.shape, binding
+
+
+@pytest.mark.parametrize("plan", PLANS, ids=lambda p: p.name)
+def test_each_graph_is_clean(model_dir: Path, plan) -> None:
+    path = model_dir / f"{plan.name}.onnx"
+    onnx.checker.check_model(str(path), full_check=True)
+    proto = onnx.load(str(path))
+    assert {op.domain for op in proto.opset_import} <= {"", "ai.onnx"}
+    assert not [n.op_type for n in proto.graph.node if n.domain not in ("", "ai.onnx")]
+    assert not [n.op_type for n in proto.graph.node if "ATen" in n.op_type]
+    # Batch-dynamic everywhere: the first axis of every input and output is the symbol N.
+    for value in (*proto.graph.input, *proto.graph.output):
+        assert value.type.tensor_type.shape.dim[0].dim_param == "N", value.name
+    # No attribute may depend on N: every Conv's group is a small constant.
+    for node in proto.graph.node:
+        if node.op_type == "Conv":
+            group = next((a.i for a in node.attribute if a.name == "group"), 1)
+            assert group == 1, node.name
+
+
+def _run_graph(model_dir: Path, name: str, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+    session = ort.InferenceSession(str(model_dir / f"{name}.onnx"),
+                                   providers=["CPUExecutionProvider"])
+    return session.run(None, feeds)
+
+
+def _torch_outputs(model, plan, inputs: dict[str, torch.Tensor]) -> list[np.ndarray]:
+    with torch.no_grad():
+        out = plan.module(model)(*(inputs[k] for k in plan.inputs))
+    return [o.numpy() for o in out]
+
+
+@pytest.mark.parametrize("n", [1, 3])
+@pytest.mark.parametrize("plan", PLANS, ids=lambda p: p.name)
+def test_onnxruntime_matches_pytorch(random_model, model_dir: Path, plan, n: int) -> None:
+    inputs = example_inputs(random_model, n=n, seed=100 + n)[plan.name]
+    expected = _torch_outputs(random_model, plan, inputs)
+    got = _run_graph(model_dir, plan.name, {k: v.numpy() for k, v in inputs.items()})
+    for name, a, b in zip(plan.outputs, got, expected, strict=True):
+        assert a.shape == b.shape, name
+        scale = np.abs(b).max()
+        assert np.abs(a - b).max() <= 1e-4 * scale, name
+
+
+@pytest.mark.parametrize("plan", PLANS, ids=lambda p: p.name)
+def test_a_batch_of_three_equals_three_single_runs(random_model, model_dir, plan) -> None:
+    inputs = example_inputs(random_model, n=3, seed=7)[plan.name]
+    batched = _run_graph(model_dir, plan.name, {k: v.numpy() for k, v in inputs.items()})
+    for i in range(3):
+        single = _run_graph(model_dir, plan.name,
+                            {k: v[i : i + 1].numpy() for k, v in inputs.items()})
+        for name, a, b in zip(plan.outputs, batched, single, strict=True):
+            assert np.abs(a[i : i + 1] - b).max() <= 1e-5 * max(np.abs(b).max(), 1e-12), name
+
+
+def test_mutual_transformer_macs_match_a_hand_count(model_dir: Path) -> None:
+    manifest = load_manifest(model_dir)
+    tokens, d, heads, hd = 121, 192, 6, 32
+    cells, k9 = 11 * 11, 3 * 3
+    encoder = 2 * (  # both branches, shared weights, one batch of 2
+        tokens * d * 3 * d  # in-projection (Q, K, V)
+        + 2 * heads * tokens * tokens * hd  # Q K^T and A V
+        + tokens * d * d  # out-projection
+    )
+    decoder_layer = (
+        tokens * 2 * d * (d // 2) + tokens * (d // 2) * 2 * d  # filter W_a, W_b
+        + 2 * tokens * d  # gating: c * w_c, h * w_h (element-wise products)
+        + 6 * tokens * d * d  # q, k, v_c, v_h, out_h, out_c
+        + heads * tokens * tokens * hd  # the one similarity matrix A
+        + 2 * heads * tokens * tokens * hd  # softmax(A) v_c and softmax(A^T) v_h
+    )
+    heads_macs = (
+        8 * cells * d * d * k9  # 4 + 4 tower convs
+        + cells * 4 * d * k9 + cells * 2 * d * k9 + cells * 1 * d * k9  # loc, cls1, cls2
+    )
+    expected = encoder + 2 * decoder_layer + heads_macs
+    assert manifest.graphs["mutual_transformer"].macs == expected
+
+
+def test_manifest_macs_are_the_true_count_of_one_step(random_model, model_dir: Path) -> None:
+    """Independent count: torch's FLOP counter on the eager step (matmuls and convs), plus
+    the element-wise products the counter does not see, computed from the spec's shapes."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    manifest = load_manifest(model_dir)
+    inputs = example_inputs(random_model, n=1)
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        corr_inputs = inputs["temporal_correlation"]
+        corr_map, *_ = random_model.correlate(*(corr_inputs[k] for k in PLANS[1].inputs))
+        random_model.refine(corr_map, inputs["mutual_transformer"]["history"])
+    elementwise = (
+        256 * 21 * 21 * 36  # depth-wise correlation: one product per kernel tap
+        + 384 * 30 * 30 + 384 * 28 * 28  # TAdaConv inputs scaled by (1 + s)
+        + 384 + 256  # TAdaConv biases scaled by (1 + f)
+        + 256 * 6 * 6  # MTF: alpha * T_prev
+        + 2 * 2 * 121 * 192  # the filter's gating, two decoder layers
+    )
+    assert manifest.total_macs() == counter.get_total_flops() // 2 + elementwise
+    assert manifest.total_macs() == sum(
+        count_graph(model_dir / f"{g}.onnx").macs
+        for g in ("temporal_correlation", "mutual_transformer")
+    )
+
+
+def test_export_refuses_a_non_empty_folder(random_model, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    with pytest.raises(ExportError, match="not empty"):
+        export_model(random_model, out)
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+
+
+def test_a_failed_export_leaves_nothing_behind(random_model, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+
+    def broken_verify(model, folder):
+        assert (folder / MANIFEST_NAME).is_file()  # it fails after writing everything
+        raise ExportError("verification failed: simulated")
+
+    with pytest.raises(ExportError, match="simulated"):
+        export_model(random_model, out, verify=broken_verify)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_force_replaces_an_existing_export(small_model, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "old.txt").write_text("old")
+    export_model(small_model, out, force=True)
+    assert not (out / "old.txt").exists()
+    assert (out / MANIFEST_NAME).is_file()
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([str(BIN / args[0]), *args[1:]], capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_cli_refuses_non_empty_out_with_one_line(small_checkpoint, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "x").write_text("x")
+    result = _cli("mtt-export", str(small_checkpoint), str(out))
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mtt-export: error:")
+    assert "not empty" in lines[0] and "--force" in lines[0]
+    assert [p.name for p in out.iterdir()] == ["x"]
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root ignores folder permissions")
+def test_cli_reports_an_unwritable_parent(small_checkpoint, tmp_path: Path) -> None:
+    parent = tmp_path / "ro"
+    parent.mkdir()
+    parent.chmod(0o500)
+    result = _cli("mtt-export", str(small_checkpoint), str(parent / "out"))
+    assert result.returncode == 2 and "cannot write" in result.stderr
+
+
+def test_cli_reports_a_missing_parent(small_checkpoint, tmp_path: Path) -> None:
+    result = _cli("mtt-export", str(small_checkpoint), str(tmp_path / "no" / "out"))
+    assert result.returncode == 2
+    assert "parent folder does not exist" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_cli_exports_and_prints_the_summary(small_checkpoint, tmp_path: Path) -> None:
+    out = tmp_path / "model"
+    result = _cli("mtt-export", str(small_checkpoint), str(out), "--check-frames", "5")
+    assert result.returncode == 0, result.stderr
+    for name in ("template_embed", "temporal_correlation", "mutual_transformer"):
+        line = next(ln for ln in result.stdout.splitlines() if ln.startswith(name))
+        assert float(line.split()[-1]) <= 1e-4  # the largest relative difference, checked
+    assert load_manifest(out).model_config["corr_channels"] == 48
