@@ -1,0 +1,195 @@
+"""The torch-free runtime: no torch, parity with the PyTorch reference, state, batching, threads."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mtt_runtime.synthetic import write_video
+from mtt_runtime.tracker import TargetState, Tracker
+
+BIN = Path(sys.executable).parent
+# Above the median confidence of the quarter-width random model on the parity clip, so the
+# memory update fires on some frames and not on others (both paths are compared).
+PARITY_TAU = 0.27
+
+
+def test_runtime_runs_end_to_end_where_torch_cannot_be_imported(small_model_dir, tmp_path):
+    script = textwrap.dedent(f"""
+        import importlib.abc, sys
+
+        class Block(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] in ("torch", "mtt_export", "thop"):
+                    raise ImportError("blocked: " + name)
+                return None
+
+        sys.meta_path.insert(0, Block())
+        try:
+            import torch  # noqa
+            raise SystemExit("torch imported")
+        except ImportError:
+            pass
+        from mtt_runtime.synthetic import ClipSpec, generate_clip, write_video
+        from mtt_runtime.tracker import Tracker
+        from mtt_runtime.cli import run_main
+
+        clip = generate_clip(ClipSpec(frames=8, seed=3))
+        tracker = Tracker({str(small_model_dir)!r})
+        tracker.init(clip.frames[0], tuple(clip.boxes[0]))
+        results = [tracker.update(f) for f in clip.frames[1:]]
+        assert len(results) == 7
+        video = write_video(clip, {str(tmp_path / 'clip.mp4')!r})
+        x, y, w, h = clip.boxes[0]
+        try:
+            run_main([str(video), "--init", f"{{x}},{{y}},{{w}},{{h}}", "--model",
+                      {str(small_model_dir)!r}, "--output", {str(tmp_path / 'boxes.txt')!r},
+                      "--quiet"])
+        except SystemExit as exit:
+            assert exit.code in (0, None), exit.code
+        assert not any(m.split(".")[0] in ("torch", "mtt_export") for m in sys.modules)
+        print("ok")
+    """)
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip().endswith("ok")
+    assert len((tmp_path / "boxes.txt").read_text().splitlines()) == 8
+
+
+def _corner_diff(a, b) -> float:
+    return max(abs(a[0] - b[0]), abs(a[1] - b[1]),
+               abs(a[0] + a[2] - b[0] - b[2]), abs(a[1] + a[3] - b[1] - b[3]))
+
+
+def test_runtime_matches_the_reference_on_every_frame(small_model, small_model_dir, parity_clip):
+    from mtt_export.reference import reference_tracker
+
+    runtime = Tracker(small_model_dir, tau=PARITY_TAU)
+    reference = reference_tracker(small_model, tau=PARITY_TAU)
+    box = tuple(parity_clip.boxes[0])
+    runtime.init(parity_clip.frames[0], box)
+    reference.init(parity_clip.frames[0], box)
+    updates = []
+    for frame in parity_clip.frames[1:]:
+        got, want = runtime.update(frame), reference.update(frame)
+        assert _corner_diff(got.box, want.box) < 0.5
+        assert abs(got.confidence - want.confidence) < 1e-4
+        assert got.memory_updated == want.memory_updated
+        updates.append(got.memory_updated)
+    assert 0 < sum(updates) < len(updates)  # both branches of the tau rule were exercised
+    first, last = parity_clip.boxes[0], runtime.states[0]
+    assert np.abs(last.center - (first[:2] + first[2:] / 2)).max() > 20  # the box did move
+
+
+def test_mtt_verify_reports_parity_on_a_video(small_checkpoint, small_model_dir, parity_clip,
+                                              tmp_path):
+    video = write_video(parity_clip, tmp_path / "clip.mp4")
+    x, y, w, h = parity_clip.boxes[0]
+    result = subprocess.run(
+        [str(BIN / "mtt-verify"), str(small_checkpoint), str(small_model_dir), str(video),
+         "--init", f"{x},{y},{w},{h}", "--frames", "200", "--tau", str(PARITY_TAU)],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout.strip().splitlines()[-1])
+    assert report["frames"] == 200
+    assert report["max_box_diff_px"] < 0.5
+    assert set(report["graphs"]) >= {"template_embed", "temporal_correlation",
+                                     "mutual_transformer"}
+    assert all(g["max_rel_diff"] <= 1e-4 for g in report["graphs"].values())
+
+
+def test_snapshot_and_restore_continue_bit_identically(small_model_dir, parity_clip):
+    frames = parity_clip.frames[:24]
+    tracker = Tracker(small_model_dir, tau=PARITY_TAU)
+    tracker.init(frames[0], tuple(parity_clip.boxes[0]))
+    for frame in frames[1:12]:
+        tracker.update(frame)
+    snapshot = tracker.states[0].to_bytes()
+    copy = tracker.states[0].copy()
+    straight = [tracker.update(f) for f in frames[12:]]
+
+    for state in (TargetState.from_bytes(snapshot), copy):
+        restored = Tracker(small_model_dir, tau=PARITY_TAU)
+        restored.states = [state]
+        again = [restored.update(f) for f in frames[12:]]
+        assert [r.box for r in again] == [r.box for r in straight]
+        assert [r.confidence for r in again] == [r.confidence for r in straight]
+        assert [r.memory_updated for r in again] == [r.memory_updated for r in straight]
+
+
+def test_a_snapshot_is_not_confused_with_other_bytes() -> None:
+    with pytest.raises(ValueError):
+        TargetState.from_bytes(b"not a snapshot")
+
+
+def _three_boxes(clip):
+    b = clip.boxes[0]
+    d = clip.distractor_boxes[0]
+    return [tuple(b), tuple(d), (40.0, 50.0, 30.0, 60.0)]
+
+
+def test_three_targets_batched_equal_three_single_runs(small_model_dir, parity_clip):
+    frames = parity_clip.frames[:15]
+    boxes = _three_boxes(parity_clip)
+    tracker = Tracker(small_model_dir, tau=PARITY_TAU)
+    tracker.init_many(frames[0], boxes)
+    batched = [tracker.update_many(f) for f in frames[1:]]
+    for k, box in enumerate(boxes):
+        single = Tracker(small_model_dir, tau=PARITY_TAU)
+        single.init(frames[0], box)
+        for t, frame in enumerate(frames[1:]):
+            r = single.update(frame)
+            assert _corner_diff(r.box, batched[t][k].box) < 1e-3
+            assert abs(r.confidence - batched[t][k].confidence) < 1e-5
+            assert r.memory_updated == batched[t][k].memory_updated
+
+
+def test_threads_give_the_same_boxes_as_sequential_use(small_model_dir, parity_clip):
+    frames = parity_clip.frames[:12]
+    boxes = _three_boxes(parity_clip)
+    tracker = Tracker(small_model_dir, tau=PARITY_TAU, threads=1)
+
+    def run(box):
+        states = tracker.start(frames[0], [box])
+        out = []
+        for frame in frames[1:]:
+            states, results = tracker.advance(frame, states)
+            out.append(results[0].box)
+        return out
+
+    sequential = [run(b) for b in boxes]
+    threaded: dict[int, list] = {}
+    workers = [threading.Thread(target=lambda k=k: threaded.__setitem__(k, run(boxes[k])))
+               for k in range(3)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    assert [threaded[k] for k in range(3)] == sequential
+
+
+def test_a_target_outside_the_frame_or_tiny_stays_finite(small_model_dir, parity_clip):
+    frames = parity_clip.frames[:6]
+    tracker = Tracker(small_model_dir)
+    h, w = frames[0].shape[:2]
+    # A 2x2 px box at the corner, then moved far outside the frame.
+    tracker.init(frames[0], (w - 2.0, h - 2.0, 2.0, 2.0))
+    tracker.states[0].center[:] = (w + 500.0, -300.0)
+    for frame in frames[1:]:
+        r = tracker.update(frame)
+        assert np.isfinite(r.box).all() and np.isfinite(r.confidence)
+        assert r.box[2] >= 10 and r.box[3] >= 10  # clipped to min_size
+
+
+def test_update_before_init_is_a_clear_error(small_model_dir) -> None:
+    with pytest.raises(RuntimeError, match="init"):
+        Tracker(small_model_dir).update(np.zeros((50, 50, 3), np.uint8))
