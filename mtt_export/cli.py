@@ -211,4 +211,41 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
     sys.exit(1 if bad else 0)
 
 
-__all__ = ["checkpoint_main", "export_main", "verify_main", "CheckpointError"]
+
+
+
+# ---------------------------------------------------------------------------------------------
+@click.command()
+@click.argument("out", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--steps", default=2000, show_default=True, help="SGD steps.")
+@click.option("--batch", default=16, show_default=True, help="Samples per step.")
+@click.option("--width", default=0.25, show_default=True,
+              help="Channel width relative to the paper's network (1.0 = full size).")
+@click.option("--seed", default=0, show_default=True)
+@click.option("--lr-start", default=1e-2, show_default=True)
+@click.option("--lr-end", default=1e-3, show_default=True)
+@click.option("--resume/--no-resume", default=True, show_default=True,
+              help="Continue from OUT/resume.pt if it exists.")
+@user_errors("mtt-train")
+def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_start: float,
+               lr_end: float, resume: bool) -> None:
+    """Train MT-Track on generated sequences into OUT (model.pt, resume.pt, log.jsonl).
+
+    Runs on the CPU; OUT/model.pt is a checkpoint mtt-export takes. Interrupt and rerun to
+    resume.
+
+    \b
+    Example:
+      mtt-train runs/demo --steps 2000 --width 0.25 && mtt-export runs/demo/model.pt model/
+    """
+    from .train import TrainConfig, train
+
+    if steps < 1 or batch < 1:
+        raise InputError("--steps and --batch must be at least 1")
+    if not (0.05 <= width <= 4.0):
+        raise InputError(f"--width {width}: must lie in 0.05..4")
+    cfg = TrainConfig(width=width, steps=steps, batch=batch, seed=seed, lr_start=lr_start,
+                      lr_end=lr_end)
+    train(cfg, out, resume=resume, log=lambda line: click.echo(line, err=True))
+    click.echo(f"wrote {out / 'model.pt'}")
+__all__ = ["checkpoint_main", "export_main", "train_main", "verify_main", "CheckpointError"]

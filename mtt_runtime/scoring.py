@@ -6,7 +6,12 @@ Conventions (those of the pysot toolkit, so numbers compare with the pysot/TCTra
 * Centre of a box: (x + (w-1)/2, y + (h-1)/2), the same formula for prediction and ground truth.
 * IoU: the boxes as continuous rectangles [x, x+w) x [y, y+h) (pysot's ``overlap_ratio``, whose
   ``right - left + 1`` on ``x + w - 1`` corners is the same thing).
-* Precision at P px: fraction of frames whose centre error is <= P.
+* Precision at P px: fraction of frames whose centre error is <= P. The precision plot is that
+  fraction at each of ``PRECISION_THRESHOLDS`` (0, 1, ..., 50 px); its score is the value at 20.
+* Normalised precision: the same on centre errors measured in units of the ground-truth size
+  (x difference / gt width, y difference / gt height, then the Euclidean norm: pysot's
+  ``convert_bb_to_norm_center``), over ``NORM_PRECISION_THRESHOLDS`` (0, 0.01, ..., 0.5); its
+  score is the value at 0.2.
 * Success: for each IoU threshold t in ``SUCCESS_THRESHOLDS`` (0, 0.05, ..., 1), the fraction of
   frames whose IoU is > t; the AUC is the mean of those 21 rates. (With ">" at t = 1 no frame
   passes, so a perfect tracker scores 20/21; this is the published convention.)
@@ -26,6 +31,10 @@ import numpy as np
 
 SUCCESS_THRESHOLDS = np.linspace(0.0, 1.0, 21)
 PRECISION_PX = 20.0
+PRECISION_THRESHOLDS = np.arange(51, dtype=np.float64)
+NORM_PRECISION_AT = 0.2
+# Written as k/100, not k*0.01: the score's threshold, 20/100, is then exactly 0.2.
+NORM_PRECISION_THRESHOLDS = np.arange(51, dtype=np.float64) / 100.0
 
 
 def _boxes(name: str, boxes: np.ndarray | list) -> np.ndarray:
@@ -61,6 +70,20 @@ def center_errors(pred: np.ndarray | list, gt: np.ndarray | list) -> np.ndarray:
     return errors
 
 
+def normalized_center_errors(pred: np.ndarray | list, gt: np.ndarray | list) -> np.ndarray:
+    """Centre distance in ground-truth sizes per frame: ||((dx / gt_w), (dy / gt_h))||.
+
+    Same conventions as :func:`center_errors`: NaN where gt is unusable (its size is then no
+    unit either), +inf where the prediction is unusable.
+    """
+    p, g = _pair(pred, gt)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        errors = np.linalg.norm((_centers(p) - _centers(g)) / g[:, 2:], axis=1)
+    errors[~_usable(p)] = np.inf
+    errors[~_usable(g)] = np.nan
+    return errors
+
+
 def ious(pred: np.ndarray | list, gt: np.ndarray | list) -> np.ndarray:
     """Intersection over union per frame, in [0, 1]; NaN where gt is unusable."""
     p, g = _pair(pred, gt)
@@ -82,6 +105,22 @@ def precision_at(errors: np.ndarray | list, px: float = PRECISION_PX) -> float:
     e = np.asarray(errors, dtype=np.float64).reshape(-1)
     e = e[~np.isnan(e)]
     return float(np.mean(e <= px)) if e.size else float("nan")
+
+
+def precision_curve(
+    errors: np.ndarray | list, thresholds: np.ndarray | list = PRECISION_THRESHOLDS
+) -> np.ndarray:
+    """:func:`precision_at` at each threshold (the precision plot); NaN where no frame is scored.
+
+    Pass ``NORM_PRECISION_THRESHOLDS`` with :func:`normalized_center_errors` for the
+    normalised precision plot.
+    """
+    e = np.asarray(errors, dtype=np.float64).reshape(-1)
+    e = e[~np.isnan(e)]
+    t = np.asarray(thresholds, dtype=np.float64).reshape(-1)
+    if not e.size:
+        return np.full(len(t), np.nan)
+    return (e[None, :] <= t[:, None]).mean(axis=1)
 
 
 def success_curve(overlaps: np.ndarray | list) -> np.ndarray:

@@ -9,9 +9,20 @@ so switching the distractor or the occluder on or off leaves everything else unc
 Scene: a textured aerial-looking ground (colour noise at several scales, roads, blobs) seen by a
 camera that can pan and shake; a saturated, bordered target patch moving on a smooth random path
 (a sum of sines) with an optional smooth size change; optionally a similar-looking distractor, a
-partial occluder and an illumination ramp. Ground truth is the target's true rectangle as drawn:
-the patch is resampled onto the sub-pixel box [x, x+w) x [y, y+h) (pixel i spans [i, i+1)), so
-pixels fully inside the box are pure target and pixels fully outside are untouched.
+partial occluder and an illumination ramp; and the harder UAV conditions of the benchmark suite:
+aspect-ratio change, an opaque cover that hides the target completely for a while, an excursion
+that takes the target out of the view and back, motion blur along the target's motion and a
+low-resolution sensor (frames reduced and enlarged again). Ground truth is the target's true
+rectangle as drawn: the patch is resampled onto the sub-pixel box [x, x+w) x [y, y+h) (pixel i
+spans [i, i+1)), so pixels fully inside the box are pure target and pixels fully outside are
+untouched.
+
+Ground truth where the target cannot be seen follows UAV123: a NaN row when the target is fully
+hidden by the cover or fully outside the frame (``Clip.boxes``; the scores skip those frames).
+While the target is partly outside the frame its box is clipped to the frame (an annotator marks
+what is visible). While it is partly covered (``occlusion``, or the cover arriving and leaving),
+the box stays the full rectangle, as UAV123 annotates occluded targets. ``Clip.drawn_boxes``
+always holds the full rectangles.
 """
 
 from __future__ import annotations
@@ -37,6 +48,10 @@ CAMERA_MOTION = "Camera Motion"
 PARTIAL_OCCLUSION = "Partial Occlusion"
 ILLUMINATION_VARIATION = "Illumination Variation"
 LOW_RESOLUTION = "Low Resolution"
+ASPECT_RATIO_CHANGE = "Aspect Ratio Change"
+FULL_OCCLUSION = "Full Occlusion"
+OUT_OF_VIEW = "Out-of-View"
+MOTION_BLUR = "Motion Blur"
 
 # Thresholds for tagging attributes from the realised ground truth. Fast motion and low
 # resolution use UAV123's definitions (centre moves > 20 px between frames; box < 400 px).
@@ -45,6 +60,14 @@ LOW_RESOLUTION = "Low Resolution"
 FAST_MOTION_PX = 20.0
 LOW_RESOLUTION_AREA = 400.0
 SCALE_VARIATION_RATIO = 1.2
+# Aspect ratio: UAV123 tags a ratio change outside [0.5, 2]; the same short-clip reasoning as
+# for scale applies.
+ASPECT_RATIO_CHANGE_RATIO = 1.2
+
+# Fractions of the clip during which the cover hides the target and the target leaves the view.
+# They do not overlap, so a sequence with both has two separate absences to recover from.
+_COVER_WINDOW = (0.12, 0.42)
+_EXIT_WINDOW = (0.5, 0.85)
 
 # Periods (frames) of the sine components of the target's path. Smooth: slow drifts, a few px
 # per frame on a 640x360 clip. Fast: adds short periods, tens of px per frame.
@@ -54,7 +77,9 @@ _FAST_PERIODS = (16.0, 32.0)
 # Base colours of the ground (BGR): grass, soil, asphalt, sand, dry field.
 _TERRAIN_BGR = ((70, 125, 95), (70, 100, 130), (115, 115, 110), (125, 160, 175), (90, 140, 150))
 
-_STREAMS = ("background", "target", "path", "camera", "distractor", "occluder")
+# New streams go at the end: child i of a SeedSequence depends only on i, so adding one leaves
+# every existing stream (and so every clip made without the new ingredient) bit-identical.
+_STREAMS = ("background", "target", "path", "camera", "distractor", "occluder", "cover", "exit")
 
 
 @dataclass(frozen=True)
@@ -74,6 +99,16 @@ class ClipSpec:
     target_color: draw the target (and distractor) as one solid BGR colour, with no texture or
         border: a test mode in which the drawn rectangle can be checked exactly.
     seed: non-negative integer; everything random derives from it.
+    aspect_change: total relative change of the width/height ratio over the clip (0.5: the
+        last frame's box is 1.5 times as wide for its height), at constant area, as a ramp.
+    full_occlusion: an opaque cover (a roof, a bridge) passes over the target in the first
+        half of the clip and hides it completely for some frames (ground truth NaN there).
+    out_of_view: in the second half the target leaves the view across a frame edge and comes
+        back (ground truth clipped to the frame while partly out, NaN while fully out).
+    motion_blur: length in px of a linear blur along the target's image motion, applied to
+        every frame but the first (the one a tracker is initialised on).
+    downscale: low-resolution sensor: each frame is reduced by this integer factor and
+        enlarged back to its size (1: off); fine texture is lost, the boxes still apply.
     """
 
     frames: int = 100
@@ -89,6 +124,11 @@ class ClipSpec:
     occlusion: bool = False
     target_color: tuple[int, int, int] | None = None
     seed: int = 0
+    aspect_change: float = 0.0
+    full_occlusion: bool = False
+    out_of_view: bool = False
+    motion_blur: float = 0.0
+    downscale: int = 1
 
     def __post_init__(self) -> None:
         def bad(message: str) -> InputError:
@@ -120,27 +160,41 @@ class ClipSpec:
             raise bad(f"target_color must be 3 values in 0..255, got {self.target_color}")
         if not isinstance(self.seed, int | np.integer) or self.seed < 0:
             raise bad(f"seed must be a non-negative integer, got {self.seed!r}")
+        if not (math.isfinite(self.aspect_change) and self.aspect_change > -0.9):
+            raise bad(f"aspect_change must be > -0.9, got {self.aspect_change}")
+        if not (math.isfinite(self.motion_blur) and self.motion_blur >= 0):
+            raise bad(f"motion_blur must be >= 0, got {self.motion_blur}")
+        if not isinstance(self.downscale, int | np.integer) or self.downscale < 1:
+            raise bad(f"downscale must be a positive integer, got {self.downscale!r}")
+        if self.width // self.downscale < 8 or self.height // self.downscale < 8:
+            raise bad(f"downscale {self.downscale} leaves fewer than 8x8 pixels")
         w, h = self.target_size
         grow = max(1.0, 1.0 + self.scale_change)
+        # The aspect ramp widens and flattens (or narrows and heightens) at constant area.
+        stretch = math.sqrt(1.0 + self.aspect_change)
+        grow_w, grow_h = grow * max(1.0, stretch), grow * max(1.0, 1.0 / stretch)
         room = 2 * (3 * self.camera_jitter + 1)
-        if w * grow + room > self.width or h * grow + room > self.height:
+        if w * grow_w + room > self.width or h * grow_h + room > self.height:
             raise bad(
-                f"a target of up to {w * grow:.0f}x{h * grow:.0f} px (plus camera shake) does "
-                f"not fit a {self.width}x{self.height} frame"
+                f"a target of up to {w * grow_w:.0f}x{h * grow_h:.0f} px (plus camera shake) "
+                f"does not fit a {self.width}x{self.height} frame"
             )
 
 
 @dataclass(eq=False)
 class Clip:
-    """A generated clip: ``frames`` (HxWx3 uint8 BGR), ``boxes`` (F, 4) float64 x,y,w,h of
-    the target as drawn (0-based, sub-pixel), ``attributes`` (challenge names such as
-    'Scale Variation'), and the distractor's boxes when there is one."""
+    """A generated clip: ``frames`` (HxWx3 uint8 BGR), ``boxes`` (F, 4) float64 x,y,w,h ground
+    truth (0-based, sub-pixel; NaN rows where the target cannot be seen, see the module
+    docstring), ``attributes`` (challenge names such as 'Scale Variation'), the distractor's
+    boxes when there is one, and ``drawn_boxes``, the target's full rectangles (equal to
+    ``boxes`` unless the target is hidden or leaves the view)."""
 
     frames: list[np.ndarray]
     boxes: np.ndarray
     attributes: list[str]
     spec: ClipSpec
     distractor_boxes: np.ndarray | None = None
+    drawn_boxes: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -281,6 +335,153 @@ def _occluder_texture(rng: np.random.Generator, width: int, height: int) -> np.n
     return texture
 
 
+def _cover_texture(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
+    """A roof-like opaque slab as premultiplied BGRA float32 (alpha 1 everywhere).
+
+    Opaque to its edges, unlike the tree crown: where it lies over the target, nothing of the
+    target shows through, so "fully hidden" is a fact of the pixels, not a judgement.
+    """
+    grey = rng.uniform(90, 150)
+    tint = np.array([grey, grey * rng.uniform(0.9, 1.05), grey * rng.uniform(1.0, 1.2)])
+    colour = tint.astype(np.float32) * (
+        1.0 + 0.12 * _noise_layer(rng, width, height, max(2, min(width, height) // 4), 1)
+    )
+    # Roof ridges: a few darker lines across the short side.
+    for x in rng.integers(0, width, size=int(rng.integers(1, 4))):
+        colour[:, int(x)] *= 0.7
+    texture = np.ones((height, width, 4), np.float32)
+    texture[..., :3] = np.clip(colour, 0, 255)
+    return texture
+
+
+def _window(frames: int, fractions: tuple[float, float]) -> tuple[int, int]:
+    """Frame range [start, stop) covering the given fractions of the clip, never frame 0."""
+    start = max(1, int(fractions[0] * frames))
+    return start, max(int(fractions[1] * frames), start + 1)
+
+
+def _bump(start: int, stop: int, frames: int) -> np.ndarray:
+    """0 outside [start, stop), rising smoothly to a plateau of 1 over the middle of it."""
+    bump = np.zeros(frames)
+    t = np.arange(start, stop)
+    u = (t - start + 1) / (stop - start + 1)
+    rise = np.clip(1.6 * np.sin(np.pi * u), 0.0, 1.0)
+    bump[start:stop] = rise * rise * (3.0 - 2.0 * rise)  # smoothstep: no jerk at the plateau
+    return bump
+
+
+def _exit_offsets(rng: np.random.Generator, spec: ClipSpec, boxes: np.ndarray) -> np.ndarray:
+    """(F, 2) px added to the target's position so that it leaves the view and comes back.
+
+    Across a random edge; on the plateau of the excursion the whole box is at least a quarter
+    of its size beyond that edge.
+    """
+    start, stop = _window(spec.frames, _EXIT_WINDOW)
+    bump = _bump(start, stop, spec.frames)
+    edge = int(rng.integers(4))  # 0 left, 1 right, 2 top, 3 bottom
+    axis = 0 if edge < 2 else 1
+    extent = spec.width if axis == 0 else spec.height
+    span = boxes[start:stop]
+    low, size = span[:, axis], span[:, 2 + axis]
+    pad = 0.25 * size.max() + 1.0
+    if edge in (0, 2):  # towards 0: the far side (low + size) must pass below 0
+        distance = -(low + size + pad).max()
+    else:  # towards the far edge: the near side (low) must pass beyond the extent
+        distance = (extent - low + pad).max()
+    offsets = np.zeros((spec.frames, 2))
+    offsets[:, axis] = distance * bump
+    return offsets
+
+
+def _cover_boxes(
+    rng: np.random.Generator, spec: ClipSpec, boxes: np.ndarray
+) -> tuple[dict[int, np.ndarray], tuple[int, int]]:
+    """Where the cover lies in each frame of its passage, and its size (w, h) in px.
+
+    A ground object seen by a camera that follows the target slides across the target's image
+    position: it enters touching one side of the target, passes over it and leaves touching the
+    other. Three times the target's width, it hides the target fully for the middle third or so
+    of its passage.
+    """
+    start, stop = _window(spec.frames, _COVER_WINDOW)
+    span = boxes[start:stop]
+    c_w = math.ceil(3.0 * span[:, 2].max())
+    c_h = math.ceil(1.5 * span[:, 3].max() + 4.0)
+    side = 1.0 if rng.uniform() < 0.5 else -1.0
+    covers = {}
+    for t in range(start, stop):
+        u = (t - start) / max(stop - start - 1, 1)
+        cx, cy = boxes[t, :2] + boxes[t, 2:] / 2
+        reach = (boxes[t, 2] + c_w) / 2
+        ox = cx + side * reach * (2 * u - 1)
+        covers[t] = np.array([ox - c_w / 2, cy - c_h / 2, float(c_w), float(c_h)])
+    return covers, (c_w, c_h)
+
+
+def _hidden_by(box: np.ndarray, cover: np.ndarray) -> bool:
+    """Whether every pixel the box touches lies inside the cover, 1 px in from its edges.
+
+    The 1 px margin leaves out the cover's own edge pixels, which are only partly opaque after
+    resampling; so a frame said to be hidden shows nothing of the target.
+    """
+    x0, y0 = math.floor(box[0]), math.floor(box[1])
+    x1, y1 = math.ceil(box[0] + box[2]), math.ceil(box[1] + box[3])
+    return bool(
+        x0 >= cover[0] + 1
+        and y0 >= cover[1] + 1
+        and x1 <= cover[0] + cover[2] - 1
+        and y1 <= cover[1] + cover[3] - 1
+    )
+
+
+def _visible_part(boxes: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Boxes clipped to the frame; NaN rows where nothing of the box is inside it."""
+    x0 = np.clip(boxes[:, 0], 0.0, width)
+    y0 = np.clip(boxes[:, 1], 0.0, height)
+    x1 = np.clip(boxes[:, 0] + boxes[:, 2], 0.0, width)
+    y1 = np.clip(boxes[:, 1] + boxes[:, 3], 0.0, height)
+    clipped = np.stack([x0, y0, x1 - x0, y1 - y0], axis=1)
+    # Boxes inside the frame are kept as they are (x + w - x is not always w in floating point).
+    out = boxes.copy()
+    partly = (x0 != boxes[:, 0]) | (y0 != boxes[:, 1]) | (x1 != boxes[:, 0] + boxes[:, 2]) | (
+        y1 != boxes[:, 1] + boxes[:, 3]
+    )
+    out[partly] = clipped[partly]
+    out[(x1 <= x0) | (y1 <= y0)] = np.nan
+    return out
+
+
+def _blur_kernel(length: float, direction: np.ndarray) -> np.ndarray:
+    """A normalised linear motion-blur kernel: a segment of ``length`` px along ``direction``.
+
+    Points densely sampled along the segment are splatted bilinearly, which gives sub-pixel
+    lengths and any angle without aliasing (cv2.line draws anti-aliased lines in 8 bit only).
+    """
+    size = 2 * math.ceil(length / 2) + 3
+    kernel = np.zeros((size, size), np.float64)
+    centre = (size - 1) / 2.0
+    for s in np.linspace(-length / 2.0, length / 2.0, 4 * math.ceil(length) + 1):
+        px, py = centre + s * direction[0], centre + s * direction[1]
+        ix, iy = math.floor(px), math.floor(py)
+        fx, fy = px - ix, py - iy
+        kernel[iy, ix] += (1 - fx) * (1 - fy)
+        kernel[iy, ix + 1] += fx * (1 - fy)
+        kernel[iy + 1, ix] += (1 - fx) * fy
+        kernel[iy + 1, ix + 1] += fx * fy
+    return (kernel / kernel.sum()).astype(np.float32)
+
+
+def _motion_directions(boxes: np.ndarray) -> np.ndarray:
+    """(F, 2) unit vectors of the target's image motion into each frame (frame 0: frame 1's)."""
+    centres = boxes[:, :2] + boxes[:, 2:] / 2.0
+    steps = np.diff(centres, axis=0, prepend=centres[:1])
+    if len(steps) > 1:
+        steps[0] = steps[1]
+    norms = np.linalg.norm(steps, axis=1, keepdims=True)
+    # A target at rest (static motion, no shake) gets horizontal blur, as from a camera pan.
+    return np.where(norms > 1e-9, steps / np.maximum(norms, 1e-9), np.array([[1.0, 0.0]]))
+
+
 # -- rendering -------------------------------------------------------------------------------
 
 
@@ -330,11 +531,28 @@ def _camera_offsets(rng: np.random.Generator, spec: ClipSpec) -> tuple[np.ndarra
     return pan, shake
 
 
-def _attributes(spec: ClipSpec, boxes: np.ndarray) -> list[str]:
+def _attributes(
+    spec: ClipSpec,
+    boxes: np.ndarray,
+    hidden: np.ndarray,
+    outside: np.ndarray,
+    excursion: np.ndarray,
+) -> list[str]:
+    """Challenge tags from the drawn boxes (full rectangles) and the realised absences.
+
+    ``hidden``: frames where the cover hides the target completely; ``outside``: frames where
+    some part of the target is outside the frame; ``excursion``: frames of the trip out of
+    the view and back.
+    """
     areas = boxes[:, 2] * boxes[:, 3]
     ratio = np.sqrt(areas / areas[0])
     centres = boxes[:, :2] + boxes[:, 2:] / 2.0
     steps = np.linalg.norm(np.diff(centres, axis=0), axis=1) if len(boxes) > 1 else np.zeros(1)
+    if excursion.any() and len(boxes) > 1:
+        # The excursion out of the view is fast by design in a short clip; the target's own
+        # motion is judged outside it.
+        own = ~excursion[:-1] & ~excursion[1:]
+        steps = steps[own] if own.any() else np.zeros(1)
     tags = []
     if max(ratio.max(), 1.0 / ratio.min()) >= SCALE_VARIATION_RATIO:
         tags.append(SCALE_VARIATION)
@@ -348,8 +566,17 @@ def _attributes(spec: ClipSpec, boxes: np.ndarray) -> list[str]:
         tags.append(PARTIAL_OCCLUSION)
     if spec.illumination_change > 0:
         tags.append(ILLUMINATION_VARIATION)
-    if areas.min() < LOW_RESOLUTION_AREA:
+    if areas.min() < LOW_RESOLUTION_AREA or spec.downscale > 1:
         tags.append(LOW_RESOLUTION)
+    aspect = (boxes[:, 2] / boxes[:, 3]) / (boxes[0, 2] / boxes[0, 3])
+    if max(aspect.max(), 1.0 / aspect.min()) >= ASPECT_RATIO_CHANGE_RATIO:
+        tags.append(ASPECT_RATIO_CHANGE)
+    if hidden.any():
+        tags.append(FULL_OCCLUSION)
+    if outside.any():
+        tags.append(OUT_OF_VIEW)
+    if spec.motion_blur > 0 and len(boxes) > 1:
+        tags.append(MOTION_BLUR)
     return tags
 
 
@@ -374,12 +601,21 @@ def generate_clip(spec: ClipSpec) -> Clip:
     scale = 1.0 + spec.scale_change * _ramp(frames_n)
     base_size = np.asarray(spec.target_size, np.float64)
     sizes = scale[:, None] * base_size
+    if spec.aspect_change:
+        stretch = np.sqrt(1.0 + spec.aspect_change * _ramp(frames_n))
+        sizes[:, 0] *= stretch
+        sizes[:, 1] /= stretch
     pan, shake = _camera_offsets(rngs["camera"], spec)
     shake_bound = 3.0 * spec.camera_jitter
     # The target's own path leaves room for the shake added on top; +1 px keeps edge pixels
     # that are only partly covered inside the frame as well.
     margin = shake_bound + 1.0
     boxes = _boxes(_object_path(rngs["path"], spec, sizes, margin) + shake, sizes)
+    excursion = np.zeros(frames_n, dtype=bool)
+    if spec.out_of_view:
+        offsets = _exit_offsets(rngs["exit"], spec, boxes)
+        boxes[:, :2] += offsets
+        excursion = np.any(offsets != 0, axis=1)
 
     target_hue = float(rngs["target"].uniform(0, 180))
     target_tex = _object_texture(
@@ -426,6 +662,21 @@ def generate_clip(spec: ClipSpec) -> Clip:
             ox = cx + side * reach * (2 * u - 1)
             occluder_boxes[t] = np.array([ox - o_w / 2, cy - o_h / 2, o_w, o_h])
 
+    cover_boxes: dict[int, np.ndarray] = {}
+    cover_tex = None
+    if spec.full_occlusion:
+        cover_boxes, (c_w, c_h) = _cover_boxes(rngs["cover"], spec, boxes)
+        cover_tex = _cover_texture(rngs["cover"], c_w, c_h)
+    hidden = np.array([t in cover_boxes and _hidden_by(boxes[t], cover_boxes[t])
+                       for t in range(frames_n)], dtype=bool)
+    outside = (
+        (boxes[:, 0] < 0)
+        | (boxes[:, 1] < 0)
+        | (boxes[:, 0] + boxes[:, 2] > width)
+        | (boxes[:, 1] + boxes[:, 3] > height)
+    )
+    blur_directions = _motion_directions(boxes) if spec.motion_blur > 0 else None
+
     # Background canvas covering every camera position, so each frame is a translated view.
     camera = pan + shake
     left = math.floor(camera[:, 0].min()) - 1
@@ -452,16 +703,30 @@ def generate_clip(spec: ClipSpec) -> Clip:
         _paste(frame, target_tex, boxes[t])
         if occluder_tex is not None and t in occluder_boxes:
             _paste(frame, occluder_tex, occluder_boxes[t])
+        if cover_tex is not None and t in cover_boxes:
+            _paste(frame, cover_tex, cover_boxes[t])
+        if blur_directions is not None and t > 0:
+            kernel = _blur_kernel(spec.motion_blur, blur_directions[t])
+            frame = cv2.filter2D(frame, -1, kernel, borderType=cv2.BORDER_REFLECT)
+        if spec.downscale > 1:
+            small = (width // spec.downscale, height // spec.downscale)
+            frame = cv2.resize(frame, small, interpolation=cv2.INTER_AREA)
+            frame = cv2.resize(frame, (width, height), interpolation=cv2.INTER_LINEAR)
         if gains[t] != 1.0:
             frame = cv2.convertScaleAbs(frame, alpha=float(gains[t]))
         frames.append(frame)
 
+    truth = boxes
+    if hidden.any() or outside.any():
+        truth = _visible_part(boxes, width, height)
+        truth[hidden] = np.nan
     return Clip(
         frames=frames,
-        boxes=boxes,
-        attributes=_attributes(spec, boxes),
+        boxes=truth,
+        attributes=_attributes(spec, boxes, hidden, outside, excursion),
         spec=spec,
         distractor_boxes=distractor_boxes,
+        drawn_boxes=boxes,
     )
 
 

@@ -193,3 +193,28 @@ def test_a_target_outside_the_frame_or_tiny_stays_finite(small_model_dir, parity
 def test_update_before_init_is_a_clear_error(small_model_dir) -> None:
     with pytest.raises(RuntimeError, match="init"):
         Tracker(small_model_dir).update(np.zeros((50, 50, 3), np.uint8))
+
+
+def test_the_memory_changes_exactly_when_the_confidence_beats_tau(small_model_dir, parity_clip):
+    tracker = Tracker(small_model_dir, tau=PARITY_TAU)
+    tracker.init(parity_clip.frames[0], tuple(parity_clip.boxes[0]))
+    start = tracker.states[0]
+    # The spec's start: three copies of the centre window's descriptor; T_prev = that window.
+    assert np.array_equal(start.memory, np.repeat(start.memory[:1], 3, axis=0))
+    assert np.allclose(start.previous.mean(axis=(1, 2)), start.memory[0], atol=1e-5)
+    seen = set()
+    for frame in parity_clip.frames[1:40]:
+        before = tracker.states[0]
+        result = tracker.update(frame)
+        after = tracker.states[0]
+        assert result.memory_updated == (result.confidence > PARITY_TAU)
+        seen.add(result.memory_updated)
+        if result.memory_updated:
+            assert np.array_equal(after.memory[:-1], before.memory[1:])  # the oldest popped
+            # The pushed descriptor is the mean of the new T_prev (the region of interest).
+            assert np.allclose(after.memory[-1], after.previous.mean(axis=(1, 2)), atol=1e-5)
+            assert not np.array_equal(after.previous, before.previous)
+        else:
+            assert np.array_equal(after.memory, before.memory)
+            assert np.array_equal(after.previous, before.previous)
+    assert seen == {True, False}

@@ -1,0 +1,600 @@
+"""``make bench``: the runtime's speed on this machine, every comparison measured in one run.
+
+    python benchmarks/run_bench.py --out benchmarks/results [--frames N] [--quick]
+                                   [--readme README.md]
+
+Builds the full-size network with seeded random weights (speed does not depend on the values),
+exports it to a temporary folder, generates one clip, and tracks it with every configuration:
+
+- the runtime against the PyTorch reference tracker (the same ``Tracker`` on the eager model),
+  both at 1 and at 2 threads (``torch.set_num_threads`` matches onnxruntime's intra-op threads);
+- the runtime's overhead: end-to-end frame time / time in the two per-frame graphs;
+- 1, 4 and 8 targets batched through the graphs against the same targets run one by one;
+- onnxruntime's graph optimisation levels disable / basic / extended / all;
+- the MACs and parameters: the paper's thop convention (``benchmarks/counts.py``) and the true
+  counts from the exported graphs, beside the paper's MT-Track and TCTrack figures.
+
+A shared machine's load comes and goes, so no configuration runs all its frames in one block:
+the configurations take turns in rounds (the order reversed every other round), each round
+starts with an untimed frame (caches and thread pools of the previous configuration), and every
+figure is a median over the pooled frames. Each configuration keeps its tracker sessions and its
+targets' state from round to round; the sessions are made once, before anything is timed.
+
+Writes ``OUT/bench.json`` (every figure, the raw per-configuration summaries and the machine) and
+``OUT/bench.md`` (the tables), prints the Markdown, and with ``--readme FILE`` replaces the part
+of FILE between ``<!-- bench:begin -->`` and ``<!-- bench:end -->`` with the summary table.
+``--quick`` is a smoke run: a quarter-width network and a few frames (its figures say nothing
+about the full-size network's speed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnxruntime as ort
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script: make the repository's packages importable
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks.counts import PAPER, counts  # noqa: E402
+from mtt_export.config import ModelConfig  # noqa: E402
+from mtt_export.export import export_model  # noqa: E402
+from mtt_export.random_init import seeded_random_model  # noqa: E402
+from mtt_export.reference import reference_tracker  # noqa: E402
+from mtt_runtime.bench import (  # noqa: E402
+    FRAME_GRAPHS,
+    BenchResult,
+    FrameLoop,
+    Samples,
+    bench_clip,
+    load_average,
+    machine_info,
+    speed_ratio,
+    target_boxes,
+)
+from mtt_runtime.engine import OnnxEngine, SessionConfig  # noqa: E402
+from mtt_runtime.manifest import Manifest, load_manifest  # noqa: E402
+from mtt_runtime.tracker import STAGES, Tracker  # noqa: E402
+
+PROG = "run_bench.py"
+THREADS = (1, 2)
+TARGETS = (1, 4, 8)
+OPTIMIZATIONS = ("disable", "basic", "extended", "all")
+README_BEGIN = "<!-- bench:begin -->"
+README_END = "<!-- bench:end -->"
+
+# The issue's targets on the 2-core development machine.
+TARGET_SPEEDUP = 2.0  # runtime vs PyTorch reference, same clip and threads
+TARGET_OVERHEAD = 1.10  # end-to-end frame time / graph time
+TARGET_BATCH_GAIN = 1.3  # 8 targets batched vs 8 one by one, targets/s
+
+# What each target's note says when it is missed: what limits it and what was tried. Kept here,
+# beside the thresholds, so the explanation and the measured figures travel together.
+WHY_SPEEDUP = (
+    "The frame is {graph_share:.0%} network and the network is convolutions: Conv is "
+    "{conv_share:.0%} of temporal_correlation's node time in onnxruntime's profile (table "
+    "above). The runtime runs that graph at {rt_rate:.1f} GFLOP/s ({rt_per_thread:.1f} per "
+    "thread), the same rate per target for 1 or 8 targets (the kernels are compute-bound); "
+    "PyTorch eager runs the same convolutions in oneDNN at {ref_rate:.1f} GFLOP/s, and the "
+    "gap is its per-call weight and layout reorders and an eager max-pool with indices, which "
+    "onnxruntime's NCHWc kernels avoid. Removing all of that is the whole speed-up an fp32 "
+    "engine can have. Tried: the four optimisation levels (best: {best_opt}), 1 and 2 threads, "
+    "a hot path outside the graphs that costs {outside:.1%} of the frame. 2x needs fewer or "
+    "cheaper operations: int8 (QDQ) quantisation of the backbone convolutions, or fp16 on "
+    "hardware with fp16 units (the Xavier's GPU through TensorRT)."
+)
+WHY_OVERHEAD = (
+    "Time outside the graphs (crop {crop:.2f} ms, decode and update {decode:.2f} ms) is "
+    "{outside:.1%} of the frame."
+)
+WHY_BATCH = (
+    "Batching saves only the per-call costs; the convolutions cost the same per target in a "
+    "batch of {n} as alone because they already run at the CPU's peak for one target "
+    "(temporal_correlation: {rate1:.1f} GFLOP/s for 1 target, {rate_n:.1f} batched). "
+    "Tried: 4 and 8 targets at {threads} threads."
+)
+
+
+@dataclass(frozen=True)
+class Config:
+    name: str
+    engine: str  # "runtime" or "reference"
+    threads: int
+    targets: int = 1
+    batched: bool = True
+    optimization: str = "all"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"engine": self.engine, "threads": self.threads, "targets": self.targets,
+                "batched": self.batched, "optimization": self.optimization
+                if self.engine == "runtime" else None}
+
+
+def plan(main_threads: int) -> list[Config]:
+    """Every configuration; "runtime" (main threads, 1 target, level all) serves several rows."""
+    configs = [Config("runtime", "runtime", main_threads),
+               Config("reference", "reference", main_threads)]
+    for t in THREADS:
+        if t != main_threads:
+            configs += [Config(f"runtime_{t}t", "runtime", t),
+                        Config(f"reference_{t}t", "reference", t)]
+    configs += [Config(f"opt_{level}", "runtime", main_threads, optimization=level)
+                for level in OPTIMIZATIONS if level != "all"]
+    for n in TARGETS:
+        if n > 1:
+            configs += [Config(f"batched_{n}", "runtime", main_threads, n, True),
+                        Config(f"one_by_one_{n}", "runtime", main_threads, n, False)]
+    return configs
+
+
+def config_name(threads: int, main_threads: int, engine: str = "runtime") -> str:
+    return engine if threads == main_threads else f"{engine}_{threads}t"
+
+
+def measure(
+    configs: Sequence[Config], make_tracker: Callable[[Config], Tracker],
+    frames: Sequence[np.ndarray], box: tuple[float, float, float, float],
+    n_frames: int, rounds: int, warmup: int, log: Callable[[str], None],
+) -> tuple[dict[str, Samples], list[list[float] | None]]:
+    """Every configuration's samples, the configurations taking turns in ``rounds`` rounds."""
+    loops, samples = {}, {}
+    for c in configs:
+        if c.engine == "reference":
+            torch.set_num_threads(c.threads)
+        loop = FrameLoop(make_tracker(c), frames, target_boxes(box, c.targets, frames[0].shape),
+                         c.batched)
+        loop.run(0, warmup)  # the first runs allocate and pick kernels: never timed
+        loops[c.name], samples[c.name] = loop, Samples()
+        samples[c.name].init.append(loop.init_seconds)
+    per_round = [n_frames // rounds + (1 if r < n_frames % rounds else 0) for r in range(rounds)]
+    loads = [load_average()]
+    for r, count in enumerate(per_round):
+        order = configs if r % 2 == 0 else list(reversed(configs))
+        started = time.perf_counter()
+        for c in order:
+            if c.engine == "reference":
+                torch.set_num_threads(c.threads)
+            # One untimed frame: the previous configuration left other threads' caches warm.
+            loops[c.name].run(count, 1, samples[c.name])
+        loads.append(load_average())
+        log(f"round {r + 1}/{rounds}: {count} frames per configuration in "
+            f"{time.perf_counter() - started:.0f} s, load average {loads[-1]}")
+    return samples, loads
+
+
+# ---- the figures ----------------------------------------------------------------------------
+
+
+def comparisons(results: dict[str, BenchResult], main_threads: int) -> dict[str, Any]:
+    """The side-by-side figures, all from medians of the pooled frames."""
+    def p50_s(name: str) -> float:
+        return results[name].frame.p50_ms / 1e3
+
+    out: dict[str, Any] = {"speedup_vs_reference": {}, "threads": {}, "targets": {},
+                           "optimization": {}}
+    for t in THREADS:
+        rt, ref = config_name(t, main_threads), config_name(t, main_threads, "reference")
+        graphs = {g: speed_ratio(results[ref].stages[g].p50_ms, results[rt].stages[g].p50_ms)
+                  for g in FRAME_GRAPHS}
+        out["speedup_vs_reference"][str(t)] = {
+            "frame": speed_ratio(p50_s(ref), p50_s(rt)), **graphs,
+            "runtime_fps": results[rt].fps, "reference_fps": results[ref].fps,
+        }
+    for engine in ("runtime", "reference"):
+        fps = {str(t): results[config_name(t, main_threads, engine)].fps for t in THREADS}
+        out["threads"][engine] = {
+            "fps": fps, "scaling": fps[str(THREADS[-1])] / fps[str(THREADS[0])],
+        }
+    for n in TARGETS:
+        batched = results["runtime" if n == 1 else f"batched_{n}"]
+        serial = results["runtime" if n == 1 else f"one_by_one_{n}"]
+        out["targets"][str(n)] = {
+            "batched_targets_per_s": batched.targets_per_s,
+            "one_by_one_targets_per_s": serial.targets_per_s,
+            "ratio": batched.targets_per_s / serial.targets_per_s,
+        }
+    fps = {level: results["runtime" if level == "all" else f"opt_{level}"].fps
+           for level in OPTIMIZATIONS}
+    best = max(fps, key=fps.__getitem__)
+    out["optimization"] = {
+        "fps": fps, "best": best, "best_vs_disable": fps[best] / fps["disable"],
+        "best_vs_all": fps[best] / fps["all"],
+    }
+    out["overhead"] = results["runtime"].overhead
+    return out
+
+
+def conv_share(profile: dict[str, dict[str, float]], graph: str = "temporal_correlation") -> float:
+    """The share of a graph's node time spent in Conv ops (NaN without a profile)."""
+    ops = profile.get(graph, {})
+    total = sum(ops.values())
+    return ops.get("Conv", 0.0) / total if total > 0 else math.nan
+
+
+def check_targets(
+    results: dict[str, BenchResult], comp: dict[str, Any], main_threads: int,
+    profile: dict[str, dict[str, float]] | None = None,
+) -> list[dict[str, Any]]:
+    """Each of the issue's targets: the figure, whether it is met, and the note when it is not."""
+    main, ref = results["runtime"], results["reference"]
+    speedup = comp["speedup_vs_reference"][str(main_threads)]["frame"]
+    graph_ms = sum(main.stages[g].p50_ms for g in FRAME_GRAPHS)
+    batch_gain = comp["targets"][str(TARGETS[-1])]["ratio"]
+    outside = main.stages["crop"].p50_ms + main.stages["decode_update"].p50_ms
+    rt_rate = main.graphs["temporal_correlation"].gflops_per_s or math.nan
+    rows = []
+    note = WHY_SPEEDUP.format(
+        graph_share=graph_ms / main.frame.p50_ms,
+        conv_share=conv_share(profile or {}),
+        rt_rate=rt_rate,
+        rt_per_thread=rt_rate / main_threads,
+        ref_rate=ref.graphs["temporal_correlation"].gflops_per_s or math.nan,
+        best_opt=comp["optimization"]["best"],
+        outside=outside / main.frame.p50_ms,
+    )
+    rows.append({"target": f"runtime >= {TARGET_SPEEDUP} x PyTorch reference "
+                           f"({main_threads} threads)",
+                 "value": speedup, "met": speedup >= TARGET_SPEEDUP,
+                 "note": "" if speedup >= TARGET_SPEEDUP else note})
+    rows.append({"target": f"overhead <= {TARGET_OVERHEAD}", "value": main.overhead,
+                 "met": main.overhead <= TARGET_OVERHEAD,
+                 "note": WHY_OVERHEAD.format(crop=main.stages["crop"].p50_ms,
+                                             decode=main.stages["decode_update"].p50_ms,
+                                             outside=outside / main.frame.p50_ms)})
+    n = TARGETS[-1]
+    rows.append({
+        "target": f"{n} targets batched >= {TARGET_BATCH_GAIN} x {n} one by one (targets/s)",
+        "value": batch_gain, "met": batch_gain >= TARGET_BATCH_GAIN,
+        "note": "" if batch_gain >= TARGET_BATCH_GAIN else WHY_BATCH.format(
+            n=n, rate1=rt_rate,
+            rate_n=results[f"batched_{n}"].graphs["temporal_correlation"].gflops_per_s
+            or math.nan,
+            threads=main_threads),
+    })
+    return rows
+
+
+# ---- onnxruntime's profiler ------------------------------------------------------------------
+
+
+def summarize_profile(events: Sequence[dict[str, Any]], last_runs: int) -> dict[str, float]:
+    """Milliseconds per run by op type, over the last ``last_runs`` runs of one session's
+    profile (onnxruntime's trace events; the earlier runs are warm-up), largest first."""
+    runs = sorted((e for e in events if e.get("cat") == "Session"
+                   and e.get("name") == "model_run"), key=lambda e: e["ts"])
+    if not runs or last_runs < 1:
+        return {}
+    kept = runs[-last_runs:]
+    start = kept[0]["ts"]
+    totals: Counter[str] = Counter()
+    for e in events:
+        if (e.get("cat") == "Node" and str(e.get("name", "")).endswith("_kernel_time")
+                and e["ts"] >= start):
+            totals[e.get("args", {}).get("op_name", "?")] += e["dur"]
+    return {op: us / len(kept) / 1e3 for op, us in totals.most_common()}
+
+
+def op_profile(
+    model_dir: Path, threads: int, frames: Sequence[np.ndarray],
+    box: tuple[float, float, float, float], runs: int, warmup: int = 2,
+) -> dict[str, dict[str, float]]:
+    """Per frame graph, ms per run by op type: the main configuration under the profiler.
+
+    Separate sessions (the profiler slows every node a little), so no timed figure includes it.
+    """
+    config = SessionConfig(threads)
+    engine = OnnxEngine(model_dir, config)
+    with tempfile.TemporaryDirectory(prefix="mtt-profile-") as tmp:
+        for name in FRAME_GRAPHS:
+            opts = config.session_options()
+            opts.enable_profiling = True
+            opts.profile_file_prefix = str(Path(tmp) / name)
+            engine.sessions[name] = ort.InferenceSession(
+                str(model_dir / engine.manifest.graphs[name].file), sess_options=opts,
+                providers=list(config.providers))
+        FrameLoop(Tracker(engine), frames, [box]).run(runs, warmup)
+        return {
+            name: summarize_profile(
+                json.loads(Path(engine.sessions[name].end_profiling()).read_text()), runs)
+            for name in FRAME_GRAPHS
+        }
+
+
+# ---- Markdown ---------------------------------------------------------------------------------
+
+
+def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """A Markdown table; the first column left-aligned, the others right-aligned (numbers)."""
+    lines = ["| " + " | ".join(header) + " |",
+             "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
+    lines += ["| " + " | ".join(str(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def machine_line(machine: dict[str, Any], torch_version: str) -> str:
+    return (f"{machine['cpu']}, {machine['usable_cores']} cores, {machine['platform']}; "
+            f"onnxruntime {machine['onnxruntime']}, torch {torch_version}, numpy "
+            f"{machine['numpy']}, OpenCV {machine['opencv']}; {machine['date']}")
+
+
+def _ms(result: BenchResult, stage: str | None = None) -> str:
+    s = result.frame if stage is None else result.stages[stage]
+    return f"{s.p50_ms:.1f} / {s.p90_ms:.1f}"
+
+
+def summary_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> str:
+    """The README's table: the headline figures and the targets."""
+    main_t = report["settings"]["threads"]
+    comp = report["comparisons"]
+    speed = comp["speedup_vs_reference"][str(main_t)]
+    main = results["runtime"]
+    rows = [
+        ("runtime FPS, 1 target, median frame", f"{main.fps:.2f}"),
+        ("PyTorch reference FPS (same clip, same threads)", f"{speed['reference_fps']:.2f}"),
+        ("runtime / reference speed", f"{speed['frame']:.2f} x"),
+        ("overhead (frame time / graph time)", f"{main.overhead:.3f}"),
+        (f"threads {THREADS[0]} -> {THREADS[-1]}, runtime FPS",
+         " -> ".join(f"{v:.2f}" for v in comp["threads"]["runtime"]["fps"].values())),
+        ("8 targets: batched / one by one (targets/s)",
+         f"{comp['targets']['8']['batched_targets_per_s']:.2f} / "
+         f"{comp['targets']['8']['one_by_one_targets_per_s']:.2f} = "
+         f"{comp['targets']['8']['ratio']:.2f} x"),
+        (f"best optimisation level ({comp['optimization']['best']}) vs disable",
+         f"{comp['optimization']['best_vs_disable']:.2f} x"),
+    ]
+    network = "quarter-width" if report["settings"]["quick"] else "full-size"
+    table = md_table((f"{network} network, seeded random weights", "figure"), rows)
+    targets = md_table(("target", "measured", "met"),
+                       [(t["target"], f"{t['value']:.2f}", "yes" if t["met"] else "no")
+                        for t in report["targets"]])
+    head = (f"Measured by `make bench` ({report['settings']['mode']}, "
+            f"{report['settings']['frames']} frames per configuration in "
+            f"{report['settings']['rounds']} interleaved rounds, load average "
+            f"{report['load_average']['start']} at the start) on: "
+            f"{report['machine_line']}.")
+    if report["settings"]["quick"]:
+        head += " **Quick smoke run: a quarter-width network; not the full-size figures.**"
+    return "\n\n".join([head, table, targets])
+
+
+def profile_markdown(profile: dict[str, dict[str, float]], top: int = 5) -> str:
+    """Per graph, the ``top`` op types by time and the rest, in ms per frame and share."""
+    rows = []
+    for graph, ops in profile.items():
+        total = sum(ops.values())
+        if total <= 0:
+            continue
+        items = list(ops.items())
+        shown = items[:top]
+        rest = sum(ms for _, ms in items[top:])
+        if rest > 0:
+            shown.append((f"other ({len(items) - top} op types)", rest))
+        rows += [(graph, op, f"{ms:.2f}", f"{ms / total:.1%}") for op, ms in shown]
+    return md_table(("graph", "op type", "ms per frame", "share"), rows)
+
+
+def full_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> str:
+    s = report["settings"]
+    comp = report["comparisons"]
+    parts = ["# mtt benchmark", summary_markdown(report, results)]
+
+    rows = []
+    for t in THREADS:
+        for engine in ("runtime", "reference"):
+            r = results[config_name(t, s["threads"], engine)]
+            rows.append((f"{engine}, {t} thread{'s' if t > 1 else ''}", _ms(r),
+                         _ms(r, "temporal_correlation"), _ms(r, "mutual_transformer"),
+                         f"{r.fps:.2f}"))
+        sp = comp["speedup_vs_reference"][str(t)]
+        rows.append((f"**runtime / reference speed, {t} thread{'s' if t > 1 else ''}**",
+                     f"{sp['frame']:.2f} x", f"{sp['temporal_correlation']:.2f} x",
+                     f"{sp['mutual_transformer']:.2f} x", ""))
+    parts += ["## Runtime against the PyTorch reference tracker (p50 / p90 ms)",
+              "Same clip, same thread count (`torch.set_num_threads` = onnxruntime's intra-op "
+              "threads), same `Tracker` code around the network.",
+              md_table(("", "frame", "temporal_correlation", "mutual_transformer", "FPS"), rows)]
+
+    main = results["runtime"]
+    rows = [(stage, f"{main.stages[stage].p50_ms:.2f}", f"{main.stages[stage].p90_ms:.2f}")
+            for stage in STAGES]
+    rows.append(("frame (end to end)", f"{main.frame.p50_ms:.2f}", f"{main.frame.p90_ms:.2f}"))
+    parts += ["## Where a frame's time goes (runtime, 1 target, "
+              f"{s['threads']} threads, level all)",
+              md_table(("stage", "p50 ms", "p90 ms"), rows),
+              f"Overhead (frame time / graph time, median per frame): **{main.overhead:.3f}** "
+              f"(ratio of totals {main.overhead_mean:.3f})."]
+
+    parts += ["## Where the graph time goes (onnxruntime's profiler, main configuration)",
+              profile_markdown(report["op_profile_ms_per_frame"])]
+
+    rows = []
+    for engine in ("runtime", "reference"):
+        th = comp["threads"][engine]
+        rows.append((engine, *(f"{v:.2f}" for v in th["fps"].values()), f"{th['scaling']:.2f} x"))
+    parts += ["## Threads (FPS, 1 target)",
+              md_table(("", *(f"{t} thread{'s' if t > 1 else ''}" for t in THREADS),
+                        "scaling"), rows)]
+
+    rows = [(n, f"{v['batched_targets_per_s']:.2f}", f"{v['one_by_one_targets_per_s']:.2f}",
+             f"{v['ratio']:.2f} x") for n, v in comp["targets"].items()]
+    parts += [f"## Targets per frame ({s['threads']} threads; targets/s)",
+              md_table(("targets", "batched", "one by one", "batched / one by one"), rows),
+              "With 1 target both are the same call."]
+
+    opt = comp["optimization"]
+    rows = [(level, _ms(results["runtime" if level == "all" else f"opt_{level}"]),
+             f"{fps:.2f}", f"{fps / opt['fps']['disable']:.2f} x")
+            for level, fps in opt["fps"].items()]
+    parts += ["## onnxruntime graph optimisation level (1 target)",
+              md_table(("level", "frame p50 / p90 ms", "FPS", "vs disable"), rows),
+              f"Best: **{opt['best']}**, {opt['best_vs_disable']:.2f} x the unoptimised graphs "
+              f"({opt['best_vs_all']:.2f} x the default `all`)."]
+
+    c = report["counts"]
+    rows = [(f"{name} (paper)", f"{row['macs'] / 1e9:.2f} G",
+             f"{2 * row['macs'] / 1e9:.2f} G", f"{row['params'] / 1e6:.2f} M")
+            for name, row in sorted(c["paper"].items(), key=lambda kv: kv[0] != "TCTrack")]
+    conv, true = c["paper_convention"], c["true"]
+    rows.append(("MT-Track here, thop 0.1.1 (paper convention)", f"{conv['macs'] / 1e9:.2f} G",
+                 f"{2 * conv['macs'] / 1e9:.2f} G", f"{conv['params'] / 1e6:.2f} M"))
+    rows.append(("MT-Track here, true (graphs; all parameters)", f"{true['macs'] / 1e9:.2f} G",
+                 f"{2 * true['macs'] / 1e9:.2f} G", f"{true['params'] / 1e6:.2f} M"))
+    graphs = [(name, f"{g.macs / 1e9:.3f} G", f"{2 * g.macs / 1e9:.3f} G",
+               f"{g.params / 1e6:.3f} M",
+               "once per track" if g.gflops_per_s is None else f"{g.gflops_per_s:.1f}")
+              for name, g in main.graphs.items()]
+    parts += ["## Counts (per-frame step, one target)",
+              "The paper's \"FLOPs\" are thop's MACs; FLOPs here = 2 x MACs.",
+              md_table(("", "MACs", "FLOPs", "params"), rows),
+              md_table(("graph (true, from the manifest)", "MACs", "FLOPs", "params",
+                        "achieved GFLOP/s"), graphs)]
+
+    notes = [f"- **{t['target']}**: {t['value']:.2f}, {'met' if t['met'] else 'missed'}."
+             + (f" {t['note']}" if t["note"] else "") for t in report["targets"]]
+    parts += ["## Targets", "\n".join(notes)]
+    return "\n\n".join(parts) + "\n"
+
+
+# ---- the run ----------------------------------------------------------------------------------
+
+
+def write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def update_readme(path: Path, summary: str) -> None:
+    text = path.read_text()
+    begin, end = text.find(README_BEGIN), text.find(README_END)
+    if begin < 0 or end < begin:
+        raise ValueError(f"{path} has no {README_BEGIN} ... {README_END} section to replace")
+    new = text[: begin + len(README_BEGIN)] + "\n" + summary + "\n" + text[end:]
+    write_atomic(path, new)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results",
+                        help="folder for bench.json and bench.md (made if missing)")
+    parser.add_argument("--frames", type=int, default=None,
+                        help="timed frames per configuration (default 20; --quick 4)")
+    parser.add_argument("--rounds", type=int, default=None,
+                        help="interleaved rounds the frames are split into (default 4; --quick 2)")
+    parser.add_argument("--warmup", type=int, default=2,
+                        help="untimed frames per configuration before the first round")
+    parser.add_argument("--threads", type=int, default=THREADS[-1],
+                        help=f"the main thread count (default {THREADS[-1]})")
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke run: quarter-width network, few frames")
+    parser.add_argument("--readme", type=Path, default=None, metavar="FILE",
+                        help=f"replace FILE's {README_BEGIN} ... {README_END} section")
+    args = parser.parse_args(argv)
+    frames = args.frames or (4 if args.quick else 20)
+    rounds = min(args.rounds or (2 if args.quick else 4), frames)
+    if frames < 1 or rounds < 1 or args.warmup < 0 or args.threads not in THREADS:
+        print(f"{PROG}: error: --frames and --rounds must be >= 1, --warmup >= 0, --threads "
+              f"one of {THREADS}", file=sys.stderr)
+        return 2
+    if args.readme is not None and README_BEGIN not in args.readme.read_text():
+        print(f"{PROG}: error: {args.readme} has no {README_BEGIN} ... {README_END} section",
+              file=sys.stderr)
+        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    def log(message: str) -> None:
+        print(f"{PROG}: {message}", file=sys.stderr, flush=True)
+
+    width = 0.25 if args.quick else 1.0
+    load_start = load_average()
+    log(f"load average {load_start}; building the {'quarter-width' if args.quick else 'full-size'}"
+        " seeded random network")
+    model = seeded_random_model(0, ModelConfig.scaled(width) if width != 1.0 else None)
+    with tempfile.TemporaryDirectory(prefix="mtt-bench-") as tmp:
+        model_dir = Path(tmp) / "model"
+        log("exporting it")
+        export_model(model, model_dir)
+        manifest = load_manifest(model_dir)
+        log("counting MACs and parameters (thop convention and true)")
+        count_report = counts(model, seed=0, model_dir=model_dir)
+        clip_frames, box = bench_clip(frames + args.warmup + rounds + 1, seed=0)
+
+        trackers: dict[tuple[str, int, str], Tracker] = {}
+        reference = reference_tracker(model)
+
+        def make_tracker(c: Config) -> Tracker:
+            if c.engine == "reference":
+                return reference
+            key = (c.engine, c.threads, c.optimization)
+            if key not in trackers:  # one set of sessions per thread count and level
+                trackers[key] = Tracker(model_dir, threads=c.threads,
+                                        optimization=c.optimization)
+            return trackers[key]
+
+        configs = plan(args.threads)
+        log(f"{len(configs)} configurations, {frames} frames each in {rounds} rounds")
+        samples, loads = measure(configs, make_tracker, clip_frames, box, frames, rounds,
+                                 args.warmup, log)
+        profile_runs = min(frames, 5)
+        log(f"profiling the main configuration ({profile_runs} frames, onnxruntime's profiler)")
+        profile = op_profile(model_dir, args.threads, clip_frames, box, profile_runs)
+    results = summarize(configs, samples, manifest, args)
+    machine = machine_info()
+    comp = comparisons(results, args.threads)
+    report: dict[str, Any] = {
+        "format": "mtt-bench-suite-1",
+        "settings": {"mode": "quick, quarter width" if args.quick else "full size",
+                     "quick": args.quick, "width": width, "frames": frames, "rounds": rounds,
+                     "warmup": args.warmup, "threads": args.threads,
+                     "torch_threads": "set to each configuration's thread count",
+                     "clip": "generated 640x360, seed 0", "weights": "seeded random, seed 0"},
+        "machine": {**machine, "torch": torch.__version__},
+        "machine_line": machine_line(machine, torch.__version__),
+        "load_average": {"start": load_start, "rounds": loads[1:]},
+        "comparisons": comp,
+        "op_profile_ms_per_frame": profile,
+        "counts": {**count_report, "graphs": {
+            name: {"macs": g.macs, "params": g.params} for name, g in manifest.graphs.items()}},
+        "paper": PAPER,
+        "configs": {name: {"config": r.config, **{k: v for k, v in r.to_dict().items()
+                                                   if k not in ("machine", "units", "config")}}
+                    for name, r in results.items()},
+        "units": next(iter(results.values())).to_dict()["units"],
+    }
+    report["targets"] = check_targets(results, comp, args.threads, profile)
+    markdown = full_markdown(report, results)
+    write_atomic(args.out / "bench.json", json.dumps(report, indent=2) + "\n")
+    write_atomic(args.out / "bench.md", markdown)
+    print(markdown)
+    if args.readme is not None:
+        update_readme(args.readme, summary_markdown(report, results))
+        log(f"updated {args.readme}")
+    log(f"wrote {args.out / 'bench.json'} and {args.out / 'bench.md'}")
+    return 0
+
+
+def summarize(configs: Sequence[Config], samples: dict[str, Samples], manifest: Manifest,
+              args: argparse.Namespace) -> dict[str, BenchResult]:
+    out = {}
+    for c in configs:
+        config = {"name": c.name, **c.to_dict(), "frames": len(samples[c.name].frame)}
+        out[c.name] = BenchResult.from_samples(samples[c.name], manifest, config)
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main())

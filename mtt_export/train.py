@@ -1,0 +1,273 @@
+"""Training MT-Track on generated sequences (the paper's recipe where it applies).
+
+One sample: a template frame and a search clip of L + 1 frames (L = 3 previous frames and the
+current one) from one sequence, the template at most ``max_gap`` frames from the current frame.
+Search crops are centred near the target (a random shift and scale, as tracking would leave
+them), so the labels are not always at the crop centre. Losses (TCTrack lineage): cross-entropy
+on the classification map, binary cross-entropy on the quality logit against the centre-ness of
+positive cells, and an IoU loss on the boxes of positive cells. SGD with momentum 0.9; the
+learning rate decays in log space from ``lr_start`` to ``lr_end``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.nn import functional as F
+
+from mtt_runtime.constants import TrackingConstants
+from mtt_runtime.geometry import box_to_center, channel_mean, crop, crop_sides
+from mtt_runtime.synthetic import ClipSpec, generate_clip
+
+from .checkpoint import build_model, save_checkpoint
+from .config import ModelConfig
+from .model import MTTrack
+from .reference import tracking_constants
+
+# Seeds of generated training sequences; evaluation suites must use seeds outside this range.
+TRAIN_SEEDS = range(100_000, 200_000)
+
+
+@dataclass
+class TrainConfig:
+    width: float = 0.25
+    steps: int = 2000
+    batch: int = 16
+    previous_frames: int = 3  # L
+    max_gap: int = 100  # template to current frame, at most (the paper)
+    lr_start: float = 1e-2
+    lr_end: float = 1e-3
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    clip_frames: int = 80
+    pool: int = 48  # sequences held at once; a few are replaced every step
+    refresh: int = 2
+    shift: float = 0.25  # max crop-centre shift, as a fraction of the target size... in crop px
+    seed: int = 0
+    log_every: int = 10
+    save_every: int = 100
+
+    def model_config(self) -> ModelConfig:
+        return ModelConfig() if self.width == 1.0 else ModelConfig.scaled(self.width)
+
+
+def _random_spec(rng: np.random.Generator, frames: int, seed: int) -> ClipSpec:
+    w = float(rng.uniform(14, 64))
+    h = float(np.clip(w * rng.uniform(0.5, 2.0), 12, 80))
+    return ClipSpec(
+        frames=frames,
+        target_size=(w, h),
+        motion=str(rng.choice(["static", "smooth", "smooth", "fast"])),
+        scale_change=float(rng.uniform(-0.4, 0.6)),
+        distractor=bool(rng.random() < 0.5),
+        camera_jitter=float(rng.uniform(0, 2)),
+        camera_pan=float(rng.uniform(0, 80)),
+        illumination_change=float(rng.uniform(0, 0.3)),
+        occlusion=bool(rng.random() < 0.2),
+        seed=seed,
+    )
+
+
+class SequencePool:
+    """A rolling pool of generated sequences (generation is cheap, memory is not)."""
+
+    def __init__(self, cfg: TrainConfig, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        self.clips = [self._new() for _ in range(cfg.pool)]
+
+    def _new(self):
+        seed = int(self.rng.integers(TRAIN_SEEDS.start, TRAIN_SEEDS.stop))
+        try:
+            return generate_clip(_random_spec(self.rng, self.cfg.clip_frames, seed))
+        except Exception:  # a random spec that does not fit the frame: draw another
+            return self._new()
+
+    def refresh(self) -> None:
+        for _ in range(self.cfg.refresh):
+            self.clips[int(self.rng.integers(len(self.clips)))] = self._new()
+
+
+@dataclass
+class Batch:
+    template: Tensor  # (B,3,127,127)
+    search: Tensor  # (B,L+1,3,287,287)
+    roi_centers: Tensor  # (B,L-1,2) target centre in frames 1..L-1, crop pixels
+    target: Tensor  # (B,4) current frame's box x1,y1,x2,y2 in crop pixels
+
+
+def sample_batch(pool: SequencePool, cfg: TrainConfig, c: TrackingConstants) -> Batch:
+    rng = pool.rng
+    templates, searches, rois, targets = [], [], [], []
+    length = cfg.previous_frames + 1
+    for _ in range(cfg.batch):
+        clip = pool.clips[int(rng.integers(len(pool.clips)))]
+        n = len(clip)
+        current = int(rng.integers(length - 1, n))
+        lo, hi = max(0, current - cfg.max_gap), min(n - 1, current + cfg.max_gap)
+        t_idx = int(rng.integers(lo, hi + 1))
+        cx, cy, w, h = box_to_center(tuple(clip.boxes[t_idx]))
+        s_z, _, _ = crop_sides(w, h, c)
+        frame = clip.frames[t_idx]
+        templates.append(crop(frame, (cx, cy), s_z, c.template_size, channel_mean(frame)))
+        seq, roi = [], []
+        for k, idx in enumerate(range(current - length + 1, current + 1)):
+            bx, by, bw, bh = box_to_center(tuple(clip.boxes[idx]))
+            _, s_x, scale = crop_sides(bw, bh, c)
+            s_x *= float(np.exp(rng.uniform(-0.15, 0.15)))
+            scale = c.search_size / s_x
+            # Shift the crop as a tracker's error would (crop pixels -> frame pixels).
+            dx, dy = rng.uniform(-1, 1, size=2) * cfg.shift * c.search_size / 4
+            ox, oy = bx + dx / scale, by + dy / scale
+            img = clip.frames[idx]
+            seq.append(crop(img, (ox, oy), s_x, c.search_size, channel_mean(img)))
+            in_crop = (c.search_center + (bx - ox) * scale, c.search_center + (by - oy) * scale)
+            if 0 < k < length - 1:
+                roi.append(in_crop)
+            if k == length - 1:
+                half_w, half_h = bw * scale / 2, bh * scale / 2
+                targets.append([in_crop[0] - half_w, in_crop[1] - half_h,
+                                in_crop[0] + half_w, in_crop[1] + half_h])
+        searches.append(np.stack(seq))
+        rois.append(np.array(roi, np.float32).reshape(-1, 2))
+    return Batch(
+        torch.from_numpy(np.stack(templates)),
+        torch.from_numpy(np.stack(searches)),
+        torch.from_numpy(np.stack(rois)),
+        torch.tensor(targets, dtype=torch.float32),
+    )
+
+
+def cell_centers(c: TrackingConstants) -> Tensor:
+    """(S,) crop-pixel positions of the head cells along one axis."""
+    return torch.arange(c.score_size, dtype=torch.float32) * c.head_stride + c.head_offset
+
+
+def tracking_losses(
+    cls: Tensor, quality: Tensor, loc: Tensor, target: Tensor, c: TrackingConstants
+) -> dict[str, Tensor]:
+    """The three losses for head maps (B,2|1|4,S,S) against boxes (B,4) x1,y1,x2,y2."""
+    pos = cell_centers(c)
+    px = pos[None, None, :]  # columns
+    py = pos[None, :, None]  # rows
+    x1, y1, x2, y2 = (target[:, k, None, None] for k in range(4))
+    size = c.score_size
+    left, right, top, bottom = (
+        v.expand(-1, size, size) for v in (px - x1, x2 - px, py - y1, y2 - py)
+    )
+    inside = (left > 0) & (right > 0) & (top > 0) & (bottom > 0)
+    gcx, gcy = (x1 + x2) / 2, (y1 + y2) / 2
+    central = (((px - gcx).abs() < (x2 - x1) / 4) & ((py - gcy).abs() < (y2 - y1) / 4))
+    central = central.expand(-1, size, size).clone()
+    positive = (inside & central).clone()
+    # Every sample has at least the cell nearest to its centre as a positive.
+    nearest_x = (pos[None, :] - gcx[:, 0]).abs().argmin(dim=1)
+    nearest_y = (pos[None, :] - gcy[:, 0]).abs().argmin(dim=1)
+    positive[torch.arange(len(target)), nearest_y, nearest_x] = True
+    label = positive.long()
+
+    ce = F.cross_entropy(cls, label, reduction="none")
+    pos_w, neg_w = positive.float(), (~positive).float()
+    loss_cls = 0.5 * ((ce * pos_w).sum() / pos_w.sum().clamp(min=1)
+                      + (ce * neg_w).sum() / neg_w.sum().clamp(min=1))
+
+    sides_t = torch.stack([left, right, top, bottom], dim=1).clamp(min=1e-3)
+    sides_p = torch.atanh(loc.clamp(-c.loc_clip, c.loc_clip)) * c.loc_scale
+    sides_p = sides_p.clamp(min=0)
+    overlap = torch.minimum(sides_p, sides_t)  # both boxes share the cell as a corner point
+    inter = (overlap[:, 0] + overlap[:, 1]) * (overlap[:, 2] + overlap[:, 3])
+    area_p = (sides_p[:, 0] + sides_p[:, 1]) * (sides_p[:, 2] + sides_p[:, 3])
+    area_t = (sides_t[:, 0] + sides_t[:, 1]) * (sides_t[:, 2] + sides_t[:, 3])
+    iou = inter / (area_p + area_t - inter).clamp(min=1e-6)
+    loss_iou = ((1 - iou) * pos_w).sum() / pos_w.sum().clamp(min=1)
+
+    def ratio(a: Tensor, b: Tensor) -> Tensor:
+        return torch.minimum(a, b) / torch.maximum(a, b)
+
+    s = sides_t
+    centerness = torch.sqrt(ratio(s[:, 0], s[:, 1]) * ratio(s[:, 2], s[:, 3]))
+    bce = F.binary_cross_entropy_with_logits(quality[:, 0], centerness, reduction="none")
+    loss_quality = (bce * pos_w).sum() / pos_w.sum().clamp(min=1)
+    return {"cls": loss_cls, "quality": loss_quality, "iou": loss_iou}
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """Log-space decay from lr_start to lr_end over the run (the paper's schedule)."""
+    frac = step / max(1, cfg.steps - 1)
+    return float(math.exp(math.log(cfg.lr_start) + frac * math.log(cfg.lr_end / cfg.lr_start)))
+
+
+@dataclass
+class TrainState:
+    step: int = 0
+    history: list[dict] = field(default_factory=list)
+
+
+def _save(model: MTTrack, opt: torch.optim.Optimizer, state: TrainState, cfg: TrainConfig,
+          folder: Path) -> None:
+    save_checkpoint(model, folder / "model.pt")
+    torch.save({"optimizer": opt.state_dict(), "step": state.step, "config": asdict(cfg),
+                "history": state.history}, folder / "resume.pt.tmp")
+    (folder / "resume.pt.tmp").replace(folder / "resume.pt")
+
+
+def train(cfg: TrainConfig, folder: Path, resume: bool = True,
+          log: Callable[[str], None] = print) -> MTTrack:
+    """Train into ``folder`` (model.pt, resume.pt, log.jsonl); resumes from resume.pt."""
+    folder.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    model = build_model(seed=cfg.seed, config=cfg.model_config())
+    c = tracking_constants(model)
+    opt = torch.optim.SGD(model.parameters(), lr=cfg.lr_start, momentum=cfg.momentum,
+                          weight_decay=cfg.weight_decay)
+    state = TrainState()
+    if resume and (folder / "resume.pt").is_file():
+        from .checkpoint import load_checkpoint
+
+        model = load_checkpoint(folder / "model.pt")
+        opt = torch.optim.SGD(model.parameters(), lr=cfg.lr_start, momentum=cfg.momentum,
+                              weight_decay=cfg.weight_decay)
+        saved = torch.load(folder / "resume.pt", weights_only=True)
+        opt.load_state_dict(saved["optimizer"])
+        state = TrainState(step=int(saved["step"]), history=list(saved["history"]))
+        log(f"resumed at step {state.step}")
+    rng = np.random.default_rng(cfg.seed + state.step)
+    pool = SequencePool(cfg, rng)
+    model.train()
+    start = time.perf_counter()
+    with open(folder / "log.jsonl", "a") as log_file:
+        while state.step < cfg.steps:
+            lr = learning_rate(cfg, state.step)
+            for group in opt.param_groups:
+                group["lr"] = lr
+            batch = sample_batch(pool, cfg, c)
+            cls, quality, loc = model.forward_clip(batch.template, batch.search, batch.roi_centers)
+            losses = tracking_losses(cls, quality, loc, batch.target, c)
+            total = losses["cls"] + losses["quality"] + losses["iou"]
+            opt.zero_grad(set_to_none=True)
+            total.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            opt.step()
+            pool.refresh()
+            state.step += 1
+            record = {"step": state.step, "lr": lr, "loss": float(total.detach()),
+                      **{k: float(v.detach()) for k, v in losses.items()},
+                      "elapsed_s": round(time.perf_counter() - start, 1)}
+            state.history.append(record)
+            log_file.write(json.dumps(record) + "\n")
+            if state.step % cfg.log_every == 0 or state.step == cfg.steps:
+                log_file.flush()
+                log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                             for k, v in record.items()))
+            if state.step % cfg.save_every == 0 or state.step == cfg.steps:
+                _save(model, opt, state, cfg, folder)
+    model.eval()
+    return model

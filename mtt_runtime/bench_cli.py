@@ -1,0 +1,142 @@
+"""``mtt-bench``: how fast the runtime tracks on this machine (the command to run on the device).
+
+Every option is checked, and the model loaded, before the first frame is timed, so a mistake
+costs no benchmark time. The JSON file is written as NAME.tmp and renamed when complete.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import click
+import onnxruntime as ort
+
+from .bench import format_table, run_benchmark
+from .cli_support import user_errors
+from .errors import InputError
+from .manifest import load_manifest
+
+PROG = "mtt-bench"
+OPTIMIZATIONS = ("disable", "basic", "extended", "all")
+# Short names for the execution providers a user is likely to type.
+PROVIDER_ALIASES = {
+    "cpu": "CPUExecutionProvider",
+    "cuda": "CUDAExecutionProvider",
+    "tensorrt": "TensorrtExecutionProvider",
+    "trt": "TensorrtExecutionProvider",
+    "openvino": "OpenVINOExecutionProvider",
+    "coreml": "CoreMLExecutionProvider",
+}
+
+
+def resolve_provider(name: str) -> str:
+    """An onnxruntime provider name (or alias) that this onnxruntime build has; else InputError."""
+    full = PROVIDER_ALIASES.get(name.lower(), name)
+    available = ort.get_available_providers()
+    if full not in available:
+        raise InputError(
+            f"--provider {name}: not available in this onnxruntime "
+            f"(available: {', '.join(available)})"
+        )
+    return full
+
+
+def _check_output(path: Path) -> None:
+    """One-line InputError unless ``path`` can be written (checked before any timing)."""
+    if path.is_dir():
+        raise InputError(f"--json {path}: is a folder, not a file name")
+    parent = path.parent
+    if not parent.is_dir():
+        raise InputError(f"--json {path}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"--json {path}: cannot write in folder {parent} (permission denied)")
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise InputError(f"--json {path}: cannot write: {exc.strerror or exc}") from None
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("model_dir", type=click.Path(path_type=Path), metavar="MODEL_DIR")
+@click.option("--frames", type=int, default=50, show_default=True, metavar="N",
+              help="Frames timed (after the warm-up).")
+@click.option("--warmup", type=int, default=5, show_default=True, metavar="N",
+              help="Frames run first and not timed (onnxruntime allocates on its first runs).")
+@click.option("--threads", type=int, default=0, show_default=True, metavar="T",
+              help="onnxruntime intra-op threads (0: onnxruntime chooses).")
+@click.option("--targets", type=int, default=1, show_default=True, metavar="N",
+              help="Targets per frame, batched through the graphs.")
+@click.option("--one-by-one", is_flag=True,
+              help="Run the --targets targets one advance() call each instead of batched.")
+@click.option("--provider", default="CPUExecutionProvider", show_default=True, metavar="P",
+              help="onnxruntime execution provider (or cpu, cuda, tensorrt); falls back to "
+                   "the CPU for the nodes it cannot run.")
+@click.option("--optimization", type=click.Choice(OPTIMIZATIONS), default="all",
+              show_default=True, help="onnxruntime graph optimisation level.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the generated clip.")
+@click.option("--json", "json_path", type=click.Path(path_type=Path), default=None,
+              metavar="FILE", help="Also write every figure to FILE as JSON.")
+@user_errors(PROG)
+def bench_main(
+    model_dir: Path, frames: int, warmup: int, threads: int, targets: int, one_by_one: bool,
+    provider: str, optimization: str, seed: int, json_path: Path | None,
+) -> None:
+    """Time the runtime on MODEL_DIR (an exported model) over a generated clip.
+
+    Prints, per stage (crop, temporal_correlation graph, mutual_transformer graph,
+    decode_update), the median and 90th-percentile latency; the end-to-end FPS and
+    targets/s; the overhead (frame time / time in the graphs); the MACs, FLOPs and
+    parameters of each graph (from the manifest, per target) and the GFLOP/s each
+    achieves. One FLOP = one multiply or add: FLOPs = 2 x MACs. Needs no torch.
+
+    \b
+    --json FILE holds at least
+      {"fps": F, "targets_per_s": T, "overhead": R,
+       "stages": {NAME: {"p50_ms": A, "p90_ms": B}},
+       "graphs": {NAME: {"macs": M, "params": P, "gflops_per_s": G}}}
+    plus config, machine (CPU, cores, load, versions) and units (what each key means).
+
+    Timings on a machine that is busy with other work are noisy: look at the load
+    average it prints. Errors exit with code 2.
+
+    \b
+    Example:
+      mtt-bench ~/.cache/mtt/demo-model --frames 100 --threads 4
+      mtt-bench model/ --targets 8 --json bench8.json
+      mtt-bench model/ --provider cuda --frames 200
+    """
+    if frames < 1:
+        raise InputError(f"--frames must be at least 1, got {frames}")
+    if warmup < 0:
+        raise InputError(f"--warmup must be 0 or more, got {warmup}")
+    if threads < 0:
+        raise InputError(f"--threads must be 0 (onnxruntime chooses) or more, got {threads}")
+    if targets < 1:
+        raise InputError(f"--targets must be at least 1, got {targets}")
+    if seed < 0:
+        raise InputError(f"--seed must be 0 or more, got {seed}")
+    provider = resolve_provider(provider)
+    if json_path is not None:
+        _check_output(json_path)
+    load_manifest(model_dir)  # a one-line ModelError now rather than after the clip is made
+
+    result = run_benchmark(
+        model_dir, frames=frames, threads=threads, targets=targets, provider=provider,
+        optimization=optimization, warmup=warmup, batched=not one_by_one, seed=seed,
+    )
+    click.echo(format_table(result))
+    if json_path is not None:
+        figures = [result.fps, result.targets_per_s, result.overhead]
+        if not all(math.isfinite(v) for v in figures):  # pragma: no cover - a bug if it happens
+            raise RuntimeError(f"non-finite figures: {figures}")
+        _write_atomic(json_path, result.to_json())
+        click.echo(f"wrote {json_path}")

@@ -1,0 +1,224 @@
+"""``mtt-eval``: one-pass evaluation of MT-Track (and other trackers' results) on a dataset.
+
+    mtt-eval DATASET_DIR [--model DIR] [--out DIR] [--compare [NAME=]RESULTS_DIR ...]
+    mtt-eval --suite uav [--model DIR] [--out DIR]
+
+Writes into OUT: ``results/<sequence>.txt`` (pysot layout, one x,y,w,h line a frame),
+``summary.json`` (``{"overall": {"precision", "norm_precision", "success_auc", ...},
+"sequences": {NAME: {...}}, "attributes": {...}, "compared": {...}, ...}``), ``table.md`` (the
+trackers side by side, overall and per attribute) and, with matplotlib, ``success.png``,
+``precision.png`` and ``norm_precision.png``. Everything the user controls is checked before
+the first frame is tracked.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from mtt_runtime.cli_support import user_errors
+from mtt_runtime.defaults import resolve_model_dir
+from mtt_runtime.errors import InputError
+from mtt_runtime.manifest import MANIFEST_NAME
+
+from .datasets import LAYOUT_ALIASES, LAYOUTS, Dataset, load_dataset
+from .ope import TrackerEvaluation, evaluate, load_results, markdown_table, results_fps
+from .runner import MttFactory, SequenceRun, default_workers, run_dataset
+from .suite import ensure_suite, suite_names
+
+PROG = "mtt-eval"
+DEFAULT_OUT = "eval_out"
+
+
+def parse_compare(text: str) -> tuple[str, Path]:
+    """``NAME=DIR`` or ``DIR`` (named after the folder; a ``results`` folder after its parent)."""
+    name, sep, rest = text.partition("=")
+    if sep and name and "/" not in name and os.sep not in name:
+        folder = Path(rest).expanduser()  # the shell leaves NAME=~/dir unexpanded
+    else:
+        name, folder = "", Path(text).expanduser()
+    if not name:
+        resolved = folder.resolve()
+        name = resolved.parent.name if resolved.name == "results" else resolved.name
+    return name, folder
+
+
+def run_fps(runs: dict[str, SequenceRun]) -> float | None:
+    """Frames per second over all sequences: tracked frames / seconds in ``update``."""
+    seconds = sum(r.seconds for r in runs.values())
+    return sum(r.tracked for r in runs.values()) / seconds if seconds > 0 else None
+
+
+def write_json(path: Path, document: dict[str, Any]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(document, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def write_outputs(
+    out: Path,
+    dataset: Dataset,
+    evaluations: list[TrackerEvaluation],
+    extra: dict[str, Any],
+    plots: bool,
+    prefix: str = "",
+) -> list[Path]:
+    """summary.json, table.md and the plots for ``evaluations`` (the first is the primary)."""
+    primary, others = evaluations[0], evaluations[1:]
+    document = {
+        **primary.to_json(),
+        "dataset": dataset.name,
+        "layout": dataset.layout,
+        "root": str(dataset.root),
+        "sequence_attributes": {s.name: list(s.attributes) for s in dataset.sequences},
+        "skipped": dataset.skipped,
+        **extra,
+        "compared": {e.tracker: e.to_json() for e in others},
+    }
+    written = [out / f"{prefix}summary.json", out / f"{prefix}table.md"]
+    write_json(written[0], document)
+    table = markdown_table(evaluations, f"OPE on {dataset.name} ({len(dataset)} sequences)")
+    written[1].write_text(table, encoding="utf-8")
+    if plots:
+        from .plots import missing_hint, save_ope_plots
+
+        hint = missing_hint()
+        if hint:
+            click.echo(f"{PROG}: {hint}", err=True)
+        else:
+            written += save_ope_plots(evaluations, out, dataset.name, prefix=prefix)
+    return written
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("dataset_dir", required=False, type=click.Path(path_type=Path))
+@click.option("--suite", help=f"Evaluate a generated suite instead ({', '.join(suite_names())}).")
+@click.option("--cache", type=click.Path(path_type=Path),
+              help="Where generated suites are kept (default $MTT_HOME/suites).")
+@click.option("--layout", help="Force a layout: " + ", ".join([*LAYOUTS, *LAYOUT_ALIASES])
+              + " (default: detected).")
+@click.option("--sequences", help="Only these sequences (comma-separated names).")
+@click.option("--model", type=click.Path(path_type=Path),
+              help="Exported model folder (default $MTT_MODEL, else the demo model).")
+@click.option("--tau", type=float, help="Override the model's memory-update threshold.")
+@click.option("--name", "tracker_name", default="MT-Track", show_default=True,
+              help="Our tracker's name in tables and plots.")
+@click.option("--out", type=click.Path(path_type=Path), default=DEFAULT_OUT, show_default=True,
+              help="Output folder.")
+@click.option("--workers", type=click.IntRange(min=1),
+              help="Processes, one sequence each at a time (default: one per core).")
+@click.option("--compare", multiple=True, metavar="[NAME=]DIR",
+              help="Score another tracker's result folder (<sequence>.txt files) beside ours; "
+                   "repeatable.")
+@click.option("--no-track", is_flag=True,
+              help="Do not run MT-Track: only score the --compare folders (the first is primary).")
+@click.option("--no-plots", is_flag=True, help="Do not draw the PNG plots.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@user_errors(PROG)
+def eval_main(
+    dataset_dir: Path | None,
+    suite: str | None,
+    cache: Path | None,
+    layout: str | None,
+    sequences: str | None,
+    model: Path | None,
+    tau: float | None,
+    tracker_name: str,
+    out: Path,
+    workers: int | None,
+    compare: tuple[str, ...],
+    no_track: bool,
+    no_plots: bool,
+    quiet: bool,
+) -> None:
+    """One-pass evaluation (precision at 20 px, normalised precision, success AUC) of MT-Track
+    on DATASET_DIR (OTB, DTB70, UAV123, UAV123@10fps, UAVTrack112_L layouts or ours).
+
+    \b
+    Examples:
+      mtt-eval ~/data/DTB70 --model model/ --out dtb70_eval
+      mtt-eval --suite uav --out eval_out
+      mtt-eval ~/data/UAV123_10fps --out ev --compare TCTrack=~/results/UAV123_10fps/TCTrack
+    """
+    if (dataset_dir is None) == (suite is None):
+        raise InputError("give either DATASET_DIR or --suite NAME (one of them)")
+    if no_track and not compare:
+        raise InputError("--no-track needs at least one --compare folder to score")
+    if suite:
+        root = ensure_suite(suite, cache)
+    else:
+        assert dataset_dir is not None  # checked above
+        root = dataset_dir.expanduser()
+    names = [n.strip() for n in sequences.split(",") if n.strip()] if sequences else None
+    dataset = load_dataset(root, layout, names)
+    if suite:  # the cache folder's name carries a digest; plots and tables say the suite's name
+        dataset = dataclasses.replace(dataset, name=f"{suite} suite")
+    frames = sum(s.frames for s in dataset.sequences)
+    click.echo(
+        f"{PROG}: {dataset.name} ({dataset.layout} layout): {len(dataset)} sequences, "
+        f"{frames} frames",
+        err=True,
+    )
+    for name, reason in dataset.skipped.items():
+        click.echo(f"{PROG}: warning: sequence {name} skipped: {reason}", err=True)
+
+    # Everything the user named is read before any tracking time is spent.
+    others = []
+    names_seen = {tracker_name} if not no_track else set()
+    for text in compare:
+        name, folder = parse_compare(text)
+        if name in names_seen:
+            raise InputError(f"--compare {text}: tracker name {name!r} used twice (use NAME=DIR)")
+        names_seen.add(name)
+        others.append((name, load_results(folder, dataset), results_fps(folder)))
+    model_dir = None
+    if not no_track:
+        model_dir = resolve_model_dir(model)
+        if not (model_dir / MANIFEST_NAME).is_file():
+            raise InputError(f"--model {model_dir}: no {MANIFEST_NAME} (not an exported model)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot create folder ({exc.strerror or exc})") from None
+
+    evaluations: list[TrackerEvaluation] = []
+    extra: dict[str, Any] = {}
+    if model_dir is not None:
+        count = workers or default_workers()
+        runs = run_dataset(
+            dataset,
+            MttFactory(str(model_dir), tau, tracker_name),
+            out / "results",
+            workers=count,
+            progress=not quiet,
+        )
+        # Scored from the files as written, so the summary is what anyone re-scoring the
+        # results folder gets (the files round boxes to 1e-4 px).
+        predictions = load_results(out / "results", dataset)
+        ours = evaluate(tracker_name, dataset, predictions, fps=run_fps(runs))
+        evaluations.append(ours)
+        extra = {
+            "model": str(model_dir),
+            "workers": min(count, len(dataset)),
+            "onnxruntime_threads": 1,
+            "frames_tracked": sum(r.tracked for r in runs.values()),
+            "bad_frames": {n: r.bad_frames for n, r in runs.items() if r.bad_frames},
+        }
+    for name, predictions, fps in others:
+        evaluations.append(evaluate(name, dataset, predictions, fps=fps))
+
+    written = write_outputs(out, dataset, evaluations, extra, plots=not no_plots)
+    click.echo((out / "table.md").read_text(encoding="utf-8"), nl=False)
+    for path in written:
+        click.echo(f"{PROG}: wrote {path}", err=True)
+
+
+if __name__ == "__main__":  # python -m mtt_runtime.evaluation.cli
+    eval_main(prog_name=PROG)
+    sys.exit(0)
