@@ -224,11 +224,13 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
 @click.option("--seed", default=0, show_default=True)
 @click.option("--lr-start", default=1e-2, show_default=True)
 @click.option("--lr-end", default=1e-3, show_default=True)
+@click.option("--stop-after", type=int, default=None,
+              help="Stop after this many steps of the --steps schedule.")
 @click.option("--resume/--no-resume", default=True, show_default=True,
               help="Continue from OUT/resume.pt if it exists.")
 @user_errors("mtt-train")
 def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_start: float,
-               lr_end: float, resume: bool) -> None:
+               lr_end: float, stop_after: int | None, resume: bool) -> None:
     """Train MT-Track on generated sequences into OUT (model.pt, resume.pt, log.jsonl).
 
     Runs on the CPU; OUT/model.pt is a checkpoint mtt-export takes. Interrupt and rerun to
@@ -246,6 +248,7 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
         raise InputError(f"--width {width}: must lie in 0.05..4")
     cfg = TrainConfig(width=width, steps=steps, batch=batch, seed=seed, lr_start=lr_start,
                       lr_end=lr_end)
-    train(cfg, out, resume=resume, log=lambda line: click.echo(line, err=True))
+    train(cfg, out, resume=resume, log=lambda line: click.echo(line, err=True),
+          stop_after=stop_after)
     click.echo(f"wrote {out / 'model.pt'}")
 __all__ = ["checkpoint_main", "export_main", "train_main", "verify_main", "CheckpointError"]

@@ -220,8 +220,14 @@ def _save(model: MTTrack, opt: torch.optim.Optimizer, state: TrainState, cfg: Tr
 
 
 def train(cfg: TrainConfig, folder: Path, resume: bool = True,
-          log: Callable[[str], None] = print) -> MTTrack:
-    """Train into ``folder`` (model.pt, resume.pt, log.jsonl); resumes from resume.pt."""
+          log: Callable[[str], None] = print, stop_after: int | None = None) -> MTTrack:
+    """Train into ``folder`` (model.pt, resume.pt, log.jsonl); resumes from resume.pt.
+
+    ``stop_after`` ends the run after that many steps of the ``cfg.steps`` schedule (the
+    learning rate still follows the full schedule), so a short run is the exact prefix of a
+    long one. A run resumed from resume.pt draws different samples from then on than an
+    uninterrupted one would (the sampler restarts from the step's seed).
+    """
     folder.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
     model = build_model(seed=cfg.seed, config=cfg.model_config())
@@ -244,7 +250,8 @@ def train(cfg: TrainConfig, folder: Path, resume: bool = True,
     model.train()
     start = time.perf_counter()
     with open(folder / "log.jsonl", "a") as log_file:
-        while state.step < cfg.steps:
+        last = cfg.steps if stop_after is None else min(cfg.steps, stop_after)
+        while state.step < last:
             lr = learning_rate(cfg, state.step)
             for group in opt.param_groups:
                 group["lr"] = lr
@@ -263,11 +270,11 @@ def train(cfg: TrainConfig, folder: Path, resume: bool = True,
                       "elapsed_s": round(time.perf_counter() - start, 1)}
             state.history.append(record)
             log_file.write(json.dumps(record) + "\n")
-            if state.step % cfg.log_every == 0 or state.step == cfg.steps:
+            if state.step % cfg.log_every == 0 or state.step == last:
                 log_file.flush()
                 log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                              for k, v in record.items()))
-            if state.step % cfg.save_every == 0 or state.step == cfg.steps:
+            if state.step % cfg.save_every == 0 or state.step == last:
                 _save(model, opt, state, cfg, folder)
     model.eval()
     return model
