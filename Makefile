@@ -7,8 +7,13 @@ MTT_HOME ?= $(HOME)/.cache/mtt
 export MTT_HOME
 DEMO_MODEL := $(MTT_HOME)/demo-model
 DEMO_DIR := demo_out
+# KCF and CSRT live in opencv-contrib-python-headless, which installs the same `cv2` module as
+# the runtime's opencv-python-headless: the two must not share a venv, so rivals get their own.
+BENCH_VENV := .venv-bench
+BENCH_STAMP := $(BENCH_VENV)/.installed
+EVAL_DIR := eval_out
 
-.PHONY: install test lint demo clean
+.PHONY: install test lint demo eval bench-env clean
 
 install: $(STAMP)
 
@@ -38,5 +43,27 @@ demo: install
 		--output $(DEMO_DIR)/boxes.txt --json $(DEMO_DIR)/track.json \
 		--save-video $(DEMO_DIR)/tracked.mp4 --gt $(DEMO_DIR)/clip.mp4.gt.txt
 
+$(BENCH_STAMP): pyproject.toml
+	$(PY) -m venv $(BENCH_VENV)
+	$(BENCH_VENV)/bin/pip install -q --upgrade pip
+	$(BENCH_VENV)/bin/pip install -q --no-deps -e .
+	$(BENCH_VENV)/bin/pip install -q 'numpy>=1.24' 'onnxruntime>=1.17' 'click>=8.1' \
+		'matplotlib>=3.7' 'opencv-contrib-python-headless>=5,<6'
+	touch $(BENCH_STAMP)
+
+bench-env: $(BENCH_STAMP)
+
+$(DEMO_MODEL)/manifest.json: | $(STAMP)
+	mkdir -p $(DEMO_DIR)
+	$(BIN)/mtt-checkpoint random $(DEMO_DIR)/random.pt --seed 0
+	$(BIN)/mtt-export $(DEMO_DIR)/random.pt $(DEMO_MODEL) --force
+
+# The generated `uav` suite (seeds in mtt_runtime/evaluation/suite.py) through mtt-eval, then
+# the OpenCV rivals through the same harness; tables and plots go to benchmarks/results/.
+eval: install $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
+	$(BIN)/mtt-eval --suite uav --model $(DEMO_MODEL) --out $(EVAL_DIR)
+	$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite uav --trackers MIL,KCF,CSRT \
+		--with MT-Track=$(EVAL_DIR) --work $(EVAL_DIR)/rivals --out benchmarks/results
+
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache $(DEMO_DIR)
+	rm -rf $(VENV) $(BENCH_VENV) build *.egg-info .pytest_cache $(DEMO_DIR) $(EVAL_DIR)

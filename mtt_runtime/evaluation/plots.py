@@ -104,7 +104,7 @@ def ope_figure(
     figure = Figure(figsize=(6.4, 4.8), dpi=100)
     axes = figure.add_subplot(1, 1, 1)
     colour_of = {name: _COLOURS[i % len(_COLOURS)] for i, (name, _) in enumerate(curves)}
-    style_of = {name: _STYLES[(i // 2) % len(_STYLES)] for i, (name, _) in enumerate(curves)}
+    style_of = {name: _STYLES[i % len(_STYLES)] for i, (name, _) in enumerate(curves)}
     ours = curves[0][0] if curves else None
 
     def rank(item: tuple[str, Curves]) -> float:
@@ -130,9 +130,9 @@ def ope_figure(
     axes.set_xlim(*spec["xlim"])
     axes.set_ylim(0.0, 1.0)
     axes.grid(True, linestyle="--", linewidth=0.5, alpha=0.6)
-    # Success curves fall to the right, precision curves rise: put the legend where the lines
-    # are not.
-    axes.legend(loc="lower left" if kind == "success" else "lower right", fontsize=9)
+    # The paper puts the legend in a lower corner; with weak trackers the curves run there
+    # too, so matplotlib picks the emptiest spot.
+    axes.legend(loc="best", fontsize=9, framealpha=0.9)
     figure.tight_layout()
     return figure
 
