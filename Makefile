@@ -7,13 +7,17 @@ MTT_HOME ?= $(HOME)/.cache/mtt
 export MTT_HOME
 DEMO_MODEL := $(MTT_HOME)/demo-model
 DEMO_DIR := demo_out
+# The committed demo checkpoint (quarter width, trained on generated sequences: weights/README.md)
+DEMO_WEIGHTS := weights/demo.pt
+# The first 800 steps of a 3000-step schedule: how weights/demo.pt was made.
+TRAIN_ARGS := --steps 3000 --stop-after 800 --batch 8 --width 0.25 --seed 0
 # KCF and CSRT live in opencv-contrib-python-headless, which installs the same `cv2` module as
 # the runtime's opencv-python-headless: the two must not share a venv, so rivals get their own.
 BENCH_VENV := .venv-bench
 BENCH_STAMP := $(BENCH_VENV)/.installed
 EVAL_DIR := eval_out
 
-.PHONY: install test lint demo eval bench-env clean
+.PHONY: install test lint demo eval bench-env train-demo clean
 
 install: $(STAMP)
 
@@ -32,16 +36,20 @@ test: install
 lint: install
 	$(BIN)/ruff check mtt_export mtt_runtime benchmarks tests
 
-# A seeded random-weight checkpoint, exported and run on a generated clip. The weights are
-# untrained (a later issue ships trained ones): the box does not follow the target.
+# The committed demo weights, exported, and run on a held-out generated clip (its seed is
+# outside the training range), with the accuracy against the clip's ground truth.
 demo: install
 	mkdir -p $(DEMO_DIR)
-	$(BIN)/mtt-checkpoint random $(DEMO_DIR)/random.pt --seed 0
-	$(BIN)/mtt-export $(DEMO_DIR)/random.pt $(DEMO_MODEL) --force
-	$(BIN)/mtt-clip $(DEMO_DIR)/clip.mp4 --frames 60 --seed 5 > $(DEMO_DIR)/init.txt
+	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force
+	$(BIN)/mtt-clip $(DEMO_DIR)/clip.mp4 --frames 150 --seed 900002 > $(DEMO_DIR)/init.txt
 	$(BIN)/mtt-run $(DEMO_DIR)/clip.mp4 --init "$$(cat $(DEMO_DIR)/init.txt)" \
 		--output $(DEMO_DIR)/boxes.txt --json $(DEMO_DIR)/track.json \
 		--save-video $(DEMO_DIR)/tracked.mp4 --gt $(DEMO_DIR)/clip.mp4.gt.txt
+
+# Retrain the demo checkpoint from scratch (seeded) into demo_out/train/model.pt.
+train-demo: install
+	$(BIN)/mtt-train $(DEMO_DIR)/train $(TRAIN_ARGS) --no-resume
+	@echo "to use it: cp $(DEMO_DIR)/train/model.pt $(DEMO_WEIGHTS) && make demo"
 
 $(BENCH_STAMP): pyproject.toml
 	$(PY) -m venv $(BENCH_VENV)
@@ -53,10 +61,8 @@ $(BENCH_STAMP): pyproject.toml
 
 bench-env: $(BENCH_STAMP)
 
-$(DEMO_MODEL)/manifest.json: | $(STAMP)
-	mkdir -p $(DEMO_DIR)
-	$(BIN)/mtt-checkpoint random $(DEMO_DIR)/random.pt --seed 0
-	$(BIN)/mtt-export $(DEMO_DIR)/random.pt $(DEMO_MODEL) --force
+$(DEMO_MODEL)/manifest.json: $(DEMO_WEIGHTS) | $(STAMP)
+	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force
 
 # The generated `uav` suite (seeds in mtt_runtime/evaluation/suite.py) through mtt-eval, then
 # the OpenCV rivals through the same harness; tables and plots go to benchmarks/results/.
