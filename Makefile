@@ -17,7 +17,7 @@ BENCH_VENV := .venv-bench
 BENCH_STAMP := $(BENCH_VENV)/.installed
 EVAL_DIR := eval_out
 
-.PHONY: install test lint demo eval bench-env train-demo clean
+.PHONY: install test lint demo eval bench bench-env train-demo clean
 
 install: $(STAMP)
 
@@ -70,6 +70,10 @@ eval: install $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 	$(BIN)/mtt-eval --suite uav --model $(DEMO_MODEL) --out $(EVAL_DIR)
 	$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite uav --trackers MIL,KCF,CSRT \
 		--with MT-Track=$(EVAL_DIR) --work $(EVAL_DIR)/rivals --out benchmarks/results
+
+# Speed side by side on the full-size network (a quiet machine gives figures worth quoting).
+bench: install
+	$(BIN)/python benchmarks/run_bench.py --out benchmarks/results --readme README.md
 
 clean:
 	rm -rf $(VENV) $(BENCH_VENV) build *.egg-info .pytest_cache $(DEMO_DIR) $(EVAL_DIR)

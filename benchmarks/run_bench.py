@@ -50,14 +50,16 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script: make the repository's packages importable
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.counts import PAPER, counts  # noqa: E402
+from benchmarks.counts import counts  # noqa: E402
 from mtt_export.config import ModelConfig  # noqa: E402
 from mtt_export.export import export_model  # noqa: E402
 from mtt_export.random_init import seeded_random_model  # noqa: E402
 from mtt_export.reference import reference_tracker  # noqa: E402
 from mtt_runtime.bench import (  # noqa: E402
+    BUSY_SHARE,
     FRAME_GRAPHS,
     BenchResult,
+    CpuMeter,
     FrameLoop,
     Samples,
     bench_clip,
@@ -85,27 +87,35 @@ TARGET_BATCH_GAIN = 1.3  # 8 targets batched vs 8 one by one, targets/s
 # What each target's note says when it is missed: what limits it and what was tried. Kept here,
 # beside the thresholds, so the explanation and the measured figures travel together.
 WHY_SPEEDUP = (
-    "The frame is {graph_share:.0%} network and the network is convolutions: Conv is "
-    "{conv_share:.0%} of temporal_correlation's node time in onnxruntime's profile (table "
-    "above). The runtime runs that graph at {rt_rate:.1f} GFLOP/s ({rt_per_thread:.1f} per "
-    "thread), the same rate per target for 1 or 8 targets (the kernels are compute-bound); "
-    "PyTorch eager runs the same convolutions in oneDNN at {ref_rate:.1f} GFLOP/s, and the "
-    "gap is its per-call weight and layout reorders and an eager max-pool with indices, which "
-    "onnxruntime's NCHWc kernels avoid. Removing all of that is the whole speed-up an fp32 "
-    "engine can have. Tried: the four optimisation levels (best: {best_opt}), 1 and 2 threads, "
-    "a hot path outside the graphs that costs {outside:.1%} of the frame. 2x needs fewer or "
-    "cheaper operations: int8 (QDQ) quantisation of the backbone convolutions, or fp16 on "
-    "hardware with fp16 units (the Xavier's GPU through TensorRT)."
+    "The frame is {graph_share:.1%} network and the network is convolutions (Conv: "
+    "{conv_share:.0%} of temporal_correlation's node time in onnxruntime's profile, table "
+    "above), which the runtime runs at {rate_1t:.1f} GFLOP/s on one thread; an MKL SGEMM "
+    "reaches about 42 GFLOP/s on one core of the 2-core development machine (measured by "
+    "hand), so one thread is at the cores' fp32 peak, and PyTorch eager, whose oneDNN "
+    "convolutions are nearly as fast, is {speed_1t:.2f} x slower only through its per-op "
+    "costs (a max-pool with indices, batch norms, NCHW reorders). At {threads} the runtime is "
+    "{speed_main:.2f} x the reference.{spin} Tried: the four optimisation levels (best: "
+    "{best_opt}), 1 and 2 threads, batching, a hot path outside the graphs that costs "
+    "{outside:.1%} of the frame; by hand, int8 (QDQ) quantisation of the convolutions, no "
+    "faster on this AVX2 CPU without int8 dot-product instructions. 2x over PyTorch needs fewer "
+    "operations per frame, or hardware with cheaper ones (fp16 on the Xavier's GPU through "
+    "TensorRT), not a leaner runtime."
+)
+WHY_SPIN = (
+    " The three sessions' intra-op thread pools spin after each run and take the cores from "
+    "each other; with spinning off (the proposed engine.py change, table above) the runtime is "
+    "{speed_off:.2f} x the reference and {gain:.2f} x itself as shipped."
 )
 WHY_OVERHEAD = (
     "Time outside the graphs (crop {crop:.2f} ms, decode and update {decode:.2f} ms) is "
     "{outside:.1%} of the frame."
 )
 WHY_BATCH = (
-    "Batching saves only the per-call costs; the convolutions cost the same per target in a "
-    "batch of {n} as alone because they already run at the CPU's peak for one target "
-    "(temporal_correlation: {rate1:.1f} GFLOP/s for 1 target, {rate_n:.1f} batched). "
-    "Tried: 4 and 8 targets at {threads} threads."
+    "Batching saves only the per-call costs (a fraction of a millisecond per target here); the "
+    "convolutions, nearly all of the frame, do the same work per target in a batch of {n} as "
+    "alone, at about the same rate (temporal_correlation: {rate1:.1f} GFLOP/s for 1 target, "
+    "{rate_n:.1f} for {n} batched): they are compute-bound already at batch 1 on a CPU. "
+    "Tried: 4 and 8 targets at {threads}."
 )
 
 
@@ -117,11 +127,16 @@ class Config:
     targets: int = 1
     batched: bool = True
     optimization: str = "all"
+    # onnxruntime's intra-op spinning: None = as engine.py configures it; False = off (what
+    # the proposed SessionConfig change would do).
+    spinning: bool | None = None
 
     def to_dict(self) -> dict[str, Any]:
+        runtime = self.engine == "runtime"
         return {"engine": self.engine, "threads": self.threads, "targets": self.targets,
-                "batched": self.batched, "optimization": self.optimization
-                if self.engine == "runtime" else None}
+                "batched": self.batched, "optimization": self.optimization if runtime else None,
+                "spinning": ("engine default" if self.spinning is None else self.spinning)
+                if runtime else None}
 
 
 def plan(main_threads: int) -> list[Config]:
@@ -138,7 +153,16 @@ def plan(main_threads: int) -> list[Config]:
         if n > 1:
             configs += [Config(f"batched_{n}", "runtime", main_threads, n, True),
                         Config(f"one_by_one_{n}", "runtime", main_threads, n, False)]
+    n = TARGETS[-1]
+    configs += [Config("nospin", "runtime", main_threads, spinning=False),
+                Config(f"nospin_batched_{n}", "runtime", main_threads, n, True, spinning=False),
+                Config(f"nospin_one_by_one_{n}", "runtime", main_threads, n, False,
+                       spinning=False)]
     return configs
+
+
+def threads_text(n: int) -> str:
+    return f"{n} thread{'s' if n != 1 else ''}"
 
 
 def config_name(threads: int, main_threads: int, engine: str = "runtime") -> str:
@@ -149,7 +173,7 @@ def measure(
     configs: Sequence[Config], make_tracker: Callable[[Config], Tracker],
     frames: Sequence[np.ndarray], box: tuple[float, float, float, float],
     n_frames: int, rounds: int, warmup: int, log: Callable[[str], None],
-) -> tuple[dict[str, Samples], list[list[float] | None]]:
+) -> tuple[dict[str, Samples], list[Any]]:
     """Every configuration's samples, the configurations taking turns in ``rounds`` rounds."""
     loops, samples = {}, {}
     for c in configs:
@@ -161,19 +185,37 @@ def measure(
         loops[c.name], samples[c.name] = loop, Samples()
         samples[c.name].init.append(loop.init_seconds)
     per_round = [n_frames // rounds + (1 if r < n_frames % rounds else 0) for r in range(rounds)]
-    loads = [load_average()]
+    loads: list[Any] = [load_average()]
     for r, count in enumerate(per_round):
         order = configs if r % 2 == 0 else list(reversed(configs))
         started = time.perf_counter()
+        meter = CpuMeter()
         for c in order:
             if c.engine == "reference":
                 torch.set_num_threads(c.threads)
             # One untimed frame: the previous configuration left other threads' caches warm.
             loops[c.name].run(count, 1, samples[c.name])
-        loads.append(load_average())
+        share = meter.share()
+        loads.append({"load_average": load_average(),
+                      "other_processes_cpu_share": None if share is None else round(share, 3)})
         log(f"round {r + 1}/{rounds}: {count} frames per configuration in "
-            f"{time.perf_counter() - started:.0f} s, load average {loads[-1]}")
+            f"{time.perf_counter() - started:.0f} s, other processes used "
+            f"{'?' if share is None else f'{share:.0%}'} of the CPUs")
     return samples, loads
+
+
+def spinning_engine(model_dir: Path, c: Config) -> OnnxEngine:
+    """The engine with intra-op spinning set explicitly: the SessionConfig change proposed for
+    engine.py, tried here on sessions made from the same options plus that one entry."""
+    config = SessionConfig(c.threads, optimization=c.optimization)
+    engine = OnnxEngine(model_dir, config)
+    for name in list(engine.sessions):
+        opts = config.session_options()
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if c.spinning else "0")
+        engine.sessions[name] = ort.InferenceSession(
+            str(model_dir / engine.manifest.graphs[name].file), sess_options=opts,
+            providers=list(config.providers))
+    return engine
 
 
 # ---- the figures ----------------------------------------------------------------------------
@@ -215,6 +257,20 @@ def comparisons(results: dict[str, BenchResult], main_threads: int) -> dict[str,
         "best_vs_all": fps[best] / fps["all"],
     }
     out["overhead"] = results["runtime"].overhead
+    n = TARGETS[-1]
+    if "nospin" in results:
+        nospin = results["nospin"]
+        out["spinning_off"] = {
+            "fps": nospin.fps,
+            "speedup_vs_reference": speed_ratio(p50_s("reference"), p50_s("nospin")),
+            "vs_default": speed_ratio(p50_s("runtime"), p50_s("nospin")),
+            "overhead": nospin.overhead,
+            f"targets_{n}_batched_targets_per_s": results[f"nospin_batched_{n}"].targets_per_s,
+            f"targets_{n}_one_by_one_targets_per_s":
+                results[f"nospin_one_by_one_{n}"].targets_per_s,
+            f"targets_{n}_ratio": results[f"nospin_batched_{n}"].targets_per_s
+            / results[f"nospin_one_by_one_{n}"].targets_per_s,
+        }
     return out
 
 
@@ -230,24 +286,31 @@ def check_targets(
     profile: dict[str, dict[str, float]] | None = None,
 ) -> list[dict[str, Any]]:
     """Each of the issue's targets: the figure, whether it is met, and the note when it is not."""
-    main, ref = results["runtime"], results["reference"]
+    main = results["runtime"]
     speedup = comp["speedup_vs_reference"][str(main_threads)]["frame"]
     graph_ms = sum(main.stages[g].p50_ms for g in FRAME_GRAPHS)
     batch_gain = comp["targets"][str(TARGETS[-1])]["ratio"]
     outside = main.stages["crop"].p50_ms + main.stages["decode_update"].p50_ms
     rt_rate = main.graphs["temporal_correlation"].gflops_per_s or math.nan
-    rows = []
+    rows: list[dict[str, Any]] = []
+    spin = ""
+    off = comp.get("spinning_off")
+    if off and main_threads > 1:
+        spin = WHY_SPIN.format(speed_off=off["speedup_vs_reference"], gain=off["vs_default"])
+    one = config_name(1, main_threads)
     note = WHY_SPEEDUP.format(
         graph_share=graph_ms / main.frame.p50_ms,
         conv_share=conv_share(profile or {}),
-        rt_rate=rt_rate,
-        rt_per_thread=rt_rate / main_threads,
-        ref_rate=ref.graphs["temporal_correlation"].gflops_per_s or math.nan,
+        rate_1t=results[one].graphs["temporal_correlation"].gflops_per_s or math.nan,
+        speed_1t=comp["speedup_vs_reference"]["1"]["frame"],
+        threads=threads_text(main_threads),
+        speed_main=speedup,
+        spin=spin,
         best_opt=comp["optimization"]["best"],
         outside=outside / main.frame.p50_ms,
     )
     rows.append({"target": f"runtime >= {TARGET_SPEEDUP} x PyTorch reference "
-                           f"({main_threads} threads)",
+                           f"({threads_text(main_threads)})",
                  "value": speedup, "met": speedup >= TARGET_SPEEDUP,
                  "note": "" if speedup >= TARGET_SPEEDUP else note})
     rows.append({"target": f"overhead <= {TARGET_OVERHEAD}", "value": main.overhead,
@@ -263,8 +326,14 @@ def check_targets(
             n=n, rate1=rt_rate,
             rate_n=results[f"batched_{n}"].graphs["temporal_correlation"].gflops_per_s
             or math.nan,
-            threads=main_threads),
+            threads=threads_text(main_threads)),
     })
+    if off:
+        ratio = off[f"targets_{n}_ratio"]
+        rows[-1]["note"] = (rows[-1]["note"] + f" With intra-op spinning off: {ratio:.2f} x"
+                            + (" (batching then saves less: part of its gain as shipped is "
+                               "fewer runs for the spinning pools to collide in)."
+                               if ratio < batch_gain else ".")).strip()
     return rows
 
 
@@ -336,6 +405,18 @@ def _ms(result: BenchResult, stage: str | None = None) -> str:
     return f"{s.p50_ms:.1f} / {s.p90_ms:.1f}"
 
 
+def busy_warning(report: dict[str, Any]) -> str:
+    """A warning when other processes used the CPUs during the rounds (empty when quiet)."""
+    shares = [r["other_processes_cpu_share"] for r in report["load_average"]["rounds"]
+              if r.get("other_processes_cpu_share") is not None]
+    worst = max(shares, default=0.0)
+    if worst <= BUSY_SHARE:
+        return ""
+    return (f"**Warning: other processes used up to {worst:.0%} of the CPUs during the "
+            "measurement. Every figure is noisy, the 2-thread ones most (a parallel op waits "
+            "for its slowest thread); rerun on a quiet machine before quoting them.**")
+
+
 def summary_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> str:
     """The README's table: the headline figures and the targets."""
     main_t = report["settings"]["threads"]
@@ -343,7 +424,7 @@ def summary_markdown(report: dict[str, Any], results: dict[str, BenchResult]) ->
     speed = comp["speedup_vs_reference"][str(main_t)]
     main = results["runtime"]
     rows = [
-        ("runtime FPS, 1 target, median frame", f"{main.fps:.2f}"),
+        (f"runtime FPS, 1 target, {threads_text(main_t)}, median frame", f"{main.fps:.2f}"),
         ("PyTorch reference FPS (same clip, same threads)", f"{speed['reference_fps']:.2f}"),
         ("runtime / reference speed", f"{speed['frame']:.2f} x"),
         ("overhead (frame time / graph time)", f"{main.overhead:.3f}"),
@@ -356,19 +437,27 @@ def summary_markdown(report: dict[str, Any], results: dict[str, BenchResult]) ->
         (f"best optimisation level ({comp['optimization']['best']}) vs disable",
          f"{comp['optimization']['best_vs_disable']:.2f} x"),
     ]
+    off = comp.get("spinning_off")
+    if off:
+        rows.append(("proposed: intra-op spinning off, runtime FPS / vs reference",
+                     f"{off['fps']:.2f} / {off['speedup_vs_reference']:.2f} x"))
     network = "quarter-width" if report["settings"]["quick"] else "full-size"
     table = md_table((f"{network} network, seeded random weights", "figure"), rows)
     targets = md_table(("target", "measured", "met"),
                        [(t["target"], f"{t['value']:.2f}", "yes" if t["met"] else "no")
                         for t in report["targets"]])
-    head = (f"Measured by `make bench` ({report['settings']['mode']}, "
+    shares = [r["other_processes_cpu_share"] for r in report["load_average"]["rounds"]
+              if r.get("other_processes_cpu_share") is not None]
+    others = f"{max(shares):.0%}" if shares else "unknown"
+    head = (f"Measured by `benchmarks/run_bench.py` ({report['settings']['mode']}, main "
+            f"configuration at {threads_text(main_t)}, "
             f"{report['settings']['frames']} frames per configuration in "
-            f"{report['settings']['rounds']} interleaved rounds, load average "
-            f"{report['load_average']['start']} at the start) on: "
-            f"{report['machine_line']}.")
+            f"{report['settings']['rounds']} interleaved rounds; other processes used at most "
+            f"{others} of the CPUs in any round) on: {report['machine_line']}.")
     if report["settings"]["quick"]:
         head += " **Quick smoke run: a quarter-width network; not the full-size figures.**"
-    return "\n\n".join([head, table, targets])
+    warning = busy_warning(report)
+    return "\n\n".join([head, *([warning] if warning else []), table, targets])
 
 
 def profile_markdown(profile: dict[str, dict[str, float]], top: int = 5) -> str:
@@ -396,11 +485,11 @@ def full_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> st
     for t in THREADS:
         for engine in ("runtime", "reference"):
             r = results[config_name(t, s["threads"], engine)]
-            rows.append((f"{engine}, {t} thread{'s' if t > 1 else ''}", _ms(r),
+            rows.append((f"{engine}, {threads_text(t)}", _ms(r),
                          _ms(r, "temporal_correlation"), _ms(r, "mutual_transformer"),
                          f"{r.fps:.2f}"))
         sp = comp["speedup_vs_reference"][str(t)]
-        rows.append((f"**runtime / reference speed, {t} thread{'s' if t > 1 else ''}**",
+        rows.append((f"**runtime / reference speed, {threads_text(t)}**",
                      f"{sp['frame']:.2f} x", f"{sp['temporal_correlation']:.2f} x",
                      f"{sp['mutual_transformer']:.2f} x", ""))
     parts += ["## Runtime against the PyTorch reference tracker (p50 / p90 ms)",
@@ -413,7 +502,7 @@ def full_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> st
             for stage in STAGES]
     rows.append(("frame (end to end)", f"{main.frame.p50_ms:.2f}", f"{main.frame.p90_ms:.2f}"))
     parts += ["## Where a frame's time goes (runtime, 1 target, "
-              f"{s['threads']} threads, level all)",
+              f"{threads_text(s['threads'])}, level all)",
               md_table(("stage", "p50 ms", "p90 ms"), rows),
               f"Overhead (frame time / graph time, median per frame): **{main.overhead:.3f}** "
               f"(ratio of totals {main.overhead_mean:.3f})."]
@@ -426,12 +515,12 @@ def full_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> st
         th = comp["threads"][engine]
         rows.append((engine, *(f"{v:.2f}" for v in th["fps"].values()), f"{th['scaling']:.2f} x"))
     parts += ["## Threads (FPS, 1 target)",
-              md_table(("", *(f"{t} thread{'s' if t > 1 else ''}" for t in THREADS),
+              md_table(("", *(threads_text(t) for t in THREADS),
                         "scaling"), rows)]
 
     rows = [(n, f"{v['batched_targets_per_s']:.2f}", f"{v['one_by_one_targets_per_s']:.2f}",
              f"{v['ratio']:.2f} x") for n, v in comp["targets"].items()]
-    parts += [f"## Targets per frame ({s['threads']} threads; targets/s)",
+    parts += [f"## Targets per frame ({threads_text(s['threads'])}; targets/s)",
               md_table(("targets", "batched", "one by one", "batched / one by one"), rows),
               "With 1 target both are the same call."]
 
@@ -443,6 +532,26 @@ def full_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> st
               md_table(("level", "frame p50 / p90 ms", "FPS", "vs disable"), rows),
               f"Best: **{opt['best']}**, {opt['best_vs_disable']:.2f} x the unoptimised graphs "
               f"({opt['best_vs_all']:.2f} x the default `all`)."]
+
+    off = comp.get("spinning_off")
+    if off:
+        n = TARGETS[-1]
+        rows = [
+            ("runtime as shipped (engine.py defaults)", _ms(results["runtime"]),
+             f"{results['runtime'].fps:.2f}",
+             f"{comp['speedup_vs_reference'][str(s['threads'])]['frame']:.2f} x",
+             f"{comp['targets'][str(n)]['ratio']:.2f} x"),
+            ("intra-op spinning off", _ms(results["nospin"]), f"{off['fps']:.2f}",
+             f"{off['speedup_vs_reference']:.2f} x", f"{off[f'targets_{n}_ratio']:.2f} x"),
+        ]
+        parts += [f"## Proposed engine change: onnxruntime intra-op spinning off "
+                  f"({threads_text(s['threads'])})",
+                  "Each of the three sessions has its own intra-op thread pool, whose workers "
+                  "spin after every run and take the core from the next session's threads. "
+                  "Here the same sessions with `session.intra_op.allow_spinning = 0`:",
+                  md_table(("", "frame p50 / p90 ms", "FPS", "vs reference",
+                            f"{n} targets batched / one by one"), rows),
+                  f"Spinning off: **{off['vs_default']:.2f} x** the shipped runtime."]
 
     c = report["counts"]
     rows = [(f"{name} (paper)", f"{row['macs'] / 1e9:.2f} G",
@@ -510,10 +619,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: error: --frames and --rounds must be >= 1, --warmup >= 0, --threads "
               f"one of {THREADS}", file=sys.stderr)
         return 2
-    if args.readme is not None and README_BEGIN not in args.readme.read_text():
-        print(f"{PROG}: error: {args.readme} has no {README_BEGIN} ... {README_END} section",
-              file=sys.stderr)
-        return 2
+    if args.readme is not None:  # checked now, not after minutes of measuring
+        try:
+            text = args.readme.read_text()
+        except OSError as exc:
+            print(f"{PROG}: error: cannot read {args.readme}: {exc.strerror}", file=sys.stderr)
+            return 2
+        if README_BEGIN not in text or README_END not in text:
+            print(f"{PROG}: error: {args.readme} has no {README_BEGIN} ... {README_END} "
+                  "section to replace", file=sys.stderr)
+            return 2
     args.out.mkdir(parents=True, exist_ok=True)
 
     def log(message: str) -> None:
@@ -539,10 +654,13 @@ def main(argv: list[str] | None = None) -> int:
         def make_tracker(c: Config) -> Tracker:
             if c.engine == "reference":
                 return reference
-            key = (c.engine, c.threads, c.optimization)
-            if key not in trackers:  # one set of sessions per thread count and level
-                trackers[key] = Tracker(model_dir, threads=c.threads,
-                                        optimization=c.optimization)
+            key = (c.threads, c.optimization, c.spinning)
+            if key not in trackers:  # one set of sessions per thread count, level, spinning
+                if c.spinning is None:
+                    trackers[key] = Tracker(model_dir, threads=c.threads,
+                                            optimization=c.optimization)
+                else:
+                    trackers[key] = Tracker(spinning_engine(model_dir, c))
             return trackers[key]
 
         configs = plan(args.threads)
@@ -552,7 +670,7 @@ def main(argv: list[str] | None = None) -> int:
         profile_runs = min(frames, 5)
         log(f"profiling the main configuration ({profile_runs} frames, onnxruntime's profiler)")
         profile = op_profile(model_dir, args.threads, clip_frames, box, profile_runs)
-    results = summarize(configs, samples, manifest, args)
+    results = summarize(configs, samples, manifest)
     machine = machine_info()
     comp = comparisons(results, args.threads)
     report: dict[str, Any] = {
@@ -569,7 +687,6 @@ def main(argv: list[str] | None = None) -> int:
         "op_profile_ms_per_frame": profile,
         "counts": {**count_report, "graphs": {
             name: {"macs": g.macs, "params": g.params} for name, g in manifest.graphs.items()}},
-        "paper": PAPER,
         "configs": {name: {"config": r.config, **{k: v for k, v in r.to_dict().items()
                                                    if k not in ("machine", "units", "config")}}
                     for name, r in results.items()},
@@ -587,8 +704,9 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def summarize(configs: Sequence[Config], samples: dict[str, Samples], manifest: Manifest,
-              args: argparse.Namespace) -> dict[str, BenchResult]:
+def summarize(configs: Sequence[Config], samples: dict[str, Samples],
+              manifest: Manifest) -> dict[str, BenchResult]:
+    """Each configuration's pooled frames as a BenchResult."""
     out = {}
     for c in configs:
         config = {"name": c.name, **c.to_dict(), "frames": len(samples[c.name].frame)}

@@ -49,6 +49,8 @@ GRAPH_STAGE = {name: name for name in FRAME_GRAPHS}
 # tracked, and 100 frames of 640x360 already hold 70 MB.
 MAX_CLIP_FRAMES = 100
 FORMAT = "mtt-bench-1"
+# Above this share of the CPUs used by other processes, the figures are flagged as noisy.
+BUSY_SHARE = 0.10
 
 UNITS = {
     "fps": "frames per second, 1 / median end-to-end frame time (all targets of the frame)",
@@ -329,6 +331,45 @@ class BenchResult:
         return json.dumps(self.to_dict(), indent=2) + "\n"
 
 
+class CpuMeter:
+    """How much of the machine's CPU time went to other processes while this one measured.
+
+    The load average lags by a minute and counts our own threads; this compares the CPU time
+    all CPUs spent busy (``/proc/stat``, steal included) with our own process's, over the same
+    wall time. Linux only; elsewhere ``share()`` is None.
+    """
+
+    def __init__(self) -> None:
+        self._start = self._read()
+
+    @staticmethod
+    def _read() -> tuple[float, float, float] | None:
+        try:
+            with open("/proc/stat") as f:
+                fields = [int(v) for v in f.readline().split()[1:9]]
+        except (OSError, ValueError):
+            return None
+        user, nice, system, _idle, _iowait, irq, softirq, steal = fields
+        busy = (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
+        own = os.times()
+        return busy, own.user + own.system, time.monotonic()
+
+    def share(self) -> float | None:
+        """Other processes' share of all CPUs since this meter started (0 = quiet, 1 = full)."""
+        end = self._read()
+        if self._start is None or end is None:
+            return None
+        return others_share(end[0] - self._start[0], end[1] - self._start[1],
+                            end[2] - self._start[2], os.cpu_count() or 1)
+
+
+def others_share(busy_s: float, own_s: float, wall_s: float, cores: int) -> float:
+    """The fraction of ``cores`` x ``wall_s`` CPU time that was busy but not ours."""
+    if not wall_s > 0 or cores < 1:
+        raise ValueError("wall time and cores must be positive")
+    return min(max((busy_s - own_s) / (wall_s * cores), 0.0), 1.0)
+
+
 def load_average() -> list[float] | None:
     """The 1, 5 and 15 minute load averages: how busy the machine was (None where unknown)."""
     try:
@@ -406,6 +447,7 @@ def run_benchmark(
     loop = FrameLoop(tracker, clip_frames, target_boxes(box, targets, clip_frames[0].shape),
                      batched)
     load_at_start = load_average()
+    meter = CpuMeter()
     samples = Samples()
     # The first start is cold (first run of template_embed); the second one is the figure.
     loop.restart()
@@ -416,7 +458,9 @@ def run_benchmark(
         "optimization": optimization, "targets": targets, "batched": batched,
         "frames": frames, "warmup": warmup, "clip": f"generated 640x360, seed {seed}",
     }
-    machine = {**machine_info(), "load_average_at_start": load_at_start}
+    share = meter.share()
+    machine = {**machine_info(), "load_average_at_start": load_at_start,
+               "other_processes_cpu_share": None if share is None else round(share, 3)}
     return BenchResult.from_samples(samples, tracker.engine.manifest, config, machine)
 
 
@@ -452,4 +496,8 @@ def format_table(result: BenchResult) -> str:
     if m:
         lines.append(f"machine: {m.get('cpu')}, {m.get('usable_cores')} cores, load average "
                      f"{m.get('load_average_1_5_15')}, onnxruntime {m.get('onnxruntime')}")
+        share = m.get("other_processes_cpu_share")
+        if share is not None:
+            lines.append(f"other processes used {share:.0%} of the CPUs while this measured"
+                         + (" (noisy figures)" if share > BUSY_SHARE else ""))
     return "\n".join(lines)

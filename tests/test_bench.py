@@ -229,8 +229,10 @@ def test_suite_comparisons_and_targets() -> None:
         "opt_disable": _result(200), "opt_basic": _result(125), "opt_extended": _result(80),
         "batched_4": _result(300, 4), "one_by_one_4": _result(400, 4),
         "batched_8": _result(500, 8), "one_by_one_8": _result(800, 8),
+        "nospin": _result(50), "nospin_batched_8": _result(360, 8),
+        "nospin_one_by_one_8": _result(400, 8),
     }
-    assert {c.name for c in run_bench.plan(2)} | {"runtime"} == set(results)
+    assert {c.name for c in run_bench.plan(2)} == set(results)
     comp = run_bench.comparisons(results, main_threads=2)
     assert comp["speedup_vs_reference"]["2"]["frame"] == pytest.approx(2.5)
     assert comp["speedup_vs_reference"]["1"]["frame"] == pytest.approx(2.0)
@@ -241,12 +243,17 @@ def test_suite_comparisons_and_targets() -> None:
     assert comp["optimization"]["best_vs_disable"] == pytest.approx(2.5)
     assert comp["optimization"]["best_vs_all"] == pytest.approx(1.25)
     assert comp["overhead"] == pytest.approx(1 / 0.95)
+    off = comp["spinning_off"]
+    assert off["speedup_vs_reference"] == pytest.approx(5.0)  # 250 ms vs 50 ms
+    assert off["vs_default"] == pytest.approx(2.0)
+    assert off["targets_8_ratio"] == pytest.approx(400 / 360)
     rows = run_bench.check_targets(results, comp, main_threads=2)
     assert [r["met"] for r in rows] == [True, True, True]
     results["reference"] = _result(150)
     comp = run_bench.comparisons(results, main_threads=2)
     missed = run_bench.check_targets(results, comp, main_threads=2)[0]
-    assert not missed["met"] and missed["value"] == pytest.approx(1.5) and missed["note"]
+    assert not missed["met"] and missed["value"] == pytest.approx(1.5)
+    assert "spinning off" in missed["note"] and "3.00 x the reference" in missed["note"]
 
 
 def test_profile_summary_keeps_the_last_runs_by_op_type() -> None:
@@ -273,6 +280,29 @@ def test_profile_summary_keeps_the_last_runs_by_op_type() -> None:
     assert math.isnan(run_bench.conv_share({}))
     table = run_bench.profile_markdown({"g": ops}, top=1)
     assert "| g | Conv | 4.00 | 80.0% |" in table and "other (1 op types)" in table
+
+
+def test_busy_machine_gets_a_warning() -> None:
+    pytest.importorskip("torch")
+    from benchmarks import run_bench
+
+    def report(*shares: float | None) -> dict:
+        return {"load_average": {"rounds": [{"other_processes_cpu_share": v} for v in shares]}}
+
+    assert run_bench.busy_warning(report(0.01, 0.05, None)) == ""
+    assert "up to 40%" in run_bench.busy_warning(report(0.01, 0.4))
+
+
+def test_other_processes_share_of_the_cpus() -> None:
+    from mtt_runtime.bench import CpuMeter, others_share
+
+    # 2 cores for 10 s = 20 CPU-seconds; 15 busy of which 5 ours: others used 50%.
+    assert others_share(15.0, 5.0, 10.0, 2) == pytest.approx(0.5)
+    assert others_share(4.0, 5.0, 10.0, 2) == 0.0  # rounding of the tick counters: never < 0
+    with pytest.raises(ValueError):
+        others_share(1.0, 0.0, 0.0, 2)
+    share = CpuMeter().share()
+    assert share is None or 0.0 <= share <= 1.0
 
 
 def test_markdown_table_and_readme_section(tmp_path: Path) -> None:
