@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from torchless import BLOCK_TORCH
 
 from mtt_runtime.bench import (
     FLOPS_PER_MAC,
@@ -364,16 +365,8 @@ def test_help_has_an_example() -> None:
 def test_mtt_bench_runs_where_torch_cannot_be_imported(small_model_dir: Path,
                                                        tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
-    script = textwrap.dedent(f"""
-        import importlib.abc, sys
-
-        class Block(importlib.abc.MetaPathFinder):
-            def find_spec(self, name, path=None, target=None):
-                if name.split(".")[0] in ("torch", "mtt_export", "thop"):
-                    raise ImportError("blocked: " + name)
-                return None
-
-        sys.meta_path.insert(0, Block())
+    script = BLOCK_TORCH + textwrap.dedent(f"""
+        import sys
         from mtt_runtime.bench_cli import bench_main
         try:
             bench_main([{str(small_model_dir)!r}, "--frames", "3", "--warmup", "1",

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from torchless import BLOCK_TORCH
 
 from mtt_runtime.synthetic import write_video
 from mtt_runtime.tracker import TargetState, Tracker
@@ -22,16 +23,8 @@ PARITY_TAU = 0.27
 
 
 def test_runtime_runs_end_to_end_where_torch_cannot_be_imported(small_model_dir, tmp_path):
-    script = textwrap.dedent(f"""
-        import importlib.abc, sys
-
-        class Block(importlib.abc.MetaPathFinder):
-            def find_spec(self, name, path=None, target=None):
-                if name.split(".")[0] in ("torch", "mtt_export", "thop"):
-                    raise ImportError("blocked: " + name)
-                return None
-
-        sys.meta_path.insert(0, Block())
+    script = BLOCK_TORCH + textwrap.dedent(f"""
+        import sys
         try:
             import torch  # noqa
             raise SystemExit("torch imported")
