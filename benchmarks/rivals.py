@@ -220,8 +220,8 @@ def _run(args: argparse.Namespace) -> int:
         "FPS: update calls only, per process (decoding and init excluded).",
     ]
     if any(e.tracker == MTT for e in evaluations):
-        notes.append("MT-Track: the model given to make eval (random weights until trained "
-                     "ones ship: its accuracy here is not the paper's).")
+        notes.append("MT-Track: the model given to make eval (make eval exports the demo "
+                     "weights, weights/demo.pt; see weights/README.md).")
     args.out.mkdir(parents=True, exist_ok=True)
     title = f"MT-Track and its rivals on {dataset.name}"
     (args.out / "rivals.md").write_text(rivals_markdown(evaluations, not_run, title, notes),
