@@ -12,13 +12,17 @@ exports it to a temporary folder, generates one clip, and tracks it with every c
 - 1, 4 and 8 targets batched through the graphs against the same targets run one by one;
 - onnxruntime's graph optimisation levels disable / basic / extended / all;
 - the MACs and parameters: the paper's thop convention (``benchmarks/counts.py``) and the true
-  counts from the exported graphs, beside the paper's MT-Track and TCTrack figures.
+  counts from the exported graphs, beside the paper's MT-Track and TCTrack figures;
+- a proposed engine change, tried on sessions made here: onnxruntime's intra-op spinning off;
+- where the graph time goes by op type (onnxruntime's profiler, on separate sessions).
 
 A shared machine's load comes and goes, so no configuration runs all its frames in one block:
 the configurations take turns in rounds (the order reversed every other round), each round
 starts with an untimed frame (caches and thread pools of the previous configuration), and every
 figure is a median over the pooled frames. Each configuration keeps its tracker sessions and its
-targets' state from round to round; the sessions are made once, before anything is timed.
+targets' state from round to round; the sessions are made once, before anything is timed. Each
+round also records how much CPU other processes took (``CpuMeter``), and the tables carry a
+warning when that was more than 10%.
 
 Writes ``OUT/bench.json`` (every figure, the raw per-configuration summaries and the machine) and
 ``OUT/bench.md`` (the tables), prints the Markdown, and with ``--readme FILE`` replaces the part
@@ -288,7 +292,6 @@ def check_targets(
     """Each of the issue's targets: the figure, whether it is met, and the note when it is not."""
     main = results["runtime"]
     speedup = comp["speedup_vs_reference"][str(main_threads)]["frame"]
-    graph_ms = sum(main.stages[g].p50_ms for g in FRAME_GRAPHS)
     batch_gain = comp["targets"][str(TARGETS[-1])]["ratio"]
     outside = main.stages["crop"].p50_ms + main.stages["decode_update"].p50_ms
     rt_rate = main.graphs["temporal_correlation"].gflops_per_s or math.nan
@@ -299,7 +302,7 @@ def check_targets(
         spin = WHY_SPIN.format(speed_off=off["speedup_vs_reference"], gain=off["vs_default"])
     one = config_name(1, main_threads)
     note = WHY_SPEEDUP.format(
-        graph_share=graph_ms / main.frame.p50_ms,
+        graph_share=1.0 / main.overhead_mean,  # totals: stage medians need not add up
         conv_share=conv_share(profile or {}),
         rate_1t=results[one].graphs["temporal_correlation"].gflops_per_s or math.nan,
         speed_1t=comp["speedup_vs_reference"]["1"]["frame"],
