@@ -10,14 +10,11 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
-import textwrap
 from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from torchless import BLOCK_TORCH
+from torchless import run_without_torch
 
 from mtt_runtime.bench import (
     FLOPS_PER_MAC,
@@ -365,7 +362,7 @@ def test_help_has_an_example() -> None:
 def test_mtt_bench_runs_where_torch_cannot_be_imported(small_model_dir: Path,
                                                        tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
-    script = BLOCK_TORCH + textwrap.dedent(f"""
+    result = run_without_torch(f"""
         import sys
         from mtt_runtime.bench_cli import bench_main
         try:
@@ -373,11 +370,7 @@ def test_mtt_bench_runs_where_torch_cannot_be_imported(small_model_dir: Path,
                         "--targets", "2", "--threads", "1", "--json", {str(out)!r}])
         except SystemExit as exit:
             assert exit.code in (0, None), exit.code
-        assert not any(m.split(".")[0] in ("torch", "mtt_export") for m in sys.modules)
-        print("ok")
     """)
-    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                            timeout=300)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip().endswith("ok")
     assert "temporal_correlation" in result.stdout and "FPS" in result.stdout

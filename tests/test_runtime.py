@@ -5,13 +5,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import textwrap
 import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
-from torchless import BLOCK_TORCH
+from torchless import run_without_torch
 
 from mtt_runtime.synthetic import write_video
 from mtt_runtime.tracker import TargetState, Tracker
@@ -23,7 +22,7 @@ PARITY_TAU = 0.27
 
 
 def test_runtime_runs_end_to_end_where_torch_cannot_be_imported(small_model_dir, tmp_path):
-    script = BLOCK_TORCH + textwrap.dedent(f"""
+    result = run_without_torch(f"""
         import sys
         try:
             import torch  # noqa
@@ -47,11 +46,7 @@ def test_runtime_runs_end_to_end_where_torch_cannot_be_imported(small_model_dir,
                       "--quiet"])
         except SystemExit as exit:
             assert exit.code in (0, None), exit.code
-        assert not any(m.split(".")[0] in ("torch", "mtt_export") for m in sys.modules)
-        print("ok")
     """)
-    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                            timeout=300)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip().endswith("ok")
     assert len((tmp_path / "boxes.txt").read_text().splitlines()) == 8
