@@ -228,9 +228,17 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
               help="Stop after this many steps of the --steps schedule.")
 @click.option("--resume/--no-resume", default=True, show_default=True,
               help="Continue from OUT/resume.pt if it exists.")
+@click.option("--init-from", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Start from this checkpoint's weights (fine-tuning an earlier run with a "
+                   "new schedule); its width must equal --width.")
+@click.option("--mix", type=click.Choice(["base", "uav"]), default="base", show_default=True,
+              help="Generated training sequences: base (moving targets, pan, a similar object, "
+                   "partial occlusion) or uav (adds tiny targets, blur, low resolution, "
+                   "darkness, aspect change, full occlusion and leaving the view).")
 @user_errors("mtt-train")
 def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_start: float,
-               lr_end: float, stop_after: int | None, resume: bool) -> None:
+               lr_end: float, stop_after: int | None, resume: bool, init_from: Path | None,
+               mix: str) -> None:
     """Train MT-Track on generated sequences into OUT (model.pt, resume.pt, log.jsonl).
 
     Runs on the CPU; OUT/model.pt is a checkpoint mtt-export takes. Interrupt and rerun to
@@ -239,6 +247,7 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
     \b
     Example:
       mtt-train runs/demo --steps 2000 --width 0.25 && mtt-export runs/demo/model.pt model/
+      mtt-train runs/tune --init-from runs/demo/model.pt --mix uav --steps 500
     """
     from .train import TrainConfig, train
 
@@ -247,8 +256,14 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
     if not (0.05 <= width <= 4.0):
         raise InputError(f"--width {width}: must lie in 0.05..4")
     cfg = TrainConfig(width=width, steps=steps, batch=batch, seed=seed, lr_start=lr_start,
-                      lr_end=lr_end)
+                      lr_end=lr_end, mix=mix)
+    start = None
+    if init_from is not None:
+        start = _load(init_from, False)
+        if start.config != cfg.model_config():
+            raise InputError(f"{init_from}: its network is not of width {width} "
+                             "(pass the --width it was trained at)")
     train(cfg, out, resume=resume, log=lambda line: click.echo(line, err=True),
-          stop_after=stop_after)
+          stop_after=stop_after, init_from=start)
     click.echo(f"wrote {out / 'model.pt'}")
 __all__ = ["checkpoint_main", "export_main", "train_main", "verify_main", "CheckpointError"]

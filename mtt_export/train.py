@@ -11,6 +11,7 @@ learning rate decays in log space from ``lr_start`` to ``lr_end``.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import time
@@ -25,7 +26,7 @@ from torch.nn import functional as F
 
 from mtt_runtime.constants import TrackingConstants
 from mtt_runtime.geometry import box_to_center, channel_mean, crop, crop_sides
-from mtt_runtime.synthetic import ClipSpec, generate_clip
+from mtt_runtime.synthetic import Clip, ClipSpec, generate_clip
 
 from .checkpoint import build_model, save_checkpoint
 from .config import ModelConfig
@@ -52,6 +53,10 @@ class TrainConfig:
     refresh: int = 2
     shift: float = 0.25  # max crop-centre shift, as a fraction of the target size... in crop px
     seed: int = 0
+    # Which sequences to generate: "base" (the first demo phase) or "uav" (adds the suite's
+    # conditions: tiny targets, blur, low resolution, darkness, aspect change, full occlusion
+    # and leaving the view). Seeds still come from TRAIN_SEEDS.
+    mix: str = "base"
     log_every: int = 10
     save_every: int = 100
 
@@ -76,6 +81,34 @@ def _random_spec(rng: np.random.Generator, frames: int, seed: int) -> ClipSpec:
     )
 
 
+def _uav_spec(rng: np.random.Generator, frames: int, seed: int) -> ClipSpec:
+    w = float(np.exp(rng.uniform(np.log(8), np.log(64))))
+    h = float(np.clip(w * rng.uniform(0.5, 2.0), 6, 80))
+    return ClipSpec(
+        frames=frames,
+        target_size=(w, h),
+        motion=str(rng.choice(["static", "smooth", "smooth", "fast"])),
+        scale_change=float(rng.uniform(-0.4, 0.6)),
+        aspect_change=float(rng.uniform(-0.4, 0.6)) if rng.random() < 0.3 else 0.0,
+        distractor=bool(rng.random() < 0.5),
+        camera_jitter=float(rng.uniform(0, 2.5)),
+        camera_pan=float(rng.uniform(0, 150)),
+        illumination_change=float(rng.uniform(0, 0.7)),
+        occlusion=bool(rng.random() < 0.2),
+        full_occlusion=bool(rng.random() < 0.15),
+        out_of_view=bool(rng.random() < 0.15),
+        motion_blur=float(rng.uniform(0, 6)) if rng.random() < 0.3 else 0.0,
+        downscale=int(rng.choice([1, 1, 1, 2, 3])),
+        seed=seed,
+    )
+
+
+SPEC_MIXES: dict[str, Callable[[np.random.Generator, int, int], ClipSpec]] = {
+    "base": _random_spec,
+    "uav": _uav_spec,
+}
+
+
 class SequencePool:
     """A rolling pool of generated sequences (generation is cheap, memory is not)."""
 
@@ -87,7 +120,7 @@ class SequencePool:
     def _new(self):
         seed = int(self.rng.integers(TRAIN_SEEDS.start, TRAIN_SEEDS.stop))
         try:
-            return generate_clip(_random_spec(self.rng, self.cfg.clip_frames, seed))
+            return generate_clip(SPEC_MIXES[self.cfg.mix](self.rng, self.cfg.clip_frames, seed))
         except Exception:  # a random spec that does not fit the frame: draw another
             return self._new()
 
@@ -104,16 +137,36 @@ class Batch:
     target: Tensor  # (B,4) current frame's box x1,y1,x2,y2 in crop pixels
 
 
+def _pick_frames(clip: Clip, length: int, max_gap: int, rng: np.random.Generator
+                 ) -> tuple[int, int] | None:
+    """A current frame whose window of ``length`` frames all show the target (at least 3 px
+    of it), and a template frame at most ``max_gap`` away that shows all of it."""
+    boxes = clip.boxes
+    drawn = clip.drawn_boxes if clip.drawn_boxes is not None else boxes
+    seen = np.isfinite(boxes).all(axis=1) & (np.nan_to_num(boxes[:, 2:]) >= 3).all(axis=1)
+    whole = seen & np.isclose(np.nan_to_num(boxes), drawn).all(axis=1)
+    window_seen = np.convolve(seen.astype(int), np.ones(length, int), "valid") == length
+    currents = np.flatnonzero(window_seen) + length - 1
+    if len(currents) == 0:
+        return None
+    current = int(currents[rng.integers(len(currents))])
+    templates = np.flatnonzero(whole)
+    templates = templates[np.abs(templates - current) <= max_gap]
+    if len(templates) == 0:
+        return None
+    return current, int(templates[rng.integers(len(templates))])
+
+
 def sample_batch(pool: SequencePool, cfg: TrainConfig, c: TrackingConstants) -> Batch:
     rng = pool.rng
     templates, searches, rois, targets = [], [], [], []
     length = cfg.previous_frames + 1
-    for _ in range(cfg.batch):
+    while len(templates) < cfg.batch:
         clip = pool.clips[int(rng.integers(len(pool.clips)))]
-        n = len(clip)
-        current = int(rng.integers(length - 1, n))
-        lo, hi = max(0, current - cfg.max_gap), min(n - 1, current + cfg.max_gap)
-        t_idx = int(rng.integers(lo, hi + 1))
+        picked = _pick_frames(clip, length, cfg.max_gap, rng)
+        if picked is None:  # the target is hidden too often in this clip: draw another
+            continue
+        current, t_idx = picked
         cx, cy, w, h = box_to_center(tuple(clip.boxes[t_idx]))
         s_z, _, _ = crop_sides(w, h, c)
         frame = clip.frames[t_idx]
@@ -220,17 +273,26 @@ def _save(model: MTTrack, opt: torch.optim.Optimizer, state: TrainState, cfg: Tr
 
 
 def train(cfg: TrainConfig, folder: Path, resume: bool = True,
-          log: Callable[[str], None] = print, stop_after: int | None = None) -> MTTrack:
+          log: Callable[[str], None] = print, stop_after: int | None = None,
+          init_from: MTTrack | None = None) -> MTTrack:
     """Train into ``folder`` (model.pt, resume.pt, log.jsonl); resumes from resume.pt.
 
     ``stop_after`` ends the run after that many steps of the ``cfg.steps`` schedule (the
     learning rate still follows the full schedule), so a short run is the exact prefix of a
     long one. A run resumed from resume.pt draws different samples from then on than an
     uninterrupted one would (the sampler restarts from the step's seed).
+
+    ``init_from`` starts from that network's weights (a later phase that fine-tunes an earlier
+    one, with its own schedule and a fresh optimizer) instead of a seeded random network.
     """
     folder.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
-    model = build_model(seed=cfg.seed, config=cfg.model_config())
+    if init_from is not None:
+        if init_from.config != cfg.model_config():
+            raise ValueError("the network to start from is not of the configured width")
+        model = copy.deepcopy(init_from)
+    else:
+        model = build_model(seed=cfg.seed, config=cfg.model_config())
     c = tracking_constants(model)
     opt = torch.optim.SGD(model.parameters(), lr=cfg.lr_start, momentum=cfg.momentum,
                           weight_decay=cfg.weight_decay)

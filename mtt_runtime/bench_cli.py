@@ -15,6 +15,7 @@ import onnxruntime as ort
 
 from .bench import format_table, run_benchmark
 from .cli_support import user_errors
+from .defaults import resolve_model_dir
 from .errors import InputError
 from .manifest import load_manifest
 
@@ -65,7 +66,8 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
-@click.argument("model_dir", type=click.Path(path_type=Path), metavar="MODEL_DIR")
+@click.argument("model_dir", type=click.Path(path_type=Path), metavar="[MODEL_DIR]",
+                required=False)
 @click.option("--frames", type=int, default=50, show_default=True, metavar="N",
               help="Frames timed (after the warm-up).")
 @click.option("--warmup", type=int, default=5, show_default=True, metavar="N",
@@ -87,10 +89,11 @@ def _write_atomic(path: Path, text: str) -> None:
               metavar="FILE", help="Also write every figure to FILE as JSON.")
 @user_errors(PROG)
 def bench_main(
-    model_dir: Path, frames: int, warmup: int, threads: int, targets: int, one_by_one: bool,
+    model_dir: Path | None, frames: int, warmup: int, threads: int, targets: int, one_by_one: bool,
     provider: str, optimization: str, seed: int, json_path: Path | None,
 ) -> None:
-    """Time the runtime on MODEL_DIR (an exported model) over a generated clip.
+    """Time the runtime on MODEL_DIR (an exported model; default $MTT_MODEL, else the demo
+    model that make demo builds) over a generated clip.
 
     Prints, per stage (crop, temporal_correlation graph, mutual_transformer graph,
     decode_update), the median and 90th-percentile latency; the end-to-end FPS and
@@ -110,7 +113,7 @@ def bench_main(
 
     \b
     Example:
-      mtt-bench ~/.cache/mtt/demo-model --frames 100 --threads 4
+      mtt-bench --frames 100 --threads 4        (the demo model)
       mtt-bench model/ --targets 8 --json bench8.json
       mtt-bench model/ --provider cuda --frames 200
     """
@@ -127,6 +130,7 @@ def bench_main(
     provider = resolve_provider(provider)
     if json_path is not None:
         _check_output(json_path)
+    model_dir = resolve_model_dir(model_dir)
     load_manifest(model_dir)  # a one-line ModelError now rather than after the clip is made
 
     result = run_benchmark(

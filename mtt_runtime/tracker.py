@@ -139,13 +139,17 @@ class Tracker:
         threads: int = 0,
         providers: Sequence[str] = ("CPUExecutionProvider",),
         optimization: str = "all",
+        memory_update: bool = True,
     ) -> None:
+        """``tau`` overrides the model's threshold; ``memory_update=False`` turns the tau rule
+        off (the template memory keeps the first frame's descriptor: the paper's ablation)."""
         if isinstance(model, (str, os.PathLike)):
             model = OnnxEngine(
                 model, SessionConfig(threads, tuple(providers), optimization)
             )
         self.engine: Engine = model
         self.constants = model.constants if tau is None else model.constants.replace(tau=tau)
+        self.memory_update = memory_update
         self.window = hanning_window(self.constants.score_size)
         self._scratch = _Scratch()
         self.states: list[TargetState] = []
@@ -226,7 +230,7 @@ class Tracker:
             confidences[i] = sel.confidence
             # The region of interest sits at the predicted box centre in search-crop pixels.
             crop_centers[i] = (c.search_center + sel.dx, c.search_center + sel.dy)
-        update = np.asarray(should_update(confidences, c.tau), dtype=bool)
+        update = np.asarray(should_update(confidences, c.tau), dtype=bool) & self.memory_update
         memory, previous = batch.memory, batch.previous
         if update.any():
             windows = np.zeros_like(previous)

@@ -354,6 +354,19 @@ def test_missing_model_and_bad_json_path_are_one_line_errors(tmp_path: Path) -> 
     assert result.exit_code == 2 and "does not exist" in result.stderr
 
 
+def test_without_model_dir_it_takes_the_default_model(small_model_dir: Path, tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MTT_HOME", str(tmp_path))
+    monkeypatch.delenv("MTT_MODEL", raising=False)
+    result = CliRunner().invoke(bench_main, ["--frames", "1", "--warmup", "0"])
+    assert result.exit_code == 2 and len(result.stderr.splitlines()) == 1
+    assert "no model given" in result.stderr and str(tmp_path / "demo-model") in result.stderr
+    monkeypatch.setenv("MTT_MODEL", str(small_model_dir))
+    result = CliRunner().invoke(bench_main, ["--frames", "1", "--warmup", "0", "--threads", "1"])
+    assert result.exit_code == 0, result.stderr
+    assert "temporal_correlation" in result.output
+
+
 def test_help_has_an_example() -> None:
     result = CliRunner().invoke(bench_main, ["--help"])
     assert result.exit_code == 0 and "Example:" in result.output and "mtt-bench" in result.output

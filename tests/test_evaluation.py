@@ -431,6 +431,7 @@ def test_mtt_eval_end_to_end(small_model_dir: Path, tmp_path: Path) -> None:
     assert set(summary["sequences"]) == {"tiny_a", "tiny_b"}
     assert all(keys <= set(v) for v in summary["sequences"].values())
     assert summary["fps"] > 0 and summary["workers"] == 2
+    assert 0.0 <= summary["memory_update_rate"] <= 1.0
     assert OUT_OF_VIEW in summary["attributes"]
     oracle_scores = summary["compared"]["Oracle"]["overall"]
     assert oracle_scores["precision"] == 1.0 and oracle_scores["success_auc"] == pytest.approx(
@@ -498,3 +499,48 @@ def test_rivals_table_through_the_same_harness(tmp_path: Path) -> None:
     assert len((tmp_path / "work" / "MIL" / "results" / "tiny_a.txt").read_text().splitlines()) == 5
     for png in ("rivals_success.png", "rivals_precision.png"):
         assert cv2.imread(str(out / png)).shape == (480, 640, 3)
+
+
+# -- tau ablation (benchmarks/tau_ablation.py) --------------------------------------------------
+
+
+def test_tau_ablation_table_plot_and_update_counts(small_model_dir: Path, tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    from benchmarks import tau_ablation
+
+    out = tmp_path / "bench"
+    # -1e6: below any confidence, so the rule fires on every tracked frame.
+    code = tau_ablation.main(["--suite", "tiny", "--cache", str(tmp_path / "cache"),
+                              "--model", str(small_model_dir), "--taus", "off,-1e6,1e6",
+                              "--workers", "1", "--out", str(out), "--work",
+                              str(tmp_path / "work"), "--quiet"])
+    assert code == 0
+    rows = {r["label"]: r for r in json.loads((out / "tau_ablation.json").read_text())["rows"]}
+    assert rows["off"]["update_rate"] == 0.0 and rows["off"]["tau"] is None
+    assert rows["-1e6"]["update_rate"] == 1.0
+    assert rows["1e6"]["update_rate"] == 0.0
+    # Off and a tau nothing beats track alike: the same boxes, the same scores.
+    for name in ("tiny_a", "tiny_b"):
+        off = (tmp_path / "work" / "tau_off" / f"{name}.txt").read_text()
+        assert off == (tmp_path / "work" / "tau_1e6" / f"{name}.txt").read_text()
+    table = (out / "tau_ablation.md").read_text()
+    assert "| off |" in table and "| tau = -1e6 |" in table
+    image = cv2.imread(str(out / "tau_ablation.png"))
+    assert image is not None and image.std() > 10
+
+
+@pytest.mark.parametrize("taus, message", [
+    ("off,x", "neither 'off' nor a number"),
+    ("inf", "use 'off'"),
+    ("1,1", "given twice"),
+    (",", "no setting"),
+])
+def test_tau_ablation_rejects_bad_settings_in_one_line(
+    taus: str, message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from benchmarks import tau_ablation
+
+    assert tau_ablation.main(["--taus", taus, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("tau_ablation.py: error:") and message in err[0]
+    assert not (tmp_path / "tau_ablation.md").exists()

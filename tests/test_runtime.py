@@ -206,3 +206,17 @@ def test_the_memory_changes_exactly_when_the_confidence_beats_tau(small_model_di
             assert np.array_equal(after.memory, before.memory)
             assert np.array_equal(after.previous, before.previous)
     assert seen == {True, False}
+
+
+def test_memory_update_off_keeps_the_first_frames_memory(small_model_dir, parity_clip) -> None:
+    # tau far below any confidence: with the rule on every frame would update.
+    tracker = Tracker(small_model_dir, tau=-1e6, memory_update=False)
+    tracker.init(parity_clip.frames[0], tuple(parity_clip.boxes[0]))
+    start = tracker.states[0]
+    for frame in parity_clip.frames[1:6]:
+        assert not tracker.update(frame).memory_updated
+    assert np.array_equal(tracker.states[0].memory, start.memory)
+    assert np.array_equal(tracker.states[0].previous, start.previous)
+    on = Tracker(small_model_dir, tau=-1e6)
+    on.init(parity_clip.frames[0], tuple(parity_clip.boxes[0]))
+    assert all(on.update(frame).memory_updated for frame in parity_clip.frames[1:6])

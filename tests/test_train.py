@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -64,3 +66,57 @@ def test_the_full_size_network_trains_one_step(fresh_model) -> None:
     changed = [k for k, v in model.state_dict().items() if not torch.equal(v, before[k])]
     assert any(k.startswith("backbone.") for k in changed)
     assert any(k.startswith("grader.transformer.") for k in changed)
+
+
+def test_frames_are_picked_only_where_the_target_shows() -> None:
+    from mtt_export.train import _pick_frames
+    from mtt_runtime.synthetic import ClipSpec, generate_clip
+
+    clip = generate_clip(ClipSpec(frames=60, width=320, height=240, target_size=(30, 20),
+                                  out_of_view=True, full_occlusion=True, seed=100_007))
+    seen = np.isfinite(clip.boxes).all(axis=1)
+    assert not seen.all()  # the clip does hide the target
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        current, template = _pick_frames(clip, 4, 100, rng)
+        assert seen[current - 3 : current + 1].all()
+        assert np.allclose(clip.boxes[template], clip.drawn_boxes[template])  # wholly in view
+    boxes = clip.boxes.copy()
+    boxes[::3] = np.nan  # never four visible frames in a row
+    assert _pick_frames(dataclasses.replace(clip, boxes=boxes), 4, 100, rng) is None
+
+
+def test_the_uav_mix_batches_have_finite_labels(fresh_model) -> None:
+    cfg = TrainConfig(batch=6, pool=6, clip_frames=40, seed=4, mix="uav")
+    c = tracking_constants(fresh_model)
+    pool = SequencePool(cfg, np.random.default_rng(4))
+    batch = sample_batch(pool, cfg, c)
+    assert tuple(batch.search.shape) == (6, 4, 3, 287, 287)
+    assert torch.isfinite(batch.target).all() and torch.isfinite(batch.roi_centers).all()
+    assert ((batch.target[:, 2:] - batch.target[:, :2]) > 0).all()
+
+
+def test_training_from_a_checkpoint_changes_a_copy(small_model, tmp_path) -> None:
+    from mtt_export.train import train
+
+    before = {k: v.clone() for k, v in small_model.state_dict().items()}
+    cfg = TrainConfig(width=0.25, steps=1, batch=1, pool=1, clip_frames=12, seed=2)
+    trained = train(cfg, tmp_path / "run", resume=False, log=lambda _: None,
+                    init_from=small_model)
+    assert all(torch.equal(v, before[k]) for k, v in small_model.state_dict().items())
+    after = trained.state_dict()
+    assert any(not torch.equal(after[k], before[k]) for k in before)
+    assert (tmp_path / "run" / "model.pt").is_file()
+
+
+def test_mtt_train_refuses_a_checkpoint_of_another_width(small_checkpoint, tmp_path) -> None:
+    from click.testing import CliRunner
+
+    from mtt_export.cli import train_main
+
+    result = CliRunner().invoke(train_main, [str(tmp_path / "run"), "--init-from",
+                                             str(small_checkpoint), "--width", "0.5"])
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "not of width 0.5" in lines[0]
+    assert not (tmp_path / "run").exists()

@@ -29,7 +29,7 @@ from mtt_runtime.manifest import MANIFEST_NAME
 
 from .datasets import LAYOUT_ALIASES, LAYOUTS, Dataset, load_dataset
 from .ope import TrackerEvaluation, evaluate, load_results, markdown_table, results_fps
-from .runner import MttFactory, SequenceRun, default_workers, run_dataset
+from .runner import MttFactory, SequenceRun, default_workers, memory_update_rate, run_dataset
 from .suite import ensure_suite, suite_names
 
 PROG = "mtt-eval"
@@ -209,6 +209,7 @@ def eval_main(
             "onnxruntime_threads": 1,
             "frames_tracked": sum(r.tracked for r in runs.values()),
             "bad_frames": {n: r.bad_frames for n, r in runs.items() if r.bad_frames},
+            "memory_update_rate": memory_update_rate(runs),
         }
     for name, predictions, fps in others:
         evaluations.append(evaluate(name, dataset, predictions, fps=fps))

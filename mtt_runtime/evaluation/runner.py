@@ -61,16 +61,20 @@ class TrackerFactory(Protocol):
 
 
 class _MttSequenceTracker:
-    def __init__(self, model_dir: str, tau: float | None) -> None:
+    def __init__(self, model_dir: str, tau: float | None, memory_update: bool) -> None:
         from mtt_runtime.tracker import Tracker
 
-        self._tracker = Tracker(model_dir, tau=tau, threads=1)
+        self._tracker = Tracker(model_dir, tau=tau, threads=1, memory_update=memory_update)
+        self.memory_updates = 0  # of the current sequence: how often the tau rule fired
 
     def init(self, frame: np.ndarray, box: Box) -> None:
         self._tracker.init(frame, box)
+        self.memory_updates = 0
 
     def update(self, frame: np.ndarray) -> Box:
-        return self._tracker.update(frame).box
+        result = self._tracker.update(frame)
+        self.memory_updates += result.memory_updated
+        return result.box
 
 
 @dataclass(frozen=True)
@@ -80,22 +84,25 @@ class MttFactory:
     model_dir: str
     tau: float | None = None
     name: str = "MT-Track"
+    memory_update: bool = True  # False: the tau rule never fires
 
     def __call__(self) -> SequenceTracker:
-        return _MttSequenceTracker(self.model_dir, self.tau)
+        return _MttSequenceTracker(self.model_dir, self.tau, self.memory_update)
 
 
 @dataclass(frozen=True)
 class SequenceRun:
     """One sequence's result: ``boxes`` (F, 4), ``seconds`` spent in ``update`` calls,
     ``tracked`` frames updated (all but the first), ``bad_frames`` that could not be decoded
-    (the previous box is repeated for them)."""
+    (the previous box is repeated for them), ``memory_updates`` the frames on which MT-Track's
+    tau rule updated its template memory (None for trackers without one)."""
 
     name: str
     boxes: np.ndarray
     seconds: float
     tracked: int
     bad_frames: int = 0
+    memory_updates: int | None = None
 
     @property
     def fps(self) -> float | None:
@@ -171,7 +178,17 @@ def track_sequence(
         bad += n - 1 - last
     if report is not None:
         report((seq.name, unreported + max(n - 1 - last, 0)))
-    return SequenceRun(seq.name, boxes, seconds, tracked, bad)
+    return SequenceRun(seq.name, boxes, seconds, tracked, bad,
+                       getattr(tracker, "memory_updates", None))
+
+
+def memory_update_rate(runs: dict[str, SequenceRun]) -> float | None:
+    """Fraction of tracked frames on which the tau rule updated the memory (None: no counts)."""
+    counted = [r for r in runs.values() if r.memory_updates is not None]
+    tracked = sum(r.tracked for r in counted)
+    if not counted or tracked == 0:
+        return None
+    return sum(r.memory_updates or 0 for r in counted) / tracked
 
 
 # -- results ---------------------------------------------------------------------------------

@@ -1,0 +1,193 @@
+"""The paper's threshold analysis on our suite: the memory update off, and tau at 1 to 5.
+
+Every setting tracks the whole suite through the runtime (the same harness, protocol and scoring
+as ``mtt-eval``), with the model's tau replaced. "off" (``Tracker(memory_update=False)``): the
+template memory keeps the first frame's descriptor for the whole sequence. Beside precision at
+20 px, normalised precision and success AUC, the table gives how often the tau rule fired (memory
+updates per tracked frame), which says whether a threshold means anything for these weights:
+a frame's confidence is ``(softmax fg + quality logit) / 2`` (model-spec), so its scale depends
+on how large the trained quality logits are.
+
+    python -m benchmarks.tau_ablation --suite uav --model MODEL_DIR [--out benchmarks/results]
+    python -m benchmarks.tau_ablation --suite uav --taus off,1,1.1,1.2,2,3
+
+Writes OUT/tau_ablation.md, OUT/tau_ablation.json and OUT/tau_ablation.png (precision and
+success AUC against tau, "off" as a dashed line); result files go to --work.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from mtt_runtime.defaults import resolve_model_dir
+from mtt_runtime.errors import MttError
+from mtt_runtime.evaluation.datasets import load_dataset
+from mtt_runtime.evaluation.ope import evaluate, json_number, load_results
+from mtt_runtime.evaluation.runner import (
+    MttFactory,
+    default_workers,
+    memory_update_rate,
+    run_dataset,
+)
+from mtt_runtime.evaluation.suite import ensure_suite
+from mtt_runtime.manifest import load_manifest
+
+PROG = "tau_ablation.py"
+DEFAULT_TAUS = "off,1,2,3,4,5"
+
+
+@dataclass(frozen=True)
+class AblationRow:
+    label: str  # "off" or the tau as given
+    tau: float  # inf for off (no update ever)
+    precision: float
+    norm_precision: float
+    success_auc: float
+    update_rate: float | None  # memory updates per tracked frame
+
+
+def parse_taus(text: str) -> list[tuple[str, float]]:
+    """``off,1,2.5`` -> [("off", inf), ("1", 1.0), ("2.5", 2.5)]; one-line error otherwise."""
+    out: list[tuple[str, float]] = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        if part == "off":
+            out.append(("off", math.inf))
+            continue
+        try:
+            value = float(part)
+        except ValueError:
+            raise MttError(f"--taus: {part!r} is neither 'off' nor a number") from None
+        if not math.isfinite(value):
+            raise MttError(f"--taus: {part!r}: use 'off' for no memory update")
+        out.append((part, value))
+    if not out:
+        raise MttError("--taus: no setting given")
+    if len({label for label, _ in out}) != len(out):
+        raise MttError("--taus: a setting is given twice")
+    return out
+
+
+def ablation_markdown(rows: list[AblationRow], title: str, notes: list[str]) -> str:
+    lines = [
+        f"## {title}",
+        "",
+        "| Memory update | Precision (20 px) | Norm. precision (0.2) | Success AUC | "
+        "Updates per frame |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        setting = "off" if r.label == "off" else f"tau = {r.label}"
+        rate = "n/a" if r.update_rate is None else f"{r.update_rate:.3f}"
+        lines.append(f"| {setting} | {r.precision:.3f} | {r.norm_precision:.3f} | "
+                     f"{r.success_auc:.3f} | {rate} |")
+    lines.append("")
+    lines += [f"- {n}" for n in notes]
+    return "\n".join(lines) + "\n"
+
+
+def ablation_figure(rows: list[AblationRow], title: str):  # -> matplotlib Figure
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(6.4, 4.0), dpi=100)
+    axes = figure.add_subplot(1, 1, 1)
+    finite = sorted((r for r in rows if math.isfinite(r.tau)), key=lambda r: r.tau)
+    off = next((r for r in rows if not math.isfinite(r.tau)), None)
+    for key, colour, name in (("precision", "#d62728", "Precision (20 px)"),
+                              ("success_auc", "#1f77b4", "Success AUC")):
+        if finite:
+            axes.plot([r.tau for r in finite], [getattr(r, key) for r in finite], "o-",
+                      color=colour, label=name)
+        if off is not None:
+            axes.axhline(getattr(off, key), color=colour, linestyle="--",
+                         label=f"{name}, memory update off")
+    axes.set_xlabel("Threshold tau")
+    axes.set_ylabel("Score")
+    axes.set_title(title)
+    axes.grid(True, alpha=0.3)
+    axes.legend(loc="best", fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    parser.add_argument("--suite", default="uav", help="generated suite (default: %(default)s)")
+    parser.add_argument("--cache", type=Path, help="suite cache folder")
+    parser.add_argument("--model", type=Path,
+                        help="exported model folder (default $MTT_MODEL, else the demo model)")
+    parser.add_argument("--taus", default=DEFAULT_TAUS,
+                        help="comma-separated settings, 'off' or a tau (default: %(default)s)")
+    parser.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results"),
+                        help="where the table and plot go (default: %(default)s)")
+    parser.add_argument("--work", type=Path, default=Path("eval_out/tau"),
+                        help="per-setting result folders (default: %(default)s)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    args = parser.parse_args(argv)
+    try:
+        return _run(args)
+    except MttError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    settings = parse_taus(args.taus)  # before any tracking time is spent
+    model_dir = resolve_model_dir(args.model)
+    manifest = load_manifest(model_dir)
+    root = ensure_suite(args.suite, args.cache)
+    dataset = dataclasses.replace(load_dataset(root), name=f"{args.suite} suite")
+    workers = args.workers or default_workers()
+    rows: list[AblationRow] = []
+    for label, tau in settings:
+        print(f"{PROG}: memory update {'off' if label == 'off' else 'tau = ' + label}",
+              file=sys.stderr)
+        folder = args.work / f"tau_{label}"
+        factory = MttFactory(str(model_dir), tau if math.isfinite(tau) else None,
+                             f"tau={label}", memory_update=math.isfinite(tau))
+        runs = run_dataset(dataset, factory, folder, workers=workers, progress=not args.quiet)
+        scores = evaluate(label, dataset, load_results(folder, dataset)).overall.scores()
+        rows.append(AblationRow(label, tau, scores["precision"], scores["norm_precision"],
+                                scores["success_auc"], memory_update_rate(runs)))
+
+    title = f"Memory-update threshold on the {dataset.name}"
+    notes = [
+        f"{len(dataset)} sequences, {sum(s.frames for s in dataset.sequences)} frames; model "
+        f"{model_dir} (backbone channels {manifest.model_config.get('backbone_channels')}); "
+        f"the model's own tau is {manifest.constants.tau}.",
+        "off: the tau rule never fires; the memory keeps the first frame's descriptor.",
+        "Updates per frame: memory updates / tracked frames (the rule is confidence > tau; a "
+        "frame's confidence is (softmax fg + quality logit) / 2).",
+        f"Made by: python -m benchmarks.tau_ablation --suite {args.suite} --taus {args.taus}",
+    ]
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "tau_ablation.md").write_text(ablation_markdown(rows, title, notes),
+                                              encoding="utf-8")
+    document = {
+        "suite": args.suite,
+        "model": str(model_dir),
+        "rows": [{**{k: json_number(v) if isinstance(v, float) else v
+                     for k, v in dataclasses.asdict(r).items()},
+                  "tau": None if not math.isfinite(r.tau) else r.tau} for r in rows],
+        "notes": notes,
+    }
+    (args.out / "tau_ablation.json").write_text(json.dumps(document, indent=1) + "\n",
+                                                encoding="utf-8")
+    try:
+        ablation_figure(rows, title).savefig(args.out / "tau_ablation.png")
+    except ImportError:
+        print(f"{PROG}: plot skipped: matplotlib is not installed", file=sys.stderr)
+    print(ablation_markdown(rows, title, notes))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
