@@ -9,15 +9,19 @@ DEMO_MODEL := $(MTT_HOME)/demo-model
 DEMO_DIR := demo_out
 # The committed demo checkpoint (quarter width, trained on generated sequences: weights/README.md)
 DEMO_WEIGHTS := weights/demo.pt
-# The first 800 steps of a 3000-step schedule: how weights/demo.pt was made.
+# How weights/demo.pt was made, in two phases: the first 800 steps of a 3000-step schedule on
+# the base sequences, then 1200 steps from there on the uav mix (tiny targets, blur, darkness,
+# full occlusion, leaving the view) with a schedule that continues the first one's lr.
 TRAIN_ARGS := --steps 3000 --stop-after 800 --batch 8 --width 0.25 --seed 0
+TRAIN2_ARGS := --mix uav --steps 1200 --batch 8 --width 0.25 --seed 1 --lr-start 5e-3 \
+	--lr-end 5e-4
 # KCF and CSRT live in opencv-contrib-python-headless, which installs the same `cv2` module as
 # the runtime's opencv-python-headless: the two must not share a venv, so rivals get their own.
 BENCH_VENV := .venv-bench
 BENCH_STAMP := $(BENCH_VENV)/.installed
 EVAL_DIR := eval_out
 
-.PHONY: install test lint demo eval bench bench-env train-demo clean
+.PHONY: install test lint demo eval bench bench-env train-demo tau-ablation clean
 
 install: $(STAMP)
 
@@ -46,10 +50,12 @@ demo: install
 		--output $(DEMO_DIR)/boxes.txt --json $(DEMO_DIR)/track.json \
 		--save-video $(DEMO_DIR)/tracked.mp4 --gt $(DEMO_DIR)/clip.mp4.gt.txt
 
-# Retrain the demo checkpoint from scratch (seeded) into demo_out/train/model.pt.
+# Retrain the demo checkpoint from scratch (seeded) into demo_out/train2/model.pt.
 train-demo: install
 	$(BIN)/mtt-train $(DEMO_DIR)/train $(TRAIN_ARGS) --no-resume
-	@echo "to use it: cp $(DEMO_DIR)/train/model.pt $(DEMO_WEIGHTS) && make demo"
+	$(BIN)/mtt-train $(DEMO_DIR)/train2 --init-from $(DEMO_DIR)/train/model.pt $(TRAIN2_ARGS) \
+		--no-resume
+	@echo "to use it: cp $(DEMO_DIR)/train2/model.pt $(DEMO_WEIGHTS) && make demo"
 
 $(BENCH_STAMP): pyproject.toml
 	$(PY) -m venv $(BENCH_VENV)
@@ -70,6 +76,13 @@ eval: install $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 	$(BIN)/mtt-eval --suite uav --model $(DEMO_MODEL) --out $(EVAL_DIR)
 	$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite uav --trackers MIL,KCF,CSRT \
 		--with MT-Track=$(EVAL_DIR) --work $(EVAL_DIR)/rivals --out benchmarks/results
+
+# The paper's threshold analysis on the uav suite: memory update off, tau 1..5, and taus
+# inside the range of confidences the demo weights give (weights/README.md).
+TAUS := off,1,2,3,4,5
+tau-ablation: install $(DEMO_MODEL)/manifest.json
+	$(BIN)/python -m benchmarks.tau_ablation --suite uav --model $(DEMO_MODEL) --taus $(TAUS) \
+		--work $(EVAL_DIR)/tau --out benchmarks/results
 
 # Speed side by side on the full-size network (a quiet machine gives figures worth quoting).
 bench: install

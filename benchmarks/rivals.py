@@ -56,6 +56,8 @@ from mtt_runtime.evaluation.ope import (
 from mtt_runtime.evaluation.runner import MttFactory, default_workers, run_dataset
 from mtt_runtime.evaluation.suite import ensure_suite
 
+from .harness_cli import harness_parser, run_reporting_errors
+
 PROG = "rivals.py"
 MTT = "MT-Track"
 # OpenCV tracker name -> (constructor names to try, where it comes from).
@@ -149,28 +151,15 @@ def rivals_markdown(
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    parser = harness_parser(PROG, __doc__, "eval_out/rivals")
     parser.add_argument("dataset", nargs="?", type=Path, help="dataset folder (or use --suite)")
     parser.add_argument("--suite", help="a generated suite (uav, tiny)")
-    parser.add_argument("--cache", type=Path, help="suite cache folder")
     parser.add_argument("--layout", help="force a dataset layout")
-    parser.add_argument("--model", type=Path, help="exported MT-Track model folder")
     parser.add_argument("--trackers", default=",".join(DEFAULT_TRACKERS),
                         help="comma-separated (default: %(default)s)")
     parser.add_argument("--with", dest="ran", action="append", default=[], metavar="NAME=DIR",
                         help="a tracker that already ran: score its result folder (repeatable)")
-    parser.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results"),
-                        help="where the table and plots go (default: %(default)s)")
-    parser.add_argument("--work", type=Path, default=Path("eval_out/rivals"),
-                        help="per-tracker result folders (default: %(default)s)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
-    args = parser.parse_args(argv)
-    try:
-        return _run(args)
-    except MttError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+    return run_reporting_errors(PROG, _run, parser.parse_args(argv))
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -23,7 +23,6 @@ import json
 import math
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import MttError
@@ -37,6 +36,8 @@ from mtt_runtime.evaluation.runner import (
 )
 from mtt_runtime.evaluation.suite import ensure_suite
 from mtt_runtime.manifest import load_manifest
+
+from .harness_cli import harness_parser, run_reporting_errors
 
 PROG = "tau_ablation.py"
 DEFAULT_TAUS = "off,1,2,3,4,5"
@@ -118,25 +119,11 @@ def ablation_figure(rows: list[AblationRow], title: str):  # -> matplotlib Figur
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    parser = harness_parser(PROG, __doc__, "eval_out/tau")
     parser.add_argument("--suite", default="uav", help="generated suite (default: %(default)s)")
-    parser.add_argument("--cache", type=Path, help="suite cache folder")
-    parser.add_argument("--model", type=Path,
-                        help="exported model folder (default $MTT_MODEL, else the demo model)")
     parser.add_argument("--taus", default=DEFAULT_TAUS,
                         help="comma-separated settings, 'off' or a tau (default: %(default)s)")
-    parser.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results"),
-                        help="where the table and plot go (default: %(default)s)")
-    parser.add_argument("--work", type=Path, default=Path("eval_out/tau"),
-                        help="per-setting result folders (default: %(default)s)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
-    args = parser.parse_args(argv)
-    try:
-        return _run(args)
-    except MttError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+    return run_reporting_errors(PROG, _run, parser.parse_args(argv))
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -1,0 +1,41 @@
+"""The command-line frame that the harness scripts (rivals, tau ablation) share.
+
+Both track a dataset through :mod:`mtt_runtime.evaluation` and write tables and plots, so they
+take the same options for where things are and go, and report a user's mistake the same way:
+one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from mtt_runtime.errors import MttError
+
+
+def harness_parser(prog: str, doc: str, work: str) -> argparse.ArgumentParser:
+    """A parser with --cache, --model, --workers, --out, --work (default ``work``), --quiet."""
+    parser = argparse.ArgumentParser(prog=prog, description=doc.split("\n\n")[0])
+    parser.add_argument("--cache", type=Path, help="suite cache folder")
+    parser.add_argument("--model", type=Path,
+                        help="exported MT-Track model folder (default $MTT_MODEL, else the demo "
+                             "model)")
+    parser.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results"),
+                        help="where the tables and plots go (default: %(default)s)")
+    parser.add_argument("--work", type=Path, default=Path(work),
+                        help="result folders, one per tracker or setting (default: %(default)s)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    return parser
+
+
+def run_reporting_errors(prog: str, run: Callable[[argparse.Namespace], int],
+                         args: argparse.Namespace) -> int:
+    """``run(args)``; an :class:`MttError` becomes ``PROG: error: ...`` and exit code 2."""
+    try:
+        return run(args)
+    except MttError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
