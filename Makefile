@@ -12,7 +12,7 @@ DEMO_WEIGHTS := weights/demo.pt
 # How weights/demo.pt was made, in two phases: the first 800 steps of a 3000-step schedule on
 # the base sequences, then 1200 steps from there on the uav mix (tiny targets, blur, darkness,
 # full occlusion, leaving the view) with a schedule that continues the first one's lr.
-TRAIN_ARGS := --steps 3000 --stop-after 800 --batch 8 --width 0.25 --seed 0
+TRAIN_ARGS := --steps 3000 --stop-after 800 --batch 8 --width 0.25 --seed 0 --crops centred
 TRAIN2_ARGS := --mix uav --steps 1200 --batch 8 --width 0.25 --seed 1 --lr-start 5e-3 \
 	--lr-end 5e-4
 # KCF and CSRT live in opencv-contrib-python-headless, which installs the same `cv2` module as

@@ -235,10 +235,14 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
               help="Generated training sequences: base (moving targets, pan, a similar object, "
                    "partial occlusion) or uav (adds tiny targets, blur, low resolution, "
                    "darkness, aspect change, full occlusion and leaving the view).")
+@click.option("--crops", type=click.Choice(["tracking", "centred"]), default="tracking",
+              show_default=True,
+              help="Where search crops sit: around the previous frame's target, as tracking "
+                   "puts them (the network learns the motion), or on each frame's own target.")
 @user_errors("mtt-train")
 def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_start: float,
                lr_end: float, stop_after: int | None, resume: bool, init_from: Path | None,
-               mix: str) -> None:
+               mix: str, crops: str) -> None:
     """Train MT-Track on generated sequences into OUT (model.pt, resume.pt, log.jsonl).
 
     Runs on the CPU; OUT/model.pt is a checkpoint mtt-export takes. Interrupt and rerun to
@@ -256,7 +260,7 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
     if not (0.05 <= width <= 4.0):
         raise InputError(f"--width {width}: must lie in 0.05..4")
     cfg = TrainConfig(width=width, steps=steps, batch=batch, seed=seed, lr_start=lr_start,
-                      lr_end=lr_end, mix=mix)
+                      lr_end=lr_end, mix=mix, crops=crops)
     start = None
     if init_from is not None:
         start = _load(init_from, False)

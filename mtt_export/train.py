@@ -2,8 +2,9 @@
 
 One sample: a template frame and a search clip of L + 1 frames (L = 3 previous frames and the
 current one) from one sequence, the template at most ``max_gap`` frames from the current frame.
-Search crops are centred near the target (a random shift and scale, as tracking would leave
-them), so the labels are not always at the crop centre. Losses (TCTrack lineage): cross-entropy
+Search crops sit where tracking would put them: around the previous frame's target, with a
+random shift and scale for a tracker's error (``TrainConfig.crops``), so the labels are not
+always at the crop centre. Losses (TCTrack lineage): cross-entropy
 on the classification map, binary cross-entropy on the quality logit against the centre-ness of
 positive cells, and an IoU loss on the boxes of positive cells. SGD with momentum 0.9; the
 learning rate decays in log space from ``lr_start`` to ``lr_end``.
@@ -57,6 +58,13 @@ class TrainConfig:
     # conditions: tiny targets, blur, low resolution, darkness, aspect change, full occlusion
     # and leaving the view). Seeds still come from TRAIN_SEEDS.
     mix: str = "base"
+    # Where the search crops sit. "tracking": each frame's crop is centred on the previous
+    # frame's target, as a tracker's would be, so the network learns to find the target's
+    # motion; ``skip_frames`` of the windows take every other frame (twice the motion).
+    # "centred": each crop is centred on its own frame's target (the first demo phase).
+    # Both add a random shift (``shift``) and scale, as a tracker's error would.
+    crops: str = "tracking"
+    skip_frames: float = 0.25
     log_every: int = 10
     save_every: int = 100
 
@@ -137,16 +145,20 @@ class Batch:
     target: Tensor  # (B,4) current frame's box x1,y1,x2,y2 in crop pixels
 
 
-def _pick_frames(clip: Clip, length: int, max_gap: int, rng: np.random.Generator
-                 ) -> tuple[int, int] | None:
-    """A current frame whose window of ``length`` frames all show the target (at least 3 px
-    of it), and a template frame at most ``max_gap`` away that shows all of it."""
+def _pick_frames(clip: Clip, length: int, max_gap: int, rng: np.random.Generator,
+                 stride: int = 1) -> tuple[int, int] | None:
+    """A current frame whose window of ``length`` frames, ``stride`` apart and ending at it,
+    all show the target (at least 3 px of it), and a template frame at most ``max_gap`` away
+    that shows all of it."""
     boxes = clip.boxes
     drawn = clip.drawn_boxes if clip.drawn_boxes is not None else boxes
     seen = np.isfinite(boxes).all(axis=1) & (np.nan_to_num(boxes[:, 2:]) >= 3).all(axis=1)
     whole = seen & np.isclose(np.nan_to_num(boxes), drawn).all(axis=1)
-    window_seen = np.convolve(seen.astype(int), np.ones(length, int), "valid") == length
-    currents = np.flatnonzero(window_seen) + length - 1
+    span = stride * (length - 1)
+    window_seen = np.ones(max(0, len(seen) - span), dtype=bool)
+    for j in range(length):
+        window_seen &= seen[j * stride : j * stride + len(window_seen)]
+    currents = np.flatnonzero(window_seen) + span
     if len(currents) == 0:
         return None
     current = int(currents[rng.integers(len(currents))])
@@ -158,28 +170,37 @@ def _pick_frames(clip: Clip, length: int, max_gap: int, rng: np.random.Generator
 
 
 def sample_batch(pool: SequencePool, cfg: TrainConfig, c: TrackingConstants) -> Batch:
+    """``cfg.batch`` samples; see :class:`TrainConfig` ``crops`` for where the crops sit."""
     rng = pool.rng
     templates, searches, rois, targets = [], [], [], []
     length = cfg.previous_frames + 1
+    tracking = cfg.crops == "tracking"
+    # The head's cells span these crop pixels; a target beyond them cannot be labelled.
+    reach = (c.head_offset, c.head_offset + c.head_stride * (c.score_size - 1))
     while len(templates) < cfg.batch:
         clip = pool.clips[int(rng.integers(len(pool.clips)))]
-        picked = _pick_frames(clip, length, cfg.max_gap, rng)
+        stride = 2 if tracking and rng.random() < cfg.skip_frames else 1
+        # Tracking crops also need the frame before the window: its box places the first crop.
+        picked = _pick_frames(clip, length + tracking, cfg.max_gap, rng, stride)
         if picked is None:  # the target is hidden too often in this clip: draw another
             continue
         current, t_idx = picked
         cx, cy, w, h = box_to_center(tuple(clip.boxes[t_idx]))
         s_z, _, _ = crop_sides(w, h, c)
         frame = clip.frames[t_idx]
-        templates.append(crop(frame, (cx, cy), s_z, c.template_size, channel_mean(frame)))
-        seq, roi = [], []
-        for k, idx in enumerate(range(current - length + 1, current + 1)):
+        template = crop(frame, (cx, cy), s_z, c.template_size, channel_mean(frame))
+        seq, roi, target = [], [], None
+        for k, idx in enumerate(range(current - stride * (length - 1), current + 1, stride)):
             bx, by, bw, bh = box_to_center(tuple(clip.boxes[idx]))
-            _, s_x, scale = crop_sides(bw, bh, c)
+            # Where the crop goes: the previous frame's box (tracking) or this frame's own.
+            rx, ry, rw, rh = box_to_center(tuple(clip.boxes[idx - stride])) if tracking else (
+                bx, by, bw, bh)
+            _, s_x, scale = crop_sides(rw, rh, c)
             s_x *= float(np.exp(rng.uniform(-0.15, 0.15)))
             scale = c.search_size / s_x
             # Shift the crop as a tracker's error would (crop pixels -> frame pixels).
             dx, dy = rng.uniform(-1, 1, size=2) * cfg.shift * c.search_size / 4
-            ox, oy = bx + dx / scale, by + dy / scale
+            ox, oy = rx + dx / scale, ry + dy / scale
             img = clip.frames[idx]
             seq.append(crop(img, (ox, oy), s_x, c.search_size, channel_mean(img)))
             in_crop = (c.search_center + (bx - ox) * scale, c.search_center + (by - oy) * scale)
@@ -187,8 +208,14 @@ def sample_batch(pool: SequencePool, cfg: TrainConfig, c: TrackingConstants) -> 
                 roi.append(in_crop)
             if k == length - 1:
                 half_w, half_h = bw * scale / 2, bh * scale / 2
-                targets.append([in_crop[0] - half_w, in_crop[1] - half_h,
-                                in_crop[0] + half_w, in_crop[1] + half_h])
+                target = [in_crop[0] - half_w, in_crop[1] - half_h,
+                          in_crop[0] + half_w, in_crop[1] + half_h]
+        assert target is not None
+        centre = ((target[0] + target[2]) / 2, (target[1] + target[3]) / 2)
+        if not all(reach[0] <= v <= reach[1] for v in centre):  # moved out of reach: redraw
+            continue
+        templates.append(template)
+        targets.append(target)
         searches.append(np.stack(seq))
         rois.append(np.array(roi, np.float32).reshape(-1, 2))
     return Batch(

@@ -35,7 +35,7 @@ def test_perfect_heads_have_lower_losses_than_wrong_ones(fresh_model) -> None:
 
 
 def test_sampled_batches_put_the_target_where_the_labels_say(fresh_model) -> None:
-    cfg = TrainConfig(batch=4, pool=2, clip_frames=20, seed=3)
+    cfg = TrainConfig(batch=4, pool=2, clip_frames=20, seed=3, crops="centred")
     c = tracking_constants(fresh_model)
     pool = SequencePool(cfg, np.random.default_rng(3))
     batch = sample_batch(pool, cfg, c)
@@ -120,3 +120,25 @@ def test_mtt_train_refuses_a_checkpoint_of_another_width(small_checkpoint, tmp_p
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "not of width 0.5" in lines[0]
     assert not (tmp_path / "run").exists()
+
+
+def test_crops_follow_the_previous_frame_as_tracking_does(fresh_model) -> None:
+    from mtt_runtime.synthetic import ClipSpec, generate_clip
+
+    c = tracking_constants(fresh_model)
+    clip = generate_clip(ClipSpec(frames=30, target_size=(40, 24), motion="fast", seed=100_011))
+    centres = {}
+    for crops in ("centred", "tracking"):
+        cfg = TrainConfig(batch=12, pool=1, clip_frames=30, seed=5, crops=crops, shift=0.0)
+        pool = SequencePool(cfg, np.random.default_rng(5))
+        pool.clips = [clip]
+        batch = sample_batch(pool, cfg, c)
+        centres[crops] = ((batch.target[:, :2] + batch.target[:, 2:]) / 2).numpy()
+    # Without a shift, a crop on the frame's own target has it at the centre ...
+    assert np.allclose(centres["centred"], c.search_center, atol=1e-3)
+    # ... and a crop on the previous frame's target has it where the motion took it, always
+    # within the head's reach.
+    offsets = np.linalg.norm(centres["tracking"] - c.search_center, axis=1)
+    assert offsets.min() > 5
+    reach = (c.head_offset, c.head_offset + c.head_stride * (c.score_size - 1))
+    assert ((centres["tracking"] >= reach[0]) & (centres["tracking"] <= reach[1])).all()
