@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -13,6 +14,30 @@ from mtt_runtime.errors import InputError
 
 from .checkpoint import CheckpointError, LoadReport, load_checkpoint, save_checkpoint
 from .config import ModelConfig
+from .reference import tracking_constants
+
+
+def parse_constants(items: tuple[str, ...]) -> dict[str, float]:
+    """``("window_influence=0.2", ...)`` -> ``{"window_influence": 0.2}``; one-line errors."""
+    from .export import TUNABLE_CONSTANTS
+
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise InputError(f"--constant {item!r}: expected NAME=VALUE")
+        if name not in TUNABLE_CONSTANTS:
+            raise InputError(f"--constant {name}: not a tunable constant (one of "
+                             f"{', '.join(TUNABLE_CONSTANTS)})")
+        try:
+            value = float(text)
+        except ValueError:
+            raise InputError(f"--constant {item!r}: {text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise InputError(f"--constant {item!r}: must be a finite number")
+        out[name] = value
+    return out
 
 
 def _load(ckpt: Path, allow_partial: bool):
@@ -94,9 +119,12 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
               help="Accept a TCTrack-lineage checkpoint holding only the shared parts.")
 @click.option("--check-frames", default=30, show_default=True,
               help="Frames of the generated clip the verification tracks.")
+@click.option("--constant", "constants", multiple=True, metavar="NAME=VALUE",
+              help="Set a tracking constant in the manifest (repeatable): penalty_k, "
+                   "window_influence, lr (size smoothing), tau, min_size.")
 @user_errors("mtt-export")
 def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
-                check_frames: int) -> None:
+                check_frames: int, constants: tuple[str, ...]) -> None:
     """Export checkpoint CKPT to three ONNX graphs and manifest.json in folder OUT.
 
     \b
@@ -112,13 +140,19 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     \b
     Example:
       mtt-checkpoint random ckpt.pt && mtt-export ckpt.pt model/
+      mtt-export weights/demo.pt model/ --constant window_influence=0.2
     """
     from .export import ExportError, export_model, prepare_destination
 
+    overrides = parse_constants(constants)
     prepare_destination(out, force)  # refuse early, before the slow checkpoint load
     if check_frames < 2:
         raise InputError("--check-frames must be at least 2")
     model = _load(ckpt, allow_partial)
+    try:  # validated like a manifest's, before any tracing
+        tracking_constants(model, **overrides)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"--constant: {exc}") from None
     verify = None
     result: dict = {}
     if not no_check:
@@ -134,7 +168,8 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     def progress(message: str) -> None:
         click.echo(f"  {message} ...", err=True)
 
-    manifest = export_model(model, out, force=force, verify=verify, progress=progress)
+    manifest = export_model(model, out, force=force, verify=verify, progress=progress,
+                            constants=overrides)
     _print_summary(manifest, result.get("diffs"), out)
 
 

@@ -196,6 +196,12 @@ def _package_version() -> str:
         return "unknown"
 
 
+# Tracking constants that are choices of the tracker, not consequences of the network: a user
+# may tune them per model or dataset (pysot keeps them in per-dataset configs). The others
+# (crop sizes, strides, offsets, decoding scale, memory length) follow from the network.
+TUNABLE_CONSTANTS = ("penalty_k", "window_influence", "lr", "tau", "min_size")
+
+
 def build_manifest(model: MTTrack, folder: Path, **constant_overrides: float) -> Manifest:
     graphs: dict[str, GraphSpec] = {}
     for plan in PLANS:
@@ -291,8 +297,11 @@ def export_model(
     force: bool = False,
     verify: Callable[[MTTrack, Path], object] | None = None,
     progress: Callable[[str], None] = lambda _: None,
+    constants: dict[str, float] | None = None,
 ) -> Manifest:
-    """Write the three graphs and the manifest into ``out``; ``verify`` runs before the rename."""
+    """Write the three graphs and the manifest into ``out``; ``verify`` runs before the rename.
+
+    ``constants`` overrides tracking constants in the manifest (see ``TUNABLE_CONSTANTS``)."""
     out = Path(out)
     prepare_destination(out, force)
     model = model.eval()
@@ -308,7 +317,7 @@ def export_model(
             path = tmp / f"{plan.name}.onnx"
             export_graph(model, plan, inputs[plan.name], path)
             check_graph(path)
-        manifest = build_manifest(model, tmp)
+        manifest = build_manifest(model, tmp, **(constants or {}))
         (tmp / MANIFEST_NAME).write_text(manifest.to_json())
         if verify is not None:
             progress("verifying against PyTorch")

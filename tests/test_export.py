@@ -16,6 +16,7 @@ import torch
 
 from mtt_export.export import PLANS, ExportError, example_inputs, export_model
 from mtt_export.graph_stats import count_graph
+from mtt_runtime.constants import TrackingConstants
 from mtt_runtime.manifest import MANIFEST_NAME, load_manifest
 
 BIN = Path(sys.executable).parent
@@ -210,10 +211,32 @@ def test_cli_reports_a_missing_parent(small_checkpoint, tmp_path: Path) -> None:
     assert "Traceback" not in result.stderr
 
 
+@pytest.mark.parametrize("constant, message", [
+    ("window_influence", "expected NAME=VALUE"),
+    ("search_size=300", "not a tunable constant"),
+    ("penalty_k=abc", "is not a number"),
+    ("tau=nan", "finite"),
+    ("window_influence=1.5", "window_influence must lie in [0, 1]"),
+])
+def test_cli_rejects_bad_constants_before_writing(small_checkpoint, tmp_path: Path,
+                                                  constant: str, message: str) -> None:
+    out = tmp_path / "model"
+    result = _cli("mtt-export", str(small_checkpoint), str(out), "--constant", constant)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mtt-export: error: --constant")
+    assert message in lines[0]
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
 def test_cli_exports_and_prints_the_summary(small_checkpoint, tmp_path: Path) -> None:
     out = tmp_path / "model"
-    result = _cli("mtt-export", str(small_checkpoint), str(out), "--check-frames", "5")
+    result = _cli("mtt-export", str(small_checkpoint), str(out), "--check-frames", "5",
+                  "--constant", "window_influence=0.2", "--constant", "tau=1.5")
     assert result.returncode == 0, result.stderr
+    constants = load_manifest(out).constants
+    assert constants.window_influence == 0.2 and constants.tau == 1.5
+    assert constants.penalty_k == TrackingConstants().penalty_k  # the rest as they were
     for name in ("template_embed", "temporal_correlation", "mutual_transformer"):
         line = next(ln for ln in result.stdout.splitlines() if ln.startswith(name))
         assert float(line.split()[-1]) <= 1e-4  # the largest relative difference, checked

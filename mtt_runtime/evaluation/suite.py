@@ -13,6 +13,10 @@ Suites:
     challenges each (small and ~10 px targets, fast motion with blur, scale and aspect change,
     camera pan and shake, a similar object, partial and full occlusion, leaving and re-entering
     the view, dusk, a low-resolution sensor) and one with several at once.
+``uav-val``
+    The same 12 conditions, three times each with other seeds (200101-200112, 210101-210112,
+    220101-220112: neither training's nor ``uav``'s), for choosing between checkpoints and
+    tracking constants without looking at the benchmark.
 ``tiny``
     Two sequences of 5 frames at 160x120, for tests and smoke runs (one leaves the view, so its
     ground truth has NaN rows).
@@ -82,6 +86,15 @@ SUITES: dict[str, tuple[SuiteSequence, ...]] = {
                                          out_of_view=True, camera_jitter=0.5, seed=2)),
     ),
 }
+
+
+# Validation: the benchmark's conditions on other seeds (outside TRAIN_SEEDS and outside uav's).
+VALIDATION_SEED_OFFSETS = {"a": 200_000, "b": 210_000, "c": 220_000}
+SUITES["uav-val"] = tuple(
+    SuiteSequence(f"{e.name}_{tag}", dataclasses.replace(e.spec, seed=e.spec.seed + offset))
+    for tag, offset in VALIDATION_SEED_OFFSETS.items()
+    for e in SUITES["uav"]
+)
 
 
 def suite_names() -> list[str]:
