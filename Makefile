@@ -9,6 +9,8 @@ DEMO_MODEL := $(MTT_HOME)/demo-model
 DEMO_DIR := demo_out
 # The committed demo checkpoint (quarter width, trained on generated sequences: weights/README.md)
 DEMO_WEIGHTS := weights/demo.pt
+# Tracking constants chosen for the demo weights on the uav-val suite (weights/README.md).
+DEMO_CONSTANTS := --constant window_influence=0.2
 # How weights/demo.pt was made, in two phases: the first 800 steps of a 3000-step schedule on
 # the base sequences, then 1200 steps from there on the uav mix (tiny targets, blur, darkness,
 # full occlusion, leaving the view) with a schedule that continues the first one's lr.
@@ -44,7 +46,7 @@ lint: install
 # outside the training range), with the accuracy against the clip's ground truth.
 demo: install
 	mkdir -p $(DEMO_DIR)
-	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force
+	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force $(DEMO_CONSTANTS)
 	$(BIN)/mtt-clip $(DEMO_DIR)/clip.mp4 --frames 150 --seed 900002 > $(DEMO_DIR)/init.txt
 	$(BIN)/mtt-run $(DEMO_DIR)/clip.mp4 --init "$$(cat $(DEMO_DIR)/init.txt)" \
 		--output $(DEMO_DIR)/boxes.txt --json $(DEMO_DIR)/track.json \
@@ -67,8 +69,8 @@ $(BENCH_STAMP): pyproject.toml
 
 bench-env: $(BENCH_STAMP)
 
-$(DEMO_MODEL)/manifest.json: $(DEMO_WEIGHTS) | $(STAMP)
-	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force
+$(DEMO_MODEL)/manifest.json: $(DEMO_WEIGHTS) Makefile | $(STAMP)
+	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force $(DEMO_CONSTANTS)
 
 # The generated `uav` suite (seeds in mtt_runtime/evaluation/suite.py) through mtt-eval, then
 # the OpenCV rivals through the same harness; tables and plots go to benchmarks/results/.
@@ -79,7 +81,7 @@ eval: install $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 
 # The paper's threshold analysis on the uav suite: memory update off, tau 1..5, and taus
 # inside the range of confidences the demo weights give (weights/README.md).
-TAUS := off,1,2,3,4,5
+TAUS := off,1,1.1,1.2,1.3,2,3,4,5
 tau-ablation: install $(DEMO_MODEL)/manifest.json
 	$(BIN)/python -m benchmarks.tau_ablation --suite uav --model $(DEMO_MODEL) --taus $(TAUS) \
 		--work $(EVAL_DIR)/tau --out benchmarks/results
