@@ -25,7 +25,7 @@ import sys
 from dataclasses import dataclass
 
 from mtt_runtime.defaults import resolve_model_dir
-from mtt_runtime.errors import MttError
+from mtt_runtime.errors import MttError, finite_number
 from mtt_runtime.evaluation.datasets import load_dataset
 from mtt_runtime.evaluation.ope import evaluate, json_number, load_results
 from mtt_runtime.evaluation.runner import (
@@ -62,13 +62,8 @@ def parse_taus(text: str) -> list[tuple[str, float]]:
         if part == "off":
             out.append(("off", math.inf))
             continue
-        try:
-            value = float(part)
-        except ValueError:
-            raise MttError(f"--taus: {part!r} is neither 'off' nor a number") from None
-        if not math.isfinite(value):
-            raise MttError(f"--taus: {part!r}: use 'off' for no memory update")
-        out.append((part, value))
+        # A tau no confidence beats is spelled 'off', not inf.
+        out.append((part, finite_number(part, "--taus setting (a tau or 'off')")))
     if not out:
         raise MttError("--taus: no setting given")
     if len({label for label, _ in out}) != len(out):

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 
 import click
 
 from mtt_runtime.cli_support import parse_box_option, user_errors
-from mtt_runtime.errors import InputError
+from mtt_runtime.errors import InputError, finite_number
 
 from .checkpoint import CheckpointError, LoadReport, load_checkpoint, save_checkpoint
 from .config import ModelConfig
@@ -30,13 +29,7 @@ def parse_constants(items: tuple[str, ...]) -> dict[str, float]:
         if name not in TUNABLE_CONSTANTS:
             raise InputError(f"--constant {name}: not a tunable constant (one of "
                              f"{', '.join(TUNABLE_CONSTANTS)})")
-        try:
-            value = float(text)
-        except ValueError:
-            raise InputError(f"--constant {item!r}: {text!r} is not a number") from None
-        if not math.isfinite(value):
-            raise InputError(f"--constant {item!r}: must be a finite number")
-        out[name] = value
+        out[name] = finite_number(text.strip(), f"--constant {name}")
     return out
 
 

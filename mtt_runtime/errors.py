@@ -19,3 +19,15 @@ class InputError(MttError):
 
 class ModelError(MttError):
     """Bad model folder: missing or unreadable files, wrong format, mismatching metadata."""
+
+
+def finite_number(text: str, what: str) -> float:
+    """``float(text)`` for a number the user typed; ``what`` names it in the one-line error
+    (``"<what>='abc' is not a number"``, ``"<what> must be a finite number"``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise InputError(f"{what}={text!r} is not a number") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise InputError(f"{what} must be a finite number")
+    return value

@@ -23,7 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from mtt_runtime.errors import InputError
+from mtt_runtime.errors import InputError, finite_number
 
 # FFmpeg writes its own diagnostics (e.g. "moov atom not found" for a text file named .mp4)
 # straight to stderr, which breaks the CLI's one-line error contract; our InputError already says
@@ -527,13 +527,7 @@ def parse_box(text: str) -> tuple[float, float, float, float]:
     for label, field in zip("xywh", fields, strict=True):
         if not field:
             raise InputError(f"invalid box {shown!r}: {label} is empty")
-        try:
-            value = float(field)
-        except ValueError:
-            raise InputError(f"invalid box {shown!r}: {label}={field!r} is not a number") from None
-        if not math.isfinite(value):
-            raise InputError(f"invalid box {shown!r}: {label} must be a finite number")
-        values.append(value)
+        values.append(finite_number(field, f"invalid box {shown!r}: {label}"))
     x, y, w, h = values
     if w <= 0 or h <= 0:
         raise InputError(f"invalid box {shown!r}: width and height must be positive")

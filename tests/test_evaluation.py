@@ -530,8 +530,8 @@ def test_tau_ablation_table_plot_and_update_counts(small_model_dir: Path, tmp_pa
 
 
 @pytest.mark.parametrize("taus, message", [
-    ("off,x", "neither 'off' nor a number"),
-    ("inf", "use 'off'"),
+    ("off,x", "'x' is not a number"),
+    ("inf", "(a tau or 'off') must be a finite number"),
     ("1,1", "given twice"),
     (",", "no setting"),
 ])
