@@ -21,8 +21,11 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import sys
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import MttError, finite_number
@@ -38,6 +41,9 @@ from mtt_runtime.evaluation.suite import ensure_suite
 from mtt_runtime.manifest import load_manifest
 
 from .harness_cli import harness_parser, run_reporting_errors
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 PROG = "tau_ablation.py"
 DEFAULT_TAUS = "off,1,2,3,4,5"
@@ -66,7 +72,7 @@ def parse_taus(text: str) -> list[tuple[str, float]]:
         out.append((part, finite_number(part, "--taus setting (a tau or 'off')")))
     if not out:
         raise MttError("--taus: no setting given")
-    if len({label for label, _ in out}) != len(out):
+    if len({value for _, value in out}) != len(out):
         raise MttError("--taus: a setting is given twice")
     return out
 
@@ -89,7 +95,7 @@ def ablation_markdown(rows: list[AblationRow], title: str, notes: list[str]) -> 
     return "\n".join(lines) + "\n"
 
 
-def ablation_figure(rows: list[AblationRow], title: str):  # -> matplotlib Figure
+def ablation_figure(rows: list[AblationRow], title: str) -> Figure:
     from matplotlib.figure import Figure
 
     figure = Figure(figsize=(6.4, 4.0), dpi=100)
@@ -111,6 +117,31 @@ def ablation_figure(rows: list[AblationRow], title: str):  # -> matplotlib Figur
     axes.legend(loc="best", fontsize=8)
     figure.tight_layout()
     return figure
+
+
+def _write_results(out: Path, markdown: str, document: str, rows: list[AblationRow],
+                   title: str) -> None:
+    """The three files, each written to a temp name first, then renamed together: a failure
+    leaves the previous set whole."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        staged = {"tau_ablation.md": out / ".tau_ablation.md.tmp",
+                  "tau_ablation.json": out / ".tau_ablation.json.tmp"}
+        staged["tau_ablation.md"].write_text(markdown, encoding="utf-8")
+        staged["tau_ablation.json"].write_text(document, encoding="utf-8")
+        try:
+            figure = ablation_figure(rows, title)
+        except ImportError:
+            print(f"{PROG}: plot skipped: matplotlib is not installed", file=sys.stderr)
+        else:
+            staged["tau_ablation.png"] = out / ".tau_ablation.png.tmp"
+            figure.savefig(staged["tau_ablation.png"], format="png")
+        for name, tmp in staged.items():
+            os.replace(tmp, out / name)
+    except OSError as exc:
+        for tmp in out.glob(".tau_ablation.*.tmp"):
+            tmp.unlink(missing_ok=True)
+        raise MttError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -150,9 +181,6 @@ def _run(args: argparse.Namespace) -> int:
         "frame's confidence is (softmax fg + quality logit) / 2).",
         f"Made by: python -m benchmarks.tau_ablation --suite {args.suite} --taus {args.taus}",
     ]
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "tau_ablation.md").write_text(ablation_markdown(rows, title, notes),
-                                              encoding="utf-8")
     document = {
         "suite": args.suite,
         "model": str(model_dir),
@@ -161,12 +189,8 @@ def _run(args: argparse.Namespace) -> int:
                   "tau": None if not math.isfinite(r.tau) else r.tau} for r in rows],
         "notes": notes,
     }
-    (args.out / "tau_ablation.json").write_text(json.dumps(document, indent=1) + "\n",
-                                                encoding="utf-8")
-    try:
-        ablation_figure(rows, title).savefig(args.out / "tau_ablation.png")
-    except ImportError:
-        print(f"{PROG}: plot skipped: matplotlib is not installed", file=sys.stderr)
+    _write_results(args.out, ablation_markdown(rows, title, notes),
+                   json.dumps(document, indent=1) + "\n", rows, title)
     print(ablation_markdown(rows, title, notes))
     return 0
 

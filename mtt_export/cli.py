@@ -29,6 +29,8 @@ def parse_constants(items: tuple[str, ...]) -> dict[str, float]:
         if name not in TUNABLE_CONSTANTS:
             raise InputError(f"--constant {name}: not a tunable constant (one of "
                              f"{', '.join(TUNABLE_CONSTANTS)})")
+        if name in out:
+            raise InputError(f"--constant {name}: given twice")
         out[name] = finite_number(text.strip(), f"--constant {name}")
     return out
 

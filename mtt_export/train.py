@@ -26,6 +26,7 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from mtt_runtime.constants import TrackingConstants
+from mtt_runtime.errors import InputError, MttError
 from mtt_runtime.geometry import box_to_center, channel_mean, crop, crop_sides
 from mtt_runtime.synthetic import Clip, ClipSpec, generate_clip
 
@@ -67,6 +68,16 @@ class TrainConfig:
     skip_frames: float = 0.25
     log_every: int = 10
     save_every: int = 100
+
+    def __post_init__(self) -> None:
+        if self.mix not in SPEC_MIXES:
+            raise InputError(f"unknown sequence mix {self.mix!r} (one of {', '.join(SPEC_MIXES)})")
+        if self.crops not in ("tracking", "centred"):
+            raise InputError(f"unknown crop policy {self.crops!r} (tracking or centred)")
+        # A window of L + 1 frames, plus the frame before it for tracking crops.
+        if self.clip_frames < self.previous_frames + 2:
+            raise InputError(f"clip_frames {self.clip_frames} is too short for L = "
+                             f"{self.previous_frames} (at least {self.previous_frames + 2})")
 
     def model_config(self) -> ModelConfig:
         return ModelConfig() if self.width == 1.0 else ModelConfig.scaled(self.width)
@@ -125,12 +136,15 @@ class SequencePool:
         self.rng = rng
         self.clips = [self._new() for _ in range(cfg.pool)]
 
-    def _new(self):
+    def _new(self) -> Clip:
         seed = int(self.rng.integers(TRAIN_SEEDS.start, TRAIN_SEEDS.stop))
-        try:
-            return generate_clip(SPEC_MIXES[self.cfg.mix](self.rng, self.cfg.clip_frames, seed))
-        except Exception:  # a random spec that does not fit the frame: draw another
-            return self._new()
+        for _ in range(100):
+            spec = SPEC_MIXES[self.cfg.mix](self.rng, self.cfg.clip_frames, seed)
+            try:
+                return generate_clip(spec)
+            except MttError:  # a random spec that does not fit the frame: draw another
+                seed = int(self.rng.integers(TRAIN_SEEDS.start, TRAIN_SEEDS.stop))
+        raise RuntimeError(f"100 random {self.cfg.mix!r} specs in a row did not fit a frame")
 
     def refresh(self) -> None:
         for _ in range(self.cfg.refresh):
@@ -177,7 +191,12 @@ def sample_batch(pool: SequencePool, cfg: TrainConfig, c: TrackingConstants) -> 
     tracking = cfg.crops == "tracking"
     # The head's cells span these crop pixels; a target beyond them cannot be labelled.
     reach = (c.head_offset, c.head_offset + c.head_stride * (c.score_size - 1))
+    attempts = 0
     while len(templates) < cfg.batch:
+        attempts += 1
+        if attempts > 100 * cfg.batch:
+            raise RuntimeError("no usable sample in the sequence pool: the targets are hidden "
+                               "or out of the head's reach in every window tried")
         clip = pool.clips[int(rng.integers(len(pool.clips)))]
         stride = 2 if tracking and rng.random() < cfg.skip_frames else 1
         # Tracking crops also need the frame before the window: its box places the first crop.
@@ -331,14 +350,20 @@ def train(cfg: TrainConfig, folder: Path, resume: bool = True,
         opt = torch.optim.SGD(model.parameters(), lr=cfg.lr_start, momentum=cfg.momentum,
                               weight_decay=cfg.weight_decay)
         saved = torch.load(folder / "resume.pt", weights_only=True)
+        changed = sorted(k for k, v in asdict(cfg).items() if saved["config"].get(k) != v)
+        if changed:
+            raise InputError(f"{folder / 'resume.pt'} was made with other options "
+                             f"({', '.join(changed)}): rerun with them, or --no-resume")
         opt.load_state_dict(saved["optimizer"])
         state = TrainState(step=int(saved["step"]), history=list(saved["history"]))
-        log(f"resumed at step {state.step}")
+        log(f"resumed at step {state.step}"
+            + (" (the --init-from weights only start a fresh run)" if init_from else ""))
     rng = np.random.default_rng(cfg.seed + state.step)
     pool = SequencePool(cfg, rng)
     model.train()
     start = time.perf_counter()
-    with open(folder / "log.jsonl", "a") as log_file:
+    # A fresh run starts a fresh log; a resumed one continues it.
+    with open(folder / "log.jsonl", "a" if state.step else "w") as log_file:
         last = cfg.steps if stop_after is None else min(cfg.steps, stop_after)
         while state.step < last:
             lr = learning_rate(cfg, state.step)

@@ -64,9 +64,11 @@ class TrackingConstants:
             raise ValueError(f"loc_clip must lie in (0, 1), got {self.loc_clip}")
         if not 0.0 <= self.window_influence <= 1.0:
             raise ValueError(f"window_influence must lie in [0, 1], got {self.window_influence}")
-        for name in ("context_amount", "loc_scale", "lr", "min_size"):
+        for name in ("context_amount", "loc_scale", "lr", "min_size", "penalty_k"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name)}")
+        if self.lr > 1.0:  # a smoothing weight: above 1 it would extrapolate the size
+            raise ValueError(f"lr must lie in [0, 1], got {self.lr}")
 
     def to_dict(self) -> dict[str, int | float]:
         """Plain dict of every field, in declaration order."""

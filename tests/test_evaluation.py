@@ -532,7 +532,7 @@ def test_tau_ablation_table_plot_and_update_counts(small_model_dir: Path, tmp_pa
 @pytest.mark.parametrize("taus, message", [
     ("off,x", "'x' is not a number"),
     ("inf", "(a tau or 'off') must be a finite number"),
-    ("1,1", "given twice"),
+    ("1,1.0", "given twice"),
     (",", "no setting"),
 ])
 def test_tau_ablation_rejects_bad_settings_in_one_line(
@@ -544,3 +544,21 @@ def test_tau_ablation_rejects_bad_settings_in_one_line(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("tau_ablation.py: error:") and message in err[0]
     assert not (tmp_path / "tau_ablation.md").exists()
+
+
+def test_tau_ablation_unwritable_out_is_one_line_and_leaves_nothing(
+    small_model_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from benchmarks import tau_ablation
+
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    code = tau_ablation.main(["--suite", "tiny", "--cache", str(tmp_path / "cache"),
+                              "--model", str(small_model_dir), "--taus", "off",
+                              "--workers", "1", "--out", str(blocker / "out"),
+                              "--work", str(tmp_path / "work"), "--quiet"])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("tau_ablation.py: error: --out") and "cannot write" in err[-1]
+    assert "Traceback" not in "\n".join(err)
+    assert blocker.read_text() == "not a folder"

@@ -5,10 +5,12 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 import torch
 
 from mtt_export.reference import tracking_constants
 from mtt_export.train import SequencePool, TrainConfig, learning_rate, sample_batch, tracking_losses
+from mtt_runtime.errors import InputError
 
 
 def test_learning_rate_decays_in_log_space() -> None:
@@ -81,6 +83,9 @@ def test_frames_are_picked_only_where_the_target_shows() -> None:
         current, template = _pick_frames(clip, 4, 100, rng)
         assert seen[current - 3 : current + 1].all()
         assert np.allclose(clip.boxes[template], clip.drawn_boxes[template])  # wholly in view
+    for _ in range(100):  # windows two frames apart
+        current, _ = _pick_frames(clip, 4, 100, rng, stride=2)
+        assert current >= 6 and seen[current - 6 : current + 1 : 2].all()
     boxes = clip.boxes.copy()
     boxes[::3] = np.nan  # never four visible frames in a row
     assert _pick_frames(dataclasses.replace(clip, boxes=boxes), 4, 100, rng) is None
@@ -96,17 +101,37 @@ def test_the_uav_mix_batches_have_finite_labels(fresh_model) -> None:
     assert ((batch.target[:, 2:] - batch.target[:, :2]) > 0).all()
 
 
-def test_training_from_a_checkpoint_changes_a_copy(small_model, tmp_path) -> None:
+def test_training_starts_from_the_given_network_and_leaves_it_alone(small_model, tmp_path) -> None:
     from mtt_export.train import train
 
-    before = {k: v.clone() for k, v in small_model.state_dict().items()}
-    cfg = TrainConfig(width=0.25, steps=1, batch=1, pool=1, clip_frames=12, seed=2)
+    before = {k: v.clone() for k, v in small_model.named_parameters()}
+    # A learning rate too small to move anything: the result must be the starting network
+    # (a fresh seeded one would differ everywhere).
+    cfg = TrainConfig(width=0.25, steps=1, batch=1, pool=1, clip_frames=12, seed=2,
+                      lr_start=1e-12, lr_end=1e-12)
     trained = train(cfg, tmp_path / "run", resume=False, log=lambda _: None,
                     init_from=small_model)
-    assert all(torch.equal(v, before[k]) for k, v in small_model.state_dict().items())
-    after = trained.state_dict()
-    assert any(not torch.equal(after[k], before[k]) for k in before)
+    assert trained is not small_model
+    for name, value in trained.named_parameters():
+        assert torch.allclose(value, before[name], atol=1e-9), name
+    assert all(torch.equal(v, before[k]) for k, v in small_model.named_parameters())
     assert (tmp_path / "run" / "model.pt").is_file()
+    assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 1
+
+    # Resuming that folder with other options is refused, not silently mixed.
+    other = dataclasses.replace(cfg, steps=2, mix="uav")
+    with pytest.raises(InputError, match="other options .*mix, steps"):
+        train(other, tmp_path / "run", log=lambda _: None)
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"mix": "UAV"}, "unknown sequence mix"),
+    ({"crops": "Tracking"}, "unknown crop policy"),
+    ({"clip_frames": 4}, "too short"),
+])
+def test_bad_training_options_are_refused(changes: dict, message: str) -> None:
+    with pytest.raises(InputError, match=message):
+        TrainConfig(**changes)
 
 
 def test_mtt_train_refuses_a_checkpoint_of_another_width(small_checkpoint, tmp_path) -> None:
