@@ -291,12 +291,7 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
         raise InputError(f"--width {width}: must lie in 0.05..4")
     cfg = TrainConfig(width=width, steps=steps, batch=batch, seed=seed, lr_start=lr_start,
                       lr_end=lr_end, mix=mix, crops=crops)
-    start = None
-    if init_from is not None:
-        start = _load(init_from, False)
-        if start.config != cfg.model_config():
-            raise InputError(f"{init_from}: its network is not of width {width} "
-                             "(pass the --width it was trained at)")
+    start = _load(init_from, False) if init_from is not None else None
     train(cfg, out, resume=resume, log=lambda line: click.echo(line, err=True),
           stop_after=stop_after, init_from=start)
     click.echo(f"wrote {out / 'model.pt'}")

@@ -204,11 +204,9 @@ def sample_batch(pool: SequencePool, cfg: TrainConfig, c: TrackingConstants) -> 
         if picked is None:  # the target is hidden too often in this clip: draw another
             continue
         current, t_idx = picked
-        cx, cy, w, h = box_to_center(tuple(clip.boxes[t_idx]))
-        s_z, _, _ = crop_sides(w, h, c)
-        frame = clip.frames[t_idx]
-        template = crop(frame, (cx, cy), s_z, c.template_size, channel_mean(frame))
-        seq, roi, target = [], [], None
+        # Every random draw happens first, in a fixed order; the crops (the costly part) are
+        # cut only for a sample that is kept.
+        windows, roi = [], []
         for k, idx in enumerate(range(current - stride * (length - 1), current + 1, stride)):
             bx, by, bw, bh = box_to_center(tuple(clip.boxes[idx]))
             # Where the crop goes: the previous frame's box (tracking) or this frame's own.
@@ -220,21 +218,22 @@ def sample_batch(pool: SequencePool, cfg: TrainConfig, c: TrackingConstants) -> 
             # Shift the crop as a tracker's error would (crop pixels -> frame pixels).
             dx, dy = rng.uniform(-1, 1, size=2) * cfg.shift * c.search_size / 4
             ox, oy = rx + dx / scale, ry + dy / scale
-            img = clip.frames[idx]
-            seq.append(crop(img, (ox, oy), s_x, c.search_size, channel_mean(img)))
+            windows.append((idx, (ox, oy), s_x))
             in_crop = (c.search_center + (bx - ox) * scale, c.search_center + (by - oy) * scale)
             if 0 < k < length - 1:
                 roi.append(in_crop)
-            if k == length - 1:
-                half_w, half_h = bw * scale / 2, bh * scale / 2
-                target = [in_crop[0] - half_w, in_crop[1] - half_h,
-                          in_crop[0] + half_w, in_crop[1] + half_h]
-        assert target is not None
-        centre = ((target[0] + target[2]) / 2, (target[1] + target[3]) / 2)
-        if not all(reach[0] <= v <= reach[1] for v in centre):  # moved out of reach: redraw
+        # The loop ended on the current frame: its box, in its crop, is the label.
+        if not all(reach[0] <= v <= reach[1] for v in in_crop):  # moved out of reach: redraw
             continue
-        templates.append(template)
-        targets.append(target)
+        half_w, half_h = bw * scale / 2, bh * scale / 2
+        targets.append([in_crop[0] - half_w, in_crop[1] - half_h,
+                        in_crop[0] + half_w, in_crop[1] + half_h])
+        cx, cy, w, h = box_to_center(tuple(clip.boxes[t_idx]))
+        s_z, _, _ = crop_sides(w, h, c)
+        frame = clip.frames[t_idx]
+        templates.append(crop(frame, (cx, cy), s_z, c.template_size, channel_mean(frame)))
+        seq = [crop(clip.frames[idx], centre, side, c.search_size, channel_mean(clip.frames[idx]))
+               for idx, centre, side in windows]
         searches.append(np.stack(seq))
         rois.append(np.array(roi, np.float32).reshape(-1, 2))
     return Batch(
@@ -331,11 +330,12 @@ def train(cfg: TrainConfig, folder: Path, resume: bool = True,
     ``init_from`` starts from that network's weights (a later phase that fine-tunes an earlier
     one, with its own schedule and a fresh optimizer) instead of a seeded random network.
     """
+    if init_from is not None and init_from.config != cfg.model_config():
+        raise InputError(f"--init-from: its network is not of width {cfg.width} "
+                         "(pass the --width it was trained at)")
     folder.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(cfg.seed)
     if init_from is not None:
-        if init_from.config != cfg.model_config():
-            raise ValueError("the network to start from is not of the configured width")
         model = copy.deepcopy(init_from)
     else:
         model = build_model(seed=cfg.seed, config=cfg.model_config())

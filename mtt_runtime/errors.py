@@ -8,6 +8,8 @@ stderr and exit with status 2; anything else is a bug and keeps its traceback.
 
 from __future__ import annotations
 
+import math
+
 
 class MttError(Exception):
     """Base class of errors the user can fix; ``str(err)`` is the one-line message."""
@@ -28,6 +30,6 @@ def finite_number(text: str, what: str) -> float:
         value = float(text)
     except ValueError:
         raise InputError(f"{what}={text!r} is not a number") from None
-    if value != value or value in (float("inf"), float("-inf")):
+    if not math.isfinite(value):
         raise InputError(f"{what} must be a finite number")
     return value

@@ -300,7 +300,8 @@ def test_other_processes_share_of_the_cpus() -> None:
     with pytest.raises(ValueError):
         others_share(1.0, 0.0, 0.0, 2)
     share = CpuMeter().share()
-    assert share is None or 0.0 <= share <= 1.0
+    if Path("/proc/stat").is_file():  # Linux: the counters must be read, not skipped
+        assert share is not None and 0.0 <= share <= 1.0
 
 
 def test_markdown_table_and_readme_section(tmp_path: Path) -> None:
