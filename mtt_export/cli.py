@@ -269,10 +269,13 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
               show_default=True,
               help="Where search crops sit: around the previous frame's target, as tracking "
                    "puts them (the network learns the motion), or on each frame's own target.")
+@click.option("--scale-jitter", type=float, default=0.15, show_default=True,
+              help="Search crop scale error, log-uniform in [-J, J]. Wide jitter (0.4) makes the "
+                   "network measure the target's size instead of taking the crop's.")
 @user_errors("mtt-train")
 def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_start: float,
                lr_end: float, stop_after: int | None, resume: bool, init_from: Path | None,
-               mix: str, crops: str) -> None:
+               mix: str, crops: str, scale_jitter: float) -> None:
     """Train MT-Track on generated sequences into OUT (model.pt, resume.pt, log.jsonl).
 
     Runs on the CPU; OUT/model.pt is a checkpoint mtt-export takes. Interrupt and rerun to
@@ -290,7 +293,7 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
     if not (0.05 <= width <= 4.0):
         raise InputError(f"--width {width}: must lie in 0.05..4")
     cfg = TrainConfig(width=width, steps=steps, batch=batch, seed=seed, lr_start=lr_start,
-                      lr_end=lr_end, mix=mix, crops=crops)
+                      lr_end=lr_end, mix=mix, crops=crops, scale_jitter=scale_jitter)
     start = _load(init_from, False) if init_from is not None else None
     train(cfg, out, resume=resume, log=lambda line: click.echo(line, err=True),
           stop_after=stop_after, init_from=start)

@@ -54,6 +54,11 @@ class TrainConfig:
     pool: int = 48  # sequences held at once; a few are replaced every step
     refresh: int = 2
     shift: float = 0.25  # max crop-centre shift, as a fraction of the target size... in crop px
+    # Search crop side jitter, log-uniform in [-j, j]: a tracker's size error. Narrow jitter
+    # lets the network read the target's size off the crop's scale instead of measuring it; in
+    # tracking that prior feeds back (a box too large gives a crop too large, which the network
+    # answers with a box too large), so later phases widen it.
+    scale_jitter: float = 0.15
     seed: int = 0
     # Which sequences to generate: "base" (the first demo phase) or "uav" (adds the suite's
     # conditions: tiny targets, blur, low resolution, darkness, aspect change, full occlusion
@@ -74,6 +79,8 @@ class TrainConfig:
             raise InputError(f"unknown sequence mix {self.mix!r} (one of {', '.join(SPEC_MIXES)})")
         if self.crops not in ("tracking", "centred"):
             raise InputError(f"unknown crop policy {self.crops!r} (tracking or centred)")
+        if not 0.0 <= self.scale_jitter <= 1.0:
+            raise InputError(f"scale_jitter {self.scale_jitter} must lie in [0, 1] (log scale)")
         # A window of L + 1 frames, plus the frame before it for tracking crops.
         if self.clip_frames < self.previous_frames + 2:
             raise InputError(f"clip_frames {self.clip_frames} is too short for L = "
@@ -213,7 +220,7 @@ def sample_batch(pool: SequencePool, cfg: TrainConfig, c: TrackingConstants) -> 
             rx, ry, rw, rh = box_to_center(tuple(clip.boxes[idx - stride])) if tracking else (
                 bx, by, bw, bh)
             _, s_x, scale = crop_sides(rw, rh, c)
-            s_x *= float(np.exp(rng.uniform(-0.15, 0.15)))
+            s_x *= float(np.exp(rng.uniform(-cfg.scale_jitter, cfg.scale_jitter)))
             scale = c.search_size / s_x
             # Shift the crop as a tracker's error would (crop pixels -> frame pixels).
             dx, dy = rng.uniform(-1, 1, size=2) * cfg.shift * c.search_size / 4
@@ -350,7 +357,10 @@ def train(cfg: TrainConfig, folder: Path, resume: bool = True,
         opt = torch.optim.SGD(model.parameters(), lr=cfg.lr_start, momentum=cfg.momentum,
                               weight_decay=cfg.weight_decay)
         saved = torch.load(folder / "resume.pt", weights_only=True)
-        changed = sorted(k for k, v in asdict(cfg).items() if saved["config"].get(k) != v)
+        # An option the saved run predates had its default then.
+        defaults = asdict(TrainConfig())
+        changed = sorted(k for k, v in asdict(cfg).items()
+                         if saved["config"].get(k, defaults[k]) != v)
         if changed:
             raise InputError(f"{folder / 'resume.pt'} was made with other options "
                              f"({', '.join(changed)}): rerun with them, or --no-resume")

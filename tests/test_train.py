@@ -123,11 +123,24 @@ def test_training_starts_from_the_given_network_and_leaves_it_alone(small_model,
     with pytest.raises(InputError, match="other options .*mix, steps"):
         train(other, tmp_path / "run", log=lambda _: None)
 
+    # A run saved before an option existed had that option's default: the default resumes it,
+    # another value is refused.
+    resume_file = tmp_path / "run" / "resume.pt"
+    saved = torch.load(resume_file, weights_only=True)
+    del saved["config"]["scale_jitter"]
+    torch.save(saved, resume_file)
+    with pytest.raises(InputError, match=r"other options \(scale_jitter\)"):
+        train(dataclasses.replace(cfg, scale_jitter=0.4), tmp_path / "run", log=lambda _: None)
+    lines: list[str] = []
+    train(cfg, tmp_path / "run", log=lines.append)
+    assert lines == ["resumed at step 1"]
+
 
 @pytest.mark.parametrize("changes, message", [
     ({"mix": "UAV"}, "unknown sequence mix"),
     ({"crops": "Tracking"}, "unknown crop policy"),
     ({"clip_frames": 4}, "too short"),
+    ({"scale_jitter": -0.1}, "scale_jitter"),
 ])
 def test_bad_training_options_are_refused(changes: dict, message: str) -> None:
     with pytest.raises(InputError, match=message):
@@ -167,3 +180,26 @@ def test_crops_follow_the_previous_frame_as_tracking_does(fresh_model) -> None:
     assert offsets.min() > 5
     reach = (c.head_offset, c.head_offset + c.head_stride * (c.score_size - 1))
     assert ((centres["tracking"] >= reach[0]) & (centres["tracking"] <= reach[1])).all()
+
+
+def test_scale_jitter_sets_how_far_the_target_size_in_the_crop_strays(fresh_model) -> None:
+    from mtt_runtime.geometry import crop_sides
+    from mtt_runtime.synthetic import ClipSpec, generate_clip
+
+    c = tracking_constants(fresh_model)
+    clip = generate_clip(ClipSpec(frames=20, target_size=(40, 24), motion="static", seed=100_013))
+    _, s_x, _ = crop_sides(40, 24, c)
+    nominal = 40 * c.search_size / s_x  # the target's width in a crop sized on its own box
+    spread = {}
+    for jitter in (0.0, 0.4):
+        cfg = TrainConfig(batch=24, pool=1, clip_frames=20, seed=6, crops="centred", shift=0.0,
+                          scale_jitter=jitter)
+        pool = SequencePool(cfg, np.random.default_rng(6))
+        pool.clips = [clip]
+        target = sample_batch(pool, cfg, c).target
+        width = target[:, 2] - target[:, 0]
+        spread[jitter] = np.log(width.numpy() / nominal)
+    assert np.abs(spread[0.0]).max() < 1e-4
+    # Log-uniform in [-0.4, 0.4]: 24 draws land on both sides, beyond the old +-0.15.
+    assert spread[0.4].min() < -0.15 and spread[0.4].max() > 0.15
+    assert np.abs(spread[0.4]).max() <= 0.4 + 1e-4
