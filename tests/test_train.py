@@ -203,3 +203,35 @@ def test_scale_jitter_sets_how_far_the_target_size_in_the_crop_strays(fresh_mode
     # Log-uniform in [-0.4, 0.4]: 24 draws land on both sides, beyond the old +-0.15.
     assert spread[0.4].min() < -0.15 and spread[0.4].max() > 0.15
     assert np.abs(spread[0.4]).max() <= 0.4 + 1e-4
+
+
+def test_the_scale_slope_is_the_share_of_the_size_answer_taken_from_the_crop() -> None:
+    from mtt_export.scale_response import ScaleRow, slope
+
+    follows_half = [ScaleRow(j, 0.1 + 0.5 * j, 0.1 + 0.5 * j) for j in (-0.4, 0.0, 0.4)]
+    assert slope(follows_half) == pytest.approx(0.5)
+    measures = [ScaleRow(j, 0.02, -0.02) for j in (-0.4, 0.0, 0.4)]
+    assert slope(measures) == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(InputError, match="two scale errors"):
+        slope(measures[:1])
+
+
+def test_scale_response_tables_a_checkpoint_and_refuses_a_missing_one(small_checkpoint,
+                                                                       tmp_path, capsys) -> None:
+    import json
+
+    from benchmarks.scale_response import main
+
+    assert main([str(small_checkpoint), "--samples", "2", "--out", str(tmp_path)]) == 0
+    document = json.loads((tmp_path / "scale_response.json").read_text())
+    rows = document["checkpoints"]["small"]["rows"]
+    assert [r["jitter"] for r in rows] == [-0.4, -0.2, 0.0, 0.2, 0.4]
+    assert all(np.isfinite([r["log_width"], r["log_height"]]).all() for r in rows)
+    assert "| small |" in (tmp_path / "scale_response.md").read_text()
+
+    capsys.readouterr()
+    out = tmp_path / "other"
+    assert main([str(tmp_path / "missing.pt"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"scale_response.py: error: {tmp_path / 'missing.pt'}: no such checkpoint"]
+    assert not out.exists()

@@ -1,0 +1,95 @@
+"""Size answer against search-crop scale error, for one or more checkpoints side by side.
+
+    python -m benchmarks.scale_response weights/demo.pt [OTHER.pt ...] [--names a,b] \
+        [--samples 48] [--out benchmarks/results]
+
+For each checkpoint, every search crop of 48 windows of generated training-mix sequences is cut
+on the true target with its side multiplied by exp(j), j in -0.4..0.4, and the table gives the
+median log(predicted / true) width and height in the crop, and the slope of that against j (see
+``mtt_export.scale_response``). Near 0: the network measures the target. Near 0.5: it takes half
+its answer from the crop's scale, which in tracking inflates or shrinks the box over frames.
+Writes OUT/scale_response.md and OUT/scale_response.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+from pathlib import Path
+
+from mtt_export.checkpoint import load_checkpoint
+from mtt_export.scale_response import ScaleRow, scale_response, slope
+from mtt_runtime.errors import InputError, MttError
+
+PROG = "scale_response.py"
+
+
+def markdown(results: dict[str, list[ScaleRow]], samples: int) -> str:
+    jitters = [r.jitter for r in next(iter(results.values()))]
+    head = " | ".join(f"j={j:+.1f} w / h" for j in jitters)
+    lines = [
+        "## Size answer against search-crop scale error",
+        "",
+        f"| checkpoint | {head} | slope |",
+        "|---|" + "---:|" * (len(jitters) + 1),
+    ]
+    for name, rows in results.items():
+        cells = " | ".join(f"{r.log_width:+.3f} / {r.log_height:+.3f}" for r in rows)
+        lines.append(f"| {name} | {cells} | {slope(rows):+.2f} |")
+    lines += [
+        "",
+        f"- Median log(predicted / true) size in the crop over {samples} windows of the uav "
+        "training mix, every search crop's side scaled by exp(j) around the true target.",
+        "- Slope 0: the network measures the target. Slope 0.5: half of its size answer is the "
+        "crop's scale, so in tracking a box error feeds on itself.",
+        f"- Produced by `python -m benchmarks.scale_response` (samples {samples}).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def run(args: argparse.Namespace) -> int:
+    names = args.names.split(",") if args.names else [Path(p).stem for p in args.checkpoints]
+    if len(names) != len(args.checkpoints) or len(set(names)) != len(names):
+        raise InputError("--names needs one distinct name per checkpoint")
+    for path in args.checkpoints:  # all of them before the first slow one
+        if not Path(path).is_file():
+            raise InputError(f"{path}: no such checkpoint")
+    results = {}
+    for name, path in zip(names, args.checkpoints, strict=True):
+        print(f"{name}: {path}", file=sys.stderr)
+        results[name] = scale_response(load_checkpoint(path), samples=args.samples)
+    args.out.mkdir(parents=True, exist_ok=True)
+    document = {"samples": args.samples, "checkpoints": {
+        name: {"path": str(path), "slope": slope(rows),
+               "rows": [dataclasses.asdict(r) for r in rows]}
+        for (name, rows), path in zip(results.items(), args.checkpoints, strict=True)}}
+    for suffix, text in (("md", markdown(results, args.samples)),
+                         ("json", json.dumps(document, indent=1) + "\n")):
+        target = args.out / f"scale_response.{suffix}"
+        tmp = target.with_suffix(f".{suffix}.tmp")
+        tmp.write_text(text, "utf-8")
+        os.replace(tmp, target)
+    print(markdown(results, args.samples))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    parser.add_argument("checkpoints", nargs="+", help="PyTorch checkpoints (.pt)")
+    parser.add_argument("--names", help="comma-separated table names (default: file stems)")
+    parser.add_argument("--samples", type=int, default=48, help="windows (default: 48)")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results"),
+                        help="where the table goes (default: %(default)s)")
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except (MttError, OSError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
