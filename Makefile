@@ -9,14 +9,20 @@ DEMO_MODEL := $(MTT_HOME)/demo-model
 DEMO_DIR := demo_out
 # The committed demo checkpoint (quarter width, trained on generated sequences: weights/README.md)
 DEMO_WEIGHTS := weights/demo.pt
-# Tracking constants chosen for the demo weights on the uav-val suite (weights/README.md).
-DEMO_CONSTANTS := --constant window_influence=0.2
-# How weights/demo.pt was made, in two phases: the first 800 steps of a 3000-step schedule on
+# Tracking constants chosen for the demo weights on the uav-val suite (weights/README.md): a
+# weaker window, and a box size that changes more slowly than TCTrack's defaults let it.
+DEMO_CONSTANTS := --constant window_influence=0.2 --constant penalty_k=1 --constant lr=0.08
+# How weights/demo.pt was made, in three phases: the first 800 steps of a 3000-step schedule on
 # the base sequences, then 1200 steps from there on the uav mix (tiny targets, blur, darkness,
-# full occlusion, leaving the view) with a schedule that continues the first one's lr.
+# full occlusion, leaving the view) with a schedule that continues the first one's lr, then 400
+# steps with a wide crop scale error.
 TRAIN_ARGS := --steps 3000 --stop-after 800 --batch 8 --width 0.25 --seed 0 --crops centred
 TRAIN2_ARGS := --mix uav --steps 1200 --batch 8 --width 0.25 --seed 1 --lr-start 5e-3 \
 	--lr-end 5e-4
+# A third phase widens the crop scale error so that the network measures the target's size
+# instead of reading it off the crop's scale (which, in tracking, inflated every box).
+TRAIN3_ARGS := --mix uav --steps 400 --batch 8 --width 0.25 --seed 2 --lr-start 3e-3 \
+	--lr-end 3e-4 --scale-jitter 0.4
 # KCF and CSRT live in opencv-contrib-python-headless, which installs the same `cv2` module as
 # the runtime's opencv-python-headless: the two must not share a venv, so rivals get their own.
 BENCH_VENV := .venv-bench
@@ -52,12 +58,14 @@ demo: install
 		--output $(DEMO_DIR)/boxes.txt --json $(DEMO_DIR)/track.json \
 		--save-video $(DEMO_DIR)/tracked.mp4 --gt $(DEMO_DIR)/clip.mp4.gt.txt
 
-# Retrain the demo checkpoint from scratch (seeded) into demo_out/train2/model.pt.
+# Retrain the demo checkpoint from scratch (seeded) into demo_out/train3/model.pt.
 train-demo: install
 	$(BIN)/mtt-train $(DEMO_DIR)/train $(TRAIN_ARGS) --no-resume
 	$(BIN)/mtt-train $(DEMO_DIR)/train2 --init-from $(DEMO_DIR)/train/model.pt $(TRAIN2_ARGS) \
 		--no-resume
-	@echo "to use it: cp $(DEMO_DIR)/train2/model.pt $(DEMO_WEIGHTS) && make demo"
+	$(BIN)/mtt-train $(DEMO_DIR)/train3 --init-from $(DEMO_DIR)/train2/model.pt $(TRAIN3_ARGS) \
+		--no-resume
+	@echo "to use it: cp $(DEMO_DIR)/train3/model.pt $(DEMO_WEIGHTS) && make demo"
 
 $(BENCH_STAMP): pyproject.toml
 	$(PY) -m venv $(BENCH_VENV)
