@@ -51,6 +51,8 @@ def markdown(results: dict[str, list[ScaleRow]], samples: int) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.samples < 1:
+        raise InputError("--samples must be at least 1")
     names = args.names.split(",") if args.names else [Path(p).stem for p in args.checkpoints]
     if len(names) != len(args.checkpoints) or len(set(names)) != len(names):
         raise InputError("--names needs one distinct name per checkpoint")
@@ -66,11 +68,16 @@ def run(args: argparse.Namespace) -> int:
         name: {"path": str(path), "slope": slope(rows),
                "rows": [dataclasses.asdict(r) for r in rows]}
         for (name, rows), path in zip(results.items(), args.checkpoints, strict=True)}}
+    # Both files are written before either replaces its old version: never a new table beside
+    # an old JSON.
+    written = []
     for suffix, text in (("md", markdown(results, args.samples)),
                          ("json", json.dumps(document, indent=1) + "\n")):
         target = args.out / f"scale_response.{suffix}"
         tmp = target.with_suffix(f".{suffix}.tmp")
         tmp.write_text(text, "utf-8")
+        written.append((tmp, target))
+    for tmp, target in written:
         os.replace(tmp, target)
     print(markdown(results, args.samples))
     return 0

@@ -135,7 +135,8 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     \b
     Example:
       mtt-checkpoint random ckpt.pt && mtt-export ckpt.pt model/
-      mtt-export weights/demo.pt model/ --constant window_influence=0.2
+      mtt-export weights/demo.pt model/ --constant window_influence=0.2 \\
+          --constant penalty_k=1 --constant lr=0.08       # the demo's constants
     """
     from .export import ExportError, export_model, prepare_destination
 
@@ -270,8 +271,9 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
               help="Where search crops sit: around the previous frame's target, as tracking "
                    "puts them (the network learns the motion), or on each frame's own target.")
 @click.option("--scale-jitter", type=float, default=0.15, show_default=True,
-              help="Search crop scale error, log-uniform in [-J, J]. Wide jitter (0.4) makes the "
-                   "network measure the target's size instead of taking the crop's.")
+              help="Search crop scale error: each crop side is multiplied by exp(U(-J, J)). "
+                   "Wide jitter (0.4) makes the network measure the target's size instead of "
+                   "taking the crop's.")
 @user_errors("mtt-train")
 def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_start: float,
                lr_end: float, stop_after: int | None, resume: bool, init_from: Path | None,
@@ -292,6 +294,8 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
         raise InputError("--steps and --batch must be at least 1")
     if not (0.05 <= width <= 4.0):
         raise InputError(f"--width {width}: must lie in 0.05..4")
+    if not 0.0 <= scale_jitter <= 1.0:  # also false for nan
+        raise InputError(f"--scale-jitter {scale_jitter}: must lie in 0..1")
     cfg = TrainConfig(width=width, steps=steps, batch=batch, seed=seed, lr_start=lr_start,
                       lr_end=lr_end, mix=mix, crops=crops, scale_jitter=scale_jitter)
     start = _load(init_from, False) if init_from is not None else None

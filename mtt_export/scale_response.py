@@ -35,14 +35,14 @@ class ScaleRow:
 
 def _windows(pool: SequencePool, count: int, length: int, max_gap: int,
              rng: np.random.Generator) -> list[tuple]:
-    picked = []
+    picked: list[tuple] = []
     for _ in range(100 * count):
-        if len(picked) == count:
-            return picked
         clip = pool.clips[int(rng.integers(len(pool.clips)))]
         frames = _pick_frames(clip, length, max_gap, rng)
         if frames is not None:
             picked.append((clip, *frames))
+            if len(picked) == count:
+                return picked
     raise InputError(f"found only {len(picked)} of {count} windows that show the target")
 
 
@@ -53,7 +53,16 @@ def scale_response(model: MTTrack, jitters: Sequence[float] = (-0.4, -0.2, 0.0, 
     (seeds drawn from ``TRAIN_SEEDS``: this is a property of the network, not a benchmark)."""
     if samples < 1:
         raise InputError("samples must be at least 1")
-    model = model.eval()
+    was_training = model.training
+    model.eval()  # batch norm on its running statistics, as in tracking
+    try:
+        return _rows(model, jitters, samples, seed, mix)
+    finally:
+        model.train(was_training)
+
+
+def _rows(model: MTTrack, jitters: Sequence[float], samples: int, seed: int,
+          mix: str) -> list[ScaleRow]:
     c = tracking_constants(model)
     cfg = TrainConfig(mix=mix, seed=seed, pool=min(32, samples))  # only its sequences
     rng = np.random.default_rng(seed)
@@ -78,7 +87,11 @@ def scale_response(model: MTTrack, jitters: Sequence[float] = (-0.4, -0.2, 0.0, 
                 frame = clip.frames[idx]
                 seq.append(crop(frame, (cx, cy), s_x, c.search_size, channel_mean(frame)))
             searches.append(np.stack(seq))
-            true_sizes.append((w * c.search_size / s_x, h * c.search_size / s_x))
+            # The heads answer for the current (last) frame: its target's size in its crop.
+            _, _, w, h = box_to_center(tuple(clip.boxes[current]))
+            _, s_x, _ = crop_sides(w, h, c)
+            scale = c.search_size / (s_x * float(np.exp(jitter)))
+            true_sizes.append((w * scale, h * scale))
         cls, quality, loc = model.forward_clip(template, torch.from_numpy(np.stack(searches)))
         score = ((torch.softmax(cls, dim=1)[:, 1] + quality[:, 0]) / 2).numpy()
         sides = (torch.atanh(loc.clamp(-c.loc_clip, c.loc_clip)) * c.loc_scale).numpy()

@@ -235,3 +235,26 @@ def test_scale_response_tables_a_checkpoint_and_refuses_a_missing_one(small_chec
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"scale_response.py: error: {tmp_path / 'missing.pt'}: no such checkpoint"]
     assert not out.exists()
+
+
+def test_a_network_that_reads_the_size_off_the_crop_has_slope_one(small_model) -> None:
+    import copy
+
+    from mtt_export.scale_response import scale_response, slope
+
+    # A stub head: the same 60x60 crop-pixel box whatever it sees, so its size answer is all
+    # crop scale. The check must report a slope of exactly 1 (the geometry, its sign and units).
+    stub = copy.deepcopy(small_model).train()
+    c = tracking_constants(stub)
+
+    def constant_box(template, search, roi_centers=None, update=None):
+        n = len(search)
+        loc = torch.full((n, 4, c.score_size, c.score_size), float(np.tanh(30 / c.loc_scale)))
+        return (torch.zeros(n, 2, c.score_size, c.score_size),
+                torch.zeros(n, 1, c.score_size, c.score_size), loc)
+
+    stub.forward_clip = constant_box
+    rows = scale_response(stub, jitters=(-0.3, 0.0, 0.3), samples=3)
+    assert slope(rows) == pytest.approx(1.0, abs=1e-6)
+    assert rows[2].log_width - rows[0].log_width == pytest.approx(0.6, abs=1e-6)
+    assert stub.training  # the caller's mode is left as it was
