@@ -16,13 +16,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import sys
 from pathlib import Path
 
 from mtt_export.checkpoint import load_checkpoint
 from mtt_export.scale_response import ScaleRow, scale_response, slope
-from mtt_runtime.errors import InputError, MttError
+from mtt_runtime.errors import InputError
+
+from .harness_cli import run_reporting_errors, write_together
 
 PROG = "scale_response.py"
 
@@ -63,23 +64,15 @@ def run(args: argparse.Namespace) -> int:
     for name, path in zip(names, args.checkpoints, strict=True):
         print(f"{name}: {path}", file=sys.stderr)
         results[name] = scale_response(load_checkpoint(path), samples=args.samples)
-    args.out.mkdir(parents=True, exist_ok=True)
     document = {"samples": args.samples, "checkpoints": {
         name: {"path": str(path), "slope": slope(rows),
                "rows": [dataclasses.asdict(r) for r in rows]}
         for (name, rows), path in zip(results.items(), args.checkpoints, strict=True)}}
-    # Both files are written before either replaces its old version: never a new table beside
-    # an old JSON.
-    written = []
-    for suffix, text in (("md", markdown(results, args.samples)),
-                         ("json", json.dumps(document, indent=1) + "\n")):
-        target = args.out / f"scale_response.{suffix}"
-        tmp = target.with_suffix(f".{suffix}.tmp")
-        tmp.write_text(text, "utf-8")
-        written.append((tmp, target))
-    for tmp, target in written:
-        os.replace(tmp, target)
-    print(markdown(results, args.samples))
+    table = markdown(results, args.samples)
+    text = json.dumps(document, indent=1) + "\n"
+    write_together(args.out, {"scale_response.md": lambda p: p.write_text(table, "utf-8"),
+                              "scale_response.json": lambda p: p.write_text(text, "utf-8")})
+    print(table)
     return 0
 
 
@@ -90,12 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--samples", type=int, default=48, help="windows (default: 48)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"),
                         help="where the table goes (default: %(default)s)")
-    args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except (MttError, OSError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+    return run_reporting_errors(PROG, run, parser.parse_args(argv))
 
 
 if __name__ == "__main__":

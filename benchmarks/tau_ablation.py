@@ -21,7 +21,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,7 +39,7 @@ from mtt_runtime.evaluation.runner import (
 from mtt_runtime.evaluation.suite import ensure_suite
 from mtt_runtime.manifest import load_manifest
 
-from .harness_cli import harness_parser, run_reporting_errors
+from .harness_cli import FileWriters, harness_parser, run_reporting_errors, write_together
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -121,27 +120,16 @@ def ablation_figure(rows: list[AblationRow], title: str) -> Figure:
 
 def _write_results(out: Path, markdown: str, document: str, rows: list[AblationRow],
                    title: str) -> None:
-    """The three files, each written to a temp name first, then renamed together: a failure
-    leaves the previous set whole."""
+    """The table, the JSON and (with matplotlib) the plot, written together."""
+    files: FileWriters = {"tau_ablation.md": lambda p: p.write_text(markdown, encoding="utf-8"),
+                          "tau_ablation.json": lambda p: p.write_text(document, encoding="utf-8")}
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        staged = {"tau_ablation.md": out / ".tau_ablation.md.tmp",
-                  "tau_ablation.json": out / ".tau_ablation.json.tmp"}
-        staged["tau_ablation.md"].write_text(markdown, encoding="utf-8")
-        staged["tau_ablation.json"].write_text(document, encoding="utf-8")
-        try:
-            figure = ablation_figure(rows, title)
-        except ImportError:
-            print(f"{PROG}: plot skipped: matplotlib is not installed", file=sys.stderr)
-        else:
-            staged["tau_ablation.png"] = out / ".tau_ablation.png.tmp"
-            figure.savefig(staged["tau_ablation.png"], format="png")
-        for name, tmp in staged.items():
-            os.replace(tmp, out / name)
-    except OSError as exc:
-        for tmp in out.glob(".tau_ablation.*.tmp"):
-            tmp.unlink(missing_ok=True)
-        raise MttError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+        figure = ablation_figure(rows, title)
+    except ImportError:
+        print(f"{PROG}: plot skipped: matplotlib is not installed", file=sys.stderr)
+    else:
+        files["tau_ablation.png"] = lambda p: figure.savefig(p, format="png")
+    write_together(out, files)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -294,8 +294,6 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
         raise InputError("--steps and --batch must be at least 1")
     if not (0.05 <= width <= 4.0):
         raise InputError(f"--width {width}: must lie in 0.05..4")
-    if not 0.0 <= scale_jitter <= 1.0:  # also false for nan
-        raise InputError(f"--scale-jitter {scale_jitter}: must lie in 0..1")
     cfg = TrainConfig(width=width, steps=steps, batch=batch, seed=seed, lr_start=lr_start,
                       lr_end=lr_end, mix=mix, crops=crops, scale_jitter=scale_jitter)
     start = _load(init_from, False) if init_from is not None else None

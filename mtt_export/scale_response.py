@@ -19,11 +19,18 @@ import numpy as np
 import torch
 
 from mtt_runtime.errors import InputError
-from mtt_runtime.geometry import box_to_center, channel_mean, crop, crop_sides
+from mtt_runtime.geometry import (
+    SIZE_EPS,
+    box_to_center,
+    channel_mean,
+    crop,
+    crop_sides,
+    decode_heads,
+)
 
 from .model import MTTrack
 from .reference import tracking_constants
-from .train import SequencePool, TrainConfig, _pick_frames
+from .train import SequencePool, TrainConfig, _pick_frames, template_crop
 
 
 @dataclass(frozen=True)
@@ -68,13 +75,8 @@ def _rows(model: MTTrack, jitters: Sequence[float], samples: int, seed: int,
     rng = np.random.default_rng(seed)
     length = cfg.previous_frames + 1
     windows = _windows(SequencePool(cfg, rng), samples, length, cfg.max_gap, rng)
-    templates = []
-    for clip, _, t_idx in windows:
-        cx, cy, w, h = box_to_center(tuple(clip.boxes[t_idx]))
-        s_z, _, _ = crop_sides(w, h, c)
-        frame = clip.frames[t_idx]
-        templates.append(crop(frame, (cx, cy), s_z, c.template_size, channel_mean(frame)))
-    template = torch.from_numpy(np.stack(templates))
+    template = torch.from_numpy(np.stack([template_crop(clip, t_idx, c)
+                                          for clip, _, t_idx in windows]))
     rows = []
     for jitter in jitters:
         searches, true_sizes = [], []
@@ -92,15 +94,14 @@ def _rows(model: MTTrack, jitters: Sequence[float], samples: int, seed: int,
             _, s_x, _ = crop_sides(w, h, c)
             scale = c.search_size / (s_x * float(np.exp(jitter)))
             true_sizes.append((w * scale, h * scale))
-        cls, quality, loc = model.forward_clip(template, torch.from_numpy(np.stack(searches)))
-        score = ((torch.softmax(cls, dim=1)[:, 1] + quality[:, 0]) / 2).numpy()
-        sides = (torch.atanh(loc.clamp(-c.loc_clip, c.loc_clip)) * c.loc_scale).numpy()
+        heads = model.forward_clip(template, torch.from_numpy(np.stack(searches)))
+        # The runtime's own decoding, so the sizes are the ones a tracker would read.
+        score, boxes = decode_heads(*(t.numpy() for t in heads), c)
         ratios = []
         for i, (tw, th) in enumerate(true_sizes):
             row, col = np.unravel_index(score[i].argmax(), score[i].shape)
-            left, right, top, bottom = sides[i, :, row, col]
-            ratios.append((np.log(max(left + right, 1e-3) / tw),
-                           np.log(max(top + bottom, 1e-3) / th)))
+            w, h = np.maximum(boxes[i, 2:, row, col], SIZE_EPS)
+            ratios.append((np.log(w / tw), np.log(h / th)))
         r = np.array(ratios)
         rows.append(ScaleRow(float(jitter), float(np.median(r[:, 0])), float(np.median(r[:, 1]))))
     return rows

@@ -79,8 +79,8 @@ class TrainConfig:
             raise InputError(f"unknown sequence mix {self.mix!r} (one of {', '.join(SPEC_MIXES)})")
         if self.crops not in ("tracking", "centred"):
             raise InputError(f"unknown crop policy {self.crops!r} (tracking or centred)")
-        if not 0.0 <= self.scale_jitter <= 1.0:
-            raise InputError(f"scale_jitter {self.scale_jitter} must lie in [0, 1] (log scale)")
+        if not 0.0 <= self.scale_jitter <= 1.0:  # also false for nan
+            raise InputError(f"--scale-jitter {self.scale_jitter}: must lie in 0..1 (log scale)")
         # A window of L + 1 frames, plus the frame before it for tracking crops.
         if self.clip_frames < self.previous_frames + 2:
             raise InputError(f"clip_frames {self.clip_frames} is too short for L = "
@@ -190,6 +190,14 @@ def _pick_frames(clip: Clip, length: int, max_gap: int, rng: np.random.Generator
     return current, int(templates[rng.integers(len(templates))])
 
 
+def template_crop(clip: Clip, idx: int, c: TrackingConstants) -> np.ndarray:
+    """Frame ``idx``'s template crop (3,127,127) on its true box, as the tracker's init cuts it."""
+    cx, cy, w, h = box_to_center(tuple(clip.boxes[idx]))
+    s_z, _, _ = crop_sides(w, h, c)
+    frame = clip.frames[idx]
+    return crop(frame, (cx, cy), s_z, c.template_size, channel_mean(frame))
+
+
 def sample_batch(pool: SequencePool, cfg: TrainConfig, c: TrackingConstants) -> Batch:
     """``cfg.batch`` samples; see :class:`TrainConfig` ``crops`` for where the crops sit."""
     rng = pool.rng
@@ -235,10 +243,7 @@ def sample_batch(pool: SequencePool, cfg: TrainConfig, c: TrackingConstants) -> 
         half_w, half_h = bw * scale / 2, bh * scale / 2
         targets.append([in_crop[0] - half_w, in_crop[1] - half_h,
                         in_crop[0] + half_w, in_crop[1] + half_h])
-        cx, cy, w, h = box_to_center(tuple(clip.boxes[t_idx]))
-        s_z, _, _ = crop_sides(w, h, c)
-        frame = clip.frames[t_idx]
-        templates.append(crop(frame, (cx, cy), s_z, c.template_size, channel_mean(frame)))
+        templates.append(template_crop(clip, t_idx, c))
         seq = [crop(clip.frames[idx], centre, side, c.search_size, channel_mean(clip.frames[idx]))
                for idx, centre, side in windows]
         searches.append(np.stack(seq))

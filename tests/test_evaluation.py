@@ -546,6 +546,24 @@ def test_tau_ablation_rejects_bad_settings_in_one_line(
     assert not (tmp_path / "tau_ablation.md").exists()
 
 
+def test_a_failed_write_leaves_the_previous_result_set_whole(tmp_path: Path) -> None:
+    from benchmarks.harness_cli import write_together
+    from mtt_runtime.errors import MttError
+
+    write_together(tmp_path, {"a.md": lambda p: p.write_text("old a"),
+                              "b.json": lambda p: p.write_text("old b")})
+
+    def fail(path: Path) -> None:
+        path.write_text("half")
+        raise OSError(28, "No space left on device")
+
+    with pytest.raises(MttError, match="cannot write .No space left on device"):
+        write_together(tmp_path, {"a.md": lambda p: p.write_text("new a"), "b.json": fail})
+    assert (tmp_path / "a.md").read_text() == "old a"  # not a new table beside an old JSON
+    assert (tmp_path / "b.json").read_text() == "old b"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.md", "b.json"]  # no temp left
+
+
 def test_tau_ablation_unwritable_out_is_one_line_and_leaves_nothing(
     small_model_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -140,7 +140,7 @@ def test_training_starts_from_the_given_network_and_leaves_it_alone(small_model,
     ({"mix": "UAV"}, "unknown sequence mix"),
     ({"crops": "Tracking"}, "unknown crop policy"),
     ({"clip_frames": 4}, "too short"),
-    ({"scale_jitter": -0.1}, "scale_jitter"),
+    ({"scale_jitter": -0.1}, "--scale-jitter"),
 ])
 def test_bad_training_options_are_refused(changes: dict, message: str) -> None:
     with pytest.raises(InputError, match=message):
