@@ -80,12 +80,18 @@ bench-env: $(BENCH_STAMP)
 $(DEMO_MODEL)/manifest.json: $(DEMO_WEIGHTS) Makefile | $(STAMP)
 	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force $(DEMO_CONSTANTS)
 
-# The generated `uav` suite (seeds in mtt_runtime/evaluation/suite.py) through mtt-eval, then
-# the OpenCV rivals through the same harness; tables and plots go to benchmarks/results/.
+# The two held-out benchmarks (seeds in mtt_runtime/evaluation/suite.py): `uav` (12 sequences)
+# and `uav-test` (the same conditions on 36 other seeds), each through mtt-eval, then the OpenCV
+# rivals through the same harness; tables and plots go to benchmarks/results/ (uav) and
+# benchmarks/results/uav-test/.
 eval: install $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 	$(BIN)/mtt-eval --suite uav --model $(DEMO_MODEL) --out $(EVAL_DIR)
 	$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite uav --trackers MIL,KCF,CSRT \
 		--with MT-Track=$(EVAL_DIR) --work $(EVAL_DIR)/rivals --out benchmarks/results
+	$(BIN)/mtt-eval --suite uav-test --model $(DEMO_MODEL) --out $(EVAL_DIR)/uav-test
+	$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite uav-test --trackers MIL,KCF,CSRT \
+		--with MT-Track=$(EVAL_DIR)/uav-test --work $(EVAL_DIR)/uav-test/rivals \
+		--out benchmarks/results/uav-test
 
 # The paper's threshold analysis on the uav suite: memory update off, tau 1..5, and taus
 # inside the range of confidences the demo weights give (weights/README.md).

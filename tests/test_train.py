@@ -9,8 +9,16 @@ import pytest
 import torch
 
 from mtt_export.reference import tracking_constants
-from mtt_export.train import SequencePool, TrainConfig, learning_rate, sample_batch, tracking_losses
+from mtt_export.train import (
+    TRAIN_SEEDS,
+    SequencePool,
+    TrainConfig,
+    learning_rate,
+    sample_batch,
+    tracking_losses,
+)
 from mtt_runtime.errors import InputError
+from mtt_runtime.evaluation.suite import SUITES
 
 
 def test_learning_rate_decays_in_log_space() -> None:
@@ -258,3 +266,22 @@ def test_a_network_that_reads_the_size_off_the_crop_has_slope_one(small_model) -
     assert slope(rows) == pytest.approx(1.0, abs=1e-6)
     assert rows[2].log_width - rows[0].log_width == pytest.approx(0.6, abs=1e-6)
     assert stub.training  # the caller's mode is left as it was
+
+
+def test_held_out_suites_share_no_seed_with_training_or_each_other() -> None:
+    # "Held out" is only true while no suite seed falls in the range training draws from.
+    names = ("uav", "uav-val", "uav-test")
+    seeds = {name: [e.spec.seed for e in SUITES[name]] for name in names}
+    for name in names:
+        assert len(set(seeds[name])) == len(seeds[name])
+        assert not [s for s in seeds[name] if s in TRAIN_SEEDS], name
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            assert not set(seeds[a]) & set(seeds[b]), (a, b)
+    # The reseeded suites repeat the benchmark's conditions exactly, seed aside.
+    benchmark = {e.name: e.spec for e in SUITES["uav"]}
+    for name in ("uav-val", "uav-test"):
+        assert len(SUITES[name]) == 3 * len(benchmark)
+        for e in SUITES[name]:
+            base = benchmark[e.name.rsplit("_", 1)[0]]
+            assert dataclasses.replace(e.spec, seed=base.seed) == base

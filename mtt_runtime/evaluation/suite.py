@@ -17,6 +17,11 @@ Suites:
     The same 12 conditions, three times each with other seeds (200101-200112, 210101-210112,
     220101-220112: neither training's nor ``uav``'s), for choosing between checkpoints and
     tracking constants without looking at the benchmark.
+``uav-test``
+    The same 12 conditions three more times (300101-300112, 310101-310112, 320101-320112),
+    held out from training, from ``uav`` and from ``uav-val``: a second benchmark, three times
+    the size of ``uav``, where one sequence kept or lost moves the AUC by about 0.017 instead
+    of 0.05. ``make eval`` runs both benchmarks; nothing is ever chosen on either.
 ``tiny``
     Two sequences of 5 frames at 160x120, for tests and smoke runs (one leaves the view, so its
     ground truth has NaN rows).
@@ -88,13 +93,22 @@ SUITES: dict[str, tuple[SuiteSequence, ...]] = {
 }
 
 
-# Validation: the benchmark's conditions on other seeds (outside TRAIN_SEEDS and outside uav's).
+def _reseeded(offsets: dict[str, int]) -> tuple[SuiteSequence, ...]:
+    """The benchmark's 12 conditions once per offset, each on seed + offset."""
+    return tuple(
+        SuiteSequence(f"{e.name}_{tag}", dataclasses.replace(e.spec, seed=e.spec.seed + offset))
+        for tag, offset in offsets.items()
+        for e in SUITES["uav"]
+    )
+
+
+# Both on seeds outside TRAIN_SEEDS (mtt_export.train), outside uav's and outside each other.
+# Validation, for choosing checkpoints and constants:
 VALIDATION_SEED_OFFSETS = {"a": 200_000, "b": 210_000, "c": 220_000}
-SUITES["uav-val"] = tuple(
-    SuiteSequence(f"{e.name}_{tag}", dataclasses.replace(e.spec, seed=e.spec.seed + offset))
-    for tag, offset in VALIDATION_SEED_OFFSETS.items()
-    for e in SUITES["uav"]
-)
+SUITES["uav-val"] = _reseeded(VALIDATION_SEED_OFFSETS)
+# A larger held-out benchmark, never used for choosing anything:
+TEST_SEED_OFFSETS = {"a": 300_000, "b": 310_000, "c": 320_000}
+SUITES["uav-test"] = _reseeded(TEST_SEED_OFFSETS)
 
 
 def suite_names() -> list[str]:
