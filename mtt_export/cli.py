@@ -116,7 +116,8 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
               help="Frames of the generated clip the verification tracks.")
 @click.option("--constant", "constants", multiple=True, metavar="NAME=VALUE",
               help="Set a tracking constant in the manifest (repeatable): penalty_k, "
-                   "window_influence, lr (size smoothing), tau, min_size.")
+                   "window_influence, lr (size smoothing), tau, min_size, motion (0..1: how far "
+                   "the search crop leads the target along its last step).")
 @user_errors("mtt-export")
 def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
                 check_frames: int, constants: tuple[str, ...]) -> None:

@@ -37,6 +37,9 @@ class TrackingConstants:
     memory_length: int = 3  # MTF descriptor memory length n
     min_size: float = 10.0  # smallest target side in frame pixels
     loc_clip: float = 0.99  # loc is clipped to [-loc_clip, loc_clip] before atanh
+    # The search crop is cut at centre + motion * (the centre's last displacement): 0 is the
+    # spec's crop at the last centre; 1 expects the target to keep its last step.
+    motion: float = 0.0
 
     def __post_init__(self) -> None:
         # Coerce to plain Python numbers so to_dict() is always JSON-serialisable, even when the
@@ -69,6 +72,8 @@ class TrackingConstants:
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name)}")
         if self.lr > 1.0:  # a smoothing weight: above 1 it would extrapolate the size
             raise ValueError(f"lr must lie in [0, 1], got {self.lr}")
+        if not 0.0 <= self.motion <= 1.0:  # a damping factor: above 1 it would overshoot
+            raise ValueError(f"motion must lie in [0, 1], got {self.motion}")
 
     def to_dict(self) -> dict[str, int | float]:
         """Plain dict of every field, in declaration order."""

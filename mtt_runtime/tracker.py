@@ -1,7 +1,8 @@
 """The tracking state machine: one frame through crop, the graphs, decoding and the tau rule.
 
 Per target and frame (``Tracker.advance``):
-  crop the search region around the last centre -> temporal-correlation step -> mutual-
+  crop the search region around the last centre (led by ``motion`` times the last step) ->
+  temporal-correlation step -> mutual-
   transformer step -> decode the heads and select a box -> move the target -> tau rule: if the
   confidence beats tau, the region of interest of the search feature becomes ``T_prev`` and its
   descriptor is pushed into the MTF memory.
@@ -53,11 +54,14 @@ class TargetState:
     previous: np.ndarray
     history: np.ndarray
     frames: int = 0  # frames tracked since init
+    # (2,) the centre's displacement on the last frame, frame pixels (zero after init)
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
     def copy(self) -> TargetState:
         return replace(
             self,
             center=self.center.copy(),
+            velocity=self.velocity.copy(),
             size=self.size.copy(),
             backbone=tuple(b.copy() for b in self.backbone),
             template=self.template.copy(),
@@ -77,6 +81,7 @@ class TargetState:
             "previous": self.previous,
             "history": self.history,
             "frames": np.array(self.frames),
+            "velocity": self.velocity,
         }
         arrays.update({f"backbone{i}": b for i, b in enumerate(self.backbone)})
         buffer = io.BytesIO()
@@ -99,6 +104,8 @@ class TargetState:
                     previous=z["previous"],
                     history=z["history"],
                     frames=int(z["frames"]),
+                    # Snapshots from before the motion lead carry no velocity.
+                    velocity=z["velocity"] if "velocity" in z.files else np.zeros(2),
                 )
         except (OSError, KeyError, EOFError) as exc:
             raise ValueError(f"not a target-state snapshot: {exc}") from None
@@ -206,9 +213,11 @@ class Tracker:
         fill = channel_mean(frame)
         searches = self._scratch.get(n, c.search_size)
         scales = np.empty(n)
+        # Where each search crop is cut; the selected offsets are relative to it.
+        leads = [s.center + c.motion * s.velocity for s in states]
         for i, s in enumerate(states):
             _, s_x, scales[i] = crop_sides(float(s.size[0]), float(s.size[1]), c)
-            crop_into(frame, (s.center[0], s.center[1]), s_x, c.search_size, fill, searches[i])
+            crop_into(frame, (leads[i][0], leads[i][1]), s_x, c.search_size, fill, searches[i])
         batch = _stack(states)
         t1 = time.perf_counter()
         corr = self.engine.correlate(searches, batch)
@@ -223,7 +232,7 @@ class Tracker:
         for i, s in enumerate(states):
             sel = select_box(score[i], boxes[i], (s.size[0], s.size[1]), scales[i], self.window, c)
             center, size = update_target(
-                (s.center[0], s.center[1]), (s.size[0], s.size[1]), sel, scales[i], frame_wh, c
+                (leads[i][0], leads[i][1]), (s.size[0], s.size[1]), sel, scales[i], frame_wh, c
             )
             centers.append(np.array(center, np.float64))
             sizes.append(np.array(size, np.float64))
@@ -249,7 +258,8 @@ class Tracker:
         new_states, results = [], []
         for i, s in enumerate(states):
             new_states.append(
-                TargetState(centers[i], sizes[i], *_row(new_batch, i), frames=s.frames + 1)
+                TargetState(centers[i], sizes[i], *_row(new_batch, i), frames=s.frames + 1,
+                            velocity=centers[i] - s.center)
             )
             box = center_to_box(centers[i][0], centers[i][1], sizes[i][0], sizes[i][1])
             results.append(

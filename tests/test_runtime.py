@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 from torchless import run_without_torch
 
+from mtt_runtime.engine import OnnxEngine
+from mtt_runtime.geometry import channel_mean, crop, crop_sides
 from mtt_runtime.synthetic import write_video
 from mtt_runtime.tracker import TargetState, Tracker
 
@@ -57,11 +59,15 @@ def _corner_diff(a, b) -> float:
                abs(a[0] + a[2] - b[0] - b[2]), abs(a[1] + a[3] - b[1] - b[3]))
 
 
-def test_runtime_matches_the_reference_on_every_frame(small_model, small_model_dir, parity_clip):
+@pytest.mark.parametrize("motion", [0.0, 0.5])
+def test_runtime_matches_the_reference_on_every_frame(small_model, small_model_dir, parity_clip,
+                                                      motion: float):
     from mtt_export.reference import reference_tracker
 
     runtime = Tracker(small_model_dir, tau=PARITY_TAU)
     reference = reference_tracker(small_model, tau=PARITY_TAU)
+    for tracker in (runtime, reference):
+        tracker.constants = tracker.constants.replace(motion=motion)
     box = tuple(parity_clip.boxes[0])
     runtime.init(parity_clip.frames[0], box)
     reference.init(parity_clip.frames[0], box)
@@ -98,6 +104,9 @@ def test_mtt_verify_reports_parity_on_a_video(small_checkpoint, small_model_dir,
 def test_snapshot_and_restore_continue_bit_identically(small_model_dir, parity_clip):
     frames = parity_clip.frames[:24]
     tracker = Tracker(small_model_dir, tau=PARITY_TAU)
+    # With a motion lead the next crop depends on the last step too, so it must be restored.
+    led = tracker.constants.replace(motion=0.5)
+    tracker.constants = led
     tracker.init(frames[0], tuple(parity_clip.boxes[0]))
     for frame in frames[1:12]:
         tracker.update(frame)
@@ -107,11 +116,40 @@ def test_snapshot_and_restore_continue_bit_identically(small_model_dir, parity_c
 
     for state in (TargetState.from_bytes(snapshot), copy):
         restored = Tracker(small_model_dir, tau=PARITY_TAU)
+        restored.constants = led
         restored.states = [state]
         again = [restored.update(f) for f in frames[12:]]
         assert [r.box for r in again] == [r.box for r in straight]
         assert [r.confidence for r in again] == [r.confidence for r in straight]
         assert [r.memory_updated for r in again] == [r.memory_updated for r in straight]
+
+
+class _RecordingEngine(OnnxEngine):
+    """The real engine, keeping the last search crops it was given."""
+
+    def correlate(self, search_crops, state):
+        self.last_search = search_crops.copy()
+        return super().correlate(search_crops, state)
+
+
+def test_the_search_crop_leads_the_target_by_motion_times_its_last_step(small_model_dir,
+                                                                       parity_clip) -> None:
+    engine = _RecordingEngine(small_model_dir)
+    tracker = Tracker(engine)
+    c = tracker.constants = tracker.constants.replace(motion=0.5)
+    tracker.init(parity_clip.frames[0], tuple(parity_clip.boxes[0]))
+    before = tracker.states[0].copy()
+    assert not before.velocity.any()  # no step yet: the first crop is at the init centre
+    for frame in parity_clip.frames[1:8]:
+        tracker.update(frame)
+        after = tracker.states[0]
+        _, s_x, _ = crop_sides(float(before.size[0]), float(before.size[1]), c)
+        lead = before.center + 0.5 * before.velocity
+        want = crop(frame, (lead[0], lead[1]), s_x, c.search_size, channel_mean(frame))
+        np.testing.assert_array_equal(engine.last_search[0], want)
+        np.testing.assert_allclose(after.velocity, after.center - before.center)
+        before = after.copy()
+    assert np.abs(before.velocity).max() > 0.5  # it moved, so the lead was not zero
 
 
 def test_a_snapshot_is_not_confused_with_other_bytes() -> None:
