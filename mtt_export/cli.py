@@ -137,7 +137,7 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     Example:
       mtt-checkpoint random ckpt.pt && mtt-export ckpt.pt model/
       mtt-export weights/demo.pt model/ --constant window_influence=0.2 \\
-          --constant penalty_k=1 --constant lr=0.08       # the demo's constants
+          --constant penalty_k=1 --constant lr=0.08 --constant motion=0.5   # the demo's
     """
     from .export import ExportError, export_model, prepare_destination
 

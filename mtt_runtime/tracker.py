@@ -1,11 +1,10 @@
 """The tracking state machine: one frame through crop, the graphs, decoding and the tau rule.
 
 Per target and frame (``Tracker.advance``):
-  crop the search region around the last centre (led by ``motion`` times the last step) ->
-  temporal-correlation step -> mutual-
-  transformer step -> decode the heads and select a box -> move the target -> tau rule: if the
-  confidence beats tau, the region of interest of the search feature becomes ``T_prev`` and its
-  descriptor is pushed into the MTF memory.
+  crop the search region around the last centre, led by ``motion`` times the last step ->
+  temporal-correlation step -> mutual-transformer step -> decode the heads and select a box ->
+  move the target -> tau rule: if the confidence beats tau, the region of interest of the
+  search feature becomes ``T_prev`` and its descriptor is pushed into the MTF memory.
 Several targets in one frame run through each graph as one batch. The functional API
 (``start``/``advance``) keeps no state in the tracker, so one ``Tracker`` can serve many threads.
 """
