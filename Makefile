@@ -13,7 +13,7 @@ DEMO_WEIGHTS := weights/demo.pt
 # weaker window, a box size that changes more slowly than TCTrack's defaults let it, and a search
 # crop that leads the target by half its last step.
 DEMO_CONSTANTS := --constant window_influence=0.2 --constant penalty_k=1 --constant lr=0.08 \
-	--constant motion=0.5
+	--constant motion_lead=0.5
 # How weights/demo.pt was made, in three phases: the first 800 steps of a 3000-step schedule on
 # the base sequences, then 1200 steps from there on the uav mix (tiny targets, blur, darkness,
 # full occlusion, leaving the view) with a schedule that continues the first one's lr, then 400

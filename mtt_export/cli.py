@@ -116,8 +116,8 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
               help="Frames of the generated clip the verification tracks.")
 @click.option("--constant", "constants", multiple=True, metavar="NAME=VALUE",
               help="Set a tracking constant in the manifest (repeatable): penalty_k, "
-                   "window_influence, lr (size smoothing), tau, min_size, motion (0..1: how far "
-                   "the search crop leads the target along its last step).")
+                   "window_influence, lr (size smoothing), tau, min_size, motion_lead (0..1: how "
+                   "far the search crop leads the target along its last step).")
 @user_errors("mtt-export")
 def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
                 check_frames: int, constants: tuple[str, ...]) -> None:
@@ -137,7 +137,7 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     Example:
       mtt-checkpoint random ckpt.pt && mtt-export ckpt.pt model/
       mtt-export weights/demo.pt model/ --constant window_influence=0.2 \\
-          --constant penalty_k=1 --constant lr=0.08 --constant motion=0.5   # the demo's
+          --constant penalty_k=1 --constant lr=0.08 --constant motion_lead=0.5  # demo
     """
     from .export import ExportError, export_model, prepare_destination
 

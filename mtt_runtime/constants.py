@@ -14,6 +14,9 @@ from typing import Any
 
 import numpy as np
 
+# Fields newer than manifest format 1: written only when they differ from their default.
+OPTIONAL_FIELDS = frozenset({"motion_lead"})
+
 
 @dataclass(frozen=True)
 class TrackingConstants:
@@ -37,9 +40,9 @@ class TrackingConstants:
     memory_length: int = 3  # MTF descriptor memory length n
     min_size: float = 10.0  # smallest target side in frame pixels
     loc_clip: float = 0.99  # loc is clipped to [-loc_clip, loc_clip] before atanh
-    # The search crop is cut at centre + motion * (the centre's last displacement): 0 is the
-    # spec's crop at the last centre; 1 expects the target to keep its last step.
-    motion: float = 0.0
+    # The search crop is cut at centre + motion_lead * (the centre's last displacement): 0 is
+    # the spec's crop at the last centre; 1 expects the target to repeat its last step.
+    motion_lead: float = 0.0
 
     def __post_init__(self) -> None:
         # Coerce to plain Python numbers so to_dict() is always JSON-serialisable, even when the
@@ -72,12 +75,18 @@ class TrackingConstants:
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name)}")
         if self.lr > 1.0:  # a smoothing weight: above 1 it would extrapolate the size
             raise ValueError(f"lr must lie in [0, 1], got {self.lr}")
-        if not 0.0 <= self.motion <= 1.0:  # a damping factor: above 1 it would overshoot
-            raise ValueError(f"motion must lie in [0, 1], got {self.motion}")
+        if not 0.0 <= self.motion_lead <= 1.0:  # a damping factor: above 1 it overshoots
+            raise ValueError(f"motion_lead must lie in [0, 1], got {self.motion_lead}")
 
     def to_dict(self) -> dict[str, int | float]:
-        """Plain dict of every field, in declaration order."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        """Plain dict of every field, in declaration order; a field added after format 1
+        (``OPTIONAL_FIELDS``) is left out at its default, so a manifest that does not use it
+        still loads in a runtime that predates it (which would track identically)."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in fields(self)
+            if not (f.name in OPTIONAL_FIELDS and getattr(self, f.name) == f.default)
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrackingConstants:

@@ -1,7 +1,7 @@
 """The tracking state machine: one frame through crop, the graphs, decoding and the tau rule.
 
 Per target and frame (``Tracker.advance``):
-  crop the search region around the last centre, led by ``motion`` times the last step ->
+  crop the search region around the last centre, led by ``motion_lead`` times the last step ->
   temporal-correlation step -> mutual-transformer step -> decode the heads and select a box ->
   move the target -> tau rule: if the confidence beats tau, the region of interest of the
   search feature becomes ``T_prev`` and its descriptor is pushed into the MTF memory.
@@ -104,10 +104,16 @@ class TargetState:
                     history=z["history"],
                     frames=int(z["frames"]),
                     # Snapshots from before the motion lead carry no velocity.
-                    velocity=z["velocity"] if "velocity" in z.files else np.zeros(2),
+                    velocity=_velocity(z["velocity"]) if "velocity" in z.files else np.zeros(2),
                 )
         except (OSError, KeyError, EOFError) as exc:
             raise ValueError(f"not a target-state snapshot: {exc}") from None
+
+
+def _velocity(value: np.ndarray) -> np.ndarray:
+    if value.shape != (2,) or not np.isfinite(value).all():
+        raise ValueError(f"not a target-state snapshot: velocity {value!r}")
+    return value
 
 
 @dataclass(frozen=True)
@@ -212,8 +218,10 @@ class Tracker:
         fill = channel_mean(frame)
         searches = self._scratch.get(n, c.search_size)
         scales = np.empty(n)
-        # Where each search crop is cut; the selected offsets are relative to it.
-        leads = [s.center + c.motion * s.velocity for s in states]
+        # Where each search crop is cut; the selected offsets are relative to it, so a selection
+        # with no offset (all head cells non-finite, say) leaves the target at the lead: it
+        # coasts, its step shrinking by motion_lead each frame.
+        leads = [s.center + c.motion_lead * s.velocity for s in states]
         for i, s in enumerate(states):
             _, s_x, scales[i] = crop_sides(float(s.size[0]), float(s.size[1]), c)
             crop_into(frame, (leads[i][0], leads[i][1]), s_x, c.search_size, fill, searches[i])

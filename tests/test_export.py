@@ -219,7 +219,7 @@ def test_cli_reports_a_missing_parent(small_checkpoint, tmp_path: Path) -> None:
     ("window_influence=1.5", "window_influence must lie in [0, 1]"),
     ("lr=5", "lr must lie in [0, 1]"),
     ("penalty_k=-1", "penalty_k must be non-negative"),
-    ("motion=1.5", "motion must lie in [0, 1]"),
+    ("motion_lead=1.5", "motion_lead must lie in [0, 1]"),
 ])
 def test_cli_rejects_bad_constants_before_writing(small_checkpoint, tmp_path: Path,
                                                   constant: str, message: str) -> None:

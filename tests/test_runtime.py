@@ -13,7 +13,7 @@ import pytest
 from torchless import run_without_torch
 
 from mtt_runtime.engine import OnnxEngine
-from mtt_runtime.geometry import channel_mean, crop, crop_sides
+from mtt_runtime.geometry import channel_mean, crop, crop_sides, decode_heads, select_box
 from mtt_runtime.synthetic import write_video
 from mtt_runtime.tracker import TargetState, Tracker
 
@@ -67,7 +67,7 @@ def test_runtime_matches_the_reference_on_every_frame(small_model, small_model_d
     runtime = Tracker(small_model_dir, tau=PARITY_TAU)
     reference = reference_tracker(small_model, tau=PARITY_TAU)
     for tracker in (runtime, reference):
-        tracker.constants = tracker.constants.replace(motion=motion)
+        tracker.constants = tracker.constants.replace(motion_lead=motion)
     box = tuple(parity_clip.boxes[0])
     runtime.init(parity_clip.frames[0], box)
     reference.init(parity_clip.frames[0], box)
@@ -105,7 +105,7 @@ def test_snapshot_and_restore_continue_bit_identically(small_model_dir, parity_c
     frames = parity_clip.frames[:24]
     tracker = Tracker(small_model_dir, tau=PARITY_TAU)
     # With a motion lead the next crop depends on the last step too, so it must be restored.
-    led = tracker.constants.replace(motion=0.5)
+    led = tracker.constants.replace(motion_lead=0.5)
     tracker.constants = led
     tracker.init(frames[0], tuple(parity_clip.boxes[0]))
     for frame in frames[1:12]:
@@ -125,31 +125,74 @@ def test_snapshot_and_restore_continue_bit_identically(small_model_dir, parity_c
 
 
 class _RecordingEngine(OnnxEngine):
-    """The real engine, keeping the last search crops it was given."""
+    """The real engine, keeping the last search crops it was given and the heads it gave."""
 
     def correlate(self, search_crops, state):
         self.last_search = search_crops.copy()
         return super().correlate(search_crops, state)
+
+    def refine(self, corr_map, history):
+        self.last_heads = super().refine(corr_map, history)
+        return self.last_heads
 
 
 def test_the_search_crop_leads_the_target_by_motion_times_its_last_step(small_model_dir,
                                                                        parity_clip) -> None:
     engine = _RecordingEngine(small_model_dir)
     tracker = Tracker(engine)
-    c = tracker.constants = tracker.constants.replace(motion=0.5)
+    c = tracker.constants = tracker.constants.replace(motion_lead=0.5)
     tracker.init(parity_clip.frames[0], tuple(parity_clip.boxes[0]))
     before = tracker.states[0].copy()
     assert not before.velocity.any()  # no step yet: the first crop is at the init centre
     for frame in parity_clip.frames[1:8]:
         tracker.update(frame)
         after = tracker.states[0]
-        _, s_x, _ = crop_sides(float(before.size[0]), float(before.size[1]), c)
+        _, s_x, scale = crop_sides(float(before.size[0]), float(before.size[1]), c)
         lead = before.center + 0.5 * before.velocity
         want = crop(frame, (lead[0], lead[1]), s_x, c.search_size, channel_mean(frame))
         np.testing.assert_array_equal(engine.last_search[0], want)
+        # The selected offset is measured in that crop, so it moves the target from the lead.
+        h = engine.last_heads
+        score, boxes = decode_heads(h.cls, h.quality, h.loc, c)
+        sel = select_box(score[0], boxes[0], (before.size[0], before.size[1]), scale,
+                         tracker.window, c)
+        np.testing.assert_allclose(after.center, lead + np.array([sel.dx, sel.dy]) / scale)
         np.testing.assert_allclose(after.velocity, after.center - before.center)
         before = after.copy()
     assert np.abs(before.velocity).max() > 0.5  # it moved, so the lead was not zero
+
+
+def test_a_manifest_names_the_motion_lead_only_when_it_is_used(small_model_dir) -> None:
+    # Left out at 0, an export still loads in a runtime that predates the constant.
+    from mtt_runtime.constants import TrackingConstants
+
+    plain = Tracker(small_model_dir).constants
+    assert "motion_lead" not in plain.to_dict()
+    led = plain.replace(motion_lead=0.5)
+    assert led.to_dict()["motion_lead"] == 0.5
+    assert TrackingConstants.from_dict(led.to_dict()) == led
+    assert TrackingConstants.from_dict(plain.to_dict()) == plain
+
+
+def test_a_snapshot_without_a_velocity_restores_a_resting_target(small_model_dir,
+                                                                 parity_clip) -> None:
+    import io
+
+    tracker = Tracker(small_model_dir)
+    tracker.init(parity_clip.frames[0], tuple(parity_clip.boxes[0]))
+    tracker.update(parity_clip.frames[1])
+    with np.load(io.BytesIO(tracker.states[0].to_bytes())) as z:
+        arrays = {k: z[k] for k in z.files if k != "velocity"}
+    older = io.BytesIO()
+    np.savez(older, **arrays)  # as a snapshot from before the motion lead
+    restored = TargetState.from_bytes(older.getvalue())
+    assert restored.velocity.shape == (2,) and not restored.velocity.any()
+    np.testing.assert_array_equal(restored.center, tracker.states[0].center)
+    arrays["velocity"] = np.array([np.nan, 0.0])
+    broken = io.BytesIO()
+    np.savez(broken, **arrays)
+    with pytest.raises(ValueError, match="velocity"):
+        TargetState.from_bytes(broken.getvalue())
 
 
 def test_a_snapshot_is_not_confused_with_other_bytes() -> None:
@@ -163,14 +206,19 @@ def _three_boxes(clip):
     return [tuple(b), tuple(d), (40.0, 50.0, 30.0, 60.0)]
 
 
-def test_three_targets_batched_equal_three_single_runs(small_model_dir, parity_clip):
+@pytest.mark.parametrize("motion", [0.0, 0.5])
+def test_three_targets_batched_equal_three_single_runs(small_model_dir, parity_clip,
+                                                       motion: float):
     frames = parity_clip.frames[:15]
     boxes = _three_boxes(parity_clip)
     tracker = Tracker(small_model_dir, tau=PARITY_TAU)
+    # With a lead, each target's crop also depends on its own last step: nothing may mix.
+    tracker.constants = tracker.constants.replace(motion_lead=motion)
     tracker.init_many(frames[0], boxes)
     batched = [tracker.update_many(f) for f in frames[1:]]
     for k, box in enumerate(boxes):
         single = Tracker(small_model_dir, tau=PARITY_TAU)
+        single.constants = tracker.constants
         single.init(frames[0], box)
         for t, frame in enumerate(frames[1:]):
             r = single.update(frame)

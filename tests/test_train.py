@@ -270,7 +270,7 @@ def test_a_network_that_reads_the_size_off_the_crop_has_slope_one(small_model) -
 
 def test_held_out_suites_share_no_seed_with_training_or_each_other() -> None:
     # "Held out" is only true while no suite seed falls in the range training draws from.
-    names = ("uav", "uav-val", "uav-test")
+    names = tuple(SUITES)
     seeds = {name: [e.spec.seed for e in SUITES[name]] for name in names}
     for name in names:
         assert len(set(seeds[name])) == len(seeds[name])
