@@ -54,7 +54,7 @@ from mtt_runtime.evaluation.ope import (
     results_fps,
 )
 from mtt_runtime.evaluation.runner import MttFactory, default_workers, run_dataset
-from mtt_runtime.evaluation.suite import ensure_suite
+from mtt_runtime.evaluation.suite import ensure_suite, suite_names
 
 from .harness_cli import harness_parser, run_reporting_errors
 
@@ -153,7 +153,7 @@ def rivals_markdown(
 def main(argv: list[str] | None = None) -> int:
     parser = harness_parser(PROG, __doc__, "eval_out/rivals")
     parser.add_argument("dataset", nargs="?", type=Path, help="dataset folder (or use --suite)")
-    parser.add_argument("--suite", help="a generated suite (uav, uav-test, uav-val, tiny)")
+    parser.add_argument("--suite", help=f"a generated suite ({', '.join(suite_names())})")
     parser.add_argument("--layout", help="force a dataset layout")
     parser.add_argument("--trackers", default=",".join(DEFAULT_TRACKERS),
                         help="comma-separated (default: %(default)s)")
