@@ -117,7 +117,8 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
 @click.option("--constant", "constants", multiple=True, metavar="NAME=VALUE",
               help="Set a tracking constant in the manifest (repeatable): penalty_k, "
                    "window_influence, lr (size smoothing), tau, min_size, motion_lead (0..1: how "
-                   "far the search crop leads the target along its last step).")
+                   "far the search crop leads the target along its last step), search_per_step "
+                   "(the search side is at least this many times the last step's length).")
 @user_errors("mtt-export")
 def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
                 check_frames: int, constants: tuple[str, ...]) -> None:
@@ -137,7 +138,8 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     Example:
       mtt-checkpoint random ckpt.pt && mtt-export ckpt.pt model/
       mtt-export weights/demo.pt model/ --constant window_influence=0.2 \\
-          --constant penalty_k=1 --constant lr=0.08 --constant motion_lead=0.5  # demo
+          --constant penalty_k=1 --constant lr=0.08 --constant motion_lead=0.5 \\
+          --constant search_per_step=4  # the demo's constants
     """
     from .export import ExportError, export_model, prepare_destination
 

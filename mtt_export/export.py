@@ -199,7 +199,9 @@ def _package_version() -> str:
 # Tracking constants that are choices of the tracker, not consequences of the network: a user
 # may tune them per model or dataset (pysot keeps them in per-dataset configs). The others
 # (crop sizes, strides, offsets, decoding scale, memory length) follow from the network.
-TUNABLE_CONSTANTS = ("penalty_k", "window_influence", "lr", "tau", "min_size", "motion_lead")
+TUNABLE_CONSTANTS = (
+    "penalty_k", "window_influence", "lr", "tau", "min_size", "motion_lead", "search_per_step",
+)
 
 
 def build_manifest(model: MTTrack, folder: Path, **constant_overrides: float) -> Manifest:

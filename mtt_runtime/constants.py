@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 # Fields newer than manifest format 1: written only when they differ from their default.
-OPTIONAL_FIELDS = frozenset({"motion_lead"})
+OPTIONAL_FIELDS = frozenset({"motion_lead", "search_per_step"})
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,10 @@ class TrackingConstants:
     # The search crop is cut at centre + motion_lead * (the centre's last displacement): 0 is
     # the spec's crop at the last centre; 1 expects the target to repeat its last step.
     motion_lead: float = 0.0
+    # The search side in frame pixels is at least search_per_step times the length of the
+    # target's last step, so a small target that moves far in a frame stays inside its search
+    # region; 0 is the spec's side, s_z * search_size / template_size, whatever the motion.
+    search_per_step: float = 0.0
 
     def __post_init__(self) -> None:
         # Coerce to plain Python numbers so to_dict() is always JSON-serialisable, even when the
@@ -70,7 +74,8 @@ class TrackingConstants:
             raise ValueError(f"loc_clip must lie in (0, 1), got {self.loc_clip}")
         if not 0.0 <= self.window_influence <= 1.0:
             raise ValueError(f"window_influence must lie in [0, 1], got {self.window_influence}")
-        for name in ("context_amount", "loc_scale", "lr", "min_size", "penalty_k"):
+        for name in ("context_amount", "loc_scale", "lr", "min_size", "penalty_k",
+                     "search_per_step"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be non-negative, got {getattr(self, name)}")
         if self.lr > 1.0:  # a smoothing weight: above 1 it would extrapolate the size

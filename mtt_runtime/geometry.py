@@ -33,6 +33,7 @@ __all__ = [
     "push_memory",
     "roi_window",
     "roi_windows",
+    "search_side",
     "select_box",
     "should_update",
     "update_target",
@@ -66,6 +67,23 @@ def crop_sides(w: float, h: float, constants: TrackingConstants) -> tuple[float,
         raise ValueError(f"degenerate target size ({w}, {h})")
     s_x = s_z * constants.search_size / constants.template_size
     return s_z, s_x, constants.template_size / s_z
+
+
+def search_side(
+    w: float, h: float, step: float, constants: TrackingConstants
+) -> tuple[float, float]:
+    """(s_x, scale) of the search crop for a target of size (w, h) whose last step was ``step``
+    frame pixels long: scale converts frame pixels to search-crop pixels.
+
+    The spec's side is s_z * search_size / template_size, which puts the target at template
+    scale in the crop. The head reaches about +-80 crop pixels (0.28 s_x frame pixels) from the
+    crop centre, which for a 16x12 target is +-18 frame pixels: a faster one leaves the region
+    in a frame. ``search_per_step`` widens the side to that many steps when this is larger; the
+    target then appears smaller in the crop, which the network was trained for (scale jitter).
+    """
+    _, s_x, _ = crop_sides(w, h, constants)
+    s_x = max(s_x, constants.search_per_step * float(step))
+    return s_x, constants.search_size / s_x
 
 
 def box_to_center(box: tuple[float, float, float, float]) -> tuple[float, float, float, float]:

@@ -1,7 +1,8 @@
 """The tracking state machine: one frame through crop, the graphs, decoding and the tau rule.
 
 Per target and frame (``Tracker.advance``):
-  crop the search region around the last centre, led by ``motion_lead`` times the last step ->
+  crop the search region around the last centre, led by ``motion_lead`` times the last step and
+  widened to ``search_per_step`` times that step's length when this is larger ->
   temporal-correlation step -> mutual-transformer step -> decode the heads and select a box ->
   move the target -> tau rule: if the confidence beats tau, the region of interest of the
   search feature becomes ``T_prev`` and its descriptor is pushed into the MTF memory.
@@ -31,6 +32,7 @@ from .geometry import (
     decode_heads,
     hanning_window,
     push_memory,
+    search_side,
     select_box,
     should_update,
     update_target,
@@ -223,7 +225,9 @@ class Tracker:
         # coasts, its step shrinking by motion_lead each frame.
         leads = [s.center + c.motion_lead * s.velocity for s in states]
         for i, s in enumerate(states):
-            _, s_x, scales[i] = crop_sides(float(s.size[0]), float(s.size[1]), c)
+            s_x, scales[i] = search_side(
+                float(s.size[0]), float(s.size[1]), float(np.hypot(*s.velocity)), c
+            )
             crop_into(frame, (leads[i][0], leads[i][1]), s_x, c.search_size, fill, searches[i])
         batch = _stack(states)
         t1 = time.perf_counter()

@@ -220,6 +220,7 @@ def test_cli_reports_a_missing_parent(small_checkpoint, tmp_path: Path) -> None:
     ("lr=5", "lr must lie in [0, 1]"),
     ("penalty_k=-1", "penalty_k must be non-negative"),
     ("motion_lead=1.5", "motion_lead must lie in [0, 1]"),
+    ("search_per_step=-2", "search_per_step must be non-negative"),
 ])
 def test_cli_rejects_bad_constants_before_writing(small_checkpoint, tmp_path: Path,
                                                   constant: str, message: str) -> None:

@@ -13,7 +13,14 @@ import pytest
 from torchless import run_without_torch
 
 from mtt_runtime.engine import OnnxEngine
-from mtt_runtime.geometry import channel_mean, crop, crop_sides, decode_heads, select_box
+from mtt_runtime.geometry import (
+    channel_mean,
+    crop,
+    crop_sides,
+    decode_heads,
+    search_side,
+    select_box,
+)
 from mtt_runtime.synthetic import write_video
 from mtt_runtime.tracker import TargetState, Tracker
 
@@ -21,6 +28,9 @@ BIN = Path(sys.executable).parent
 # Above the median confidence of the quarter-width random model on the parity clip, so the
 # memory update fires on some frames and not on others (both paths are compared).
 PARITY_TAU = 0.27
+# The random model's box moves by a few pixels on a few frames and coasts on the rest, so at
+# this ratio the search side is widened on some frames of the parity clip and not on others.
+WIDE_PER_STEP = 50.0
 
 
 def test_runtime_runs_end_to_end_where_torch_cannot_be_imported(small_model_dir, tmp_path):
@@ -59,15 +69,16 @@ def _corner_diff(a, b) -> float:
                abs(a[0] + a[2] - b[0] - b[2]), abs(a[1] + a[3] - b[1] - b[3]))
 
 
-@pytest.mark.parametrize("motion", [0.0, 0.5])
+@pytest.mark.parametrize("motion, per_step", [(0.0, 0.0), (0.5, 0.0), (0.5, WIDE_PER_STEP)])
 def test_runtime_matches_the_reference_on_every_frame(small_model, small_model_dir, parity_clip,
-                                                      motion: float):
+                                                      motion: float, per_step: float):
     from mtt_export.reference import reference_tracker
 
     runtime = Tracker(small_model_dir, tau=PARITY_TAU)
     reference = reference_tracker(small_model, tau=PARITY_TAU)
     for tracker in (runtime, reference):
-        tracker.constants = tracker.constants.replace(motion_lead=motion)
+        tracker.constants = tracker.constants.replace(motion_lead=motion,
+                                                      search_per_step=per_step)
     box = tuple(parity_clip.boxes[0])
     runtime.init(parity_clip.frames[0], box)
     reference.init(parity_clip.frames[0], box)
@@ -162,15 +173,63 @@ def test_the_search_crop_leads_the_target_by_motion_times_its_last_step(small_mo
     assert np.abs(before.velocity).max() > 0.5  # it moved, so the lead was not zero
 
 
-def test_a_manifest_names_the_motion_lead_only_when_it_is_used(small_model_dir) -> None:
-    # Left out at 0, an export still loads in a runtime that predates the constant.
+def test_the_search_side_widens_to_search_per_step_times_the_last_step(small_model_dir,
+                                                                       parity_clip) -> None:
+    engine = _RecordingEngine(small_model_dir)
+    tracker = Tracker(engine)
+    c = tracker.constants = tracker.constants.replace(motion_lead=0.5,
+                                                      search_per_step=WIDE_PER_STEP)
+    tracker.init(parity_clip.frames[0], tuple(parity_clip.boxes[0]))
+    before = tracker.states[0].copy()
+    widened = 0
+    frames = parity_clip.frames[1:40]
+    for frame in frames:
+        tracker.update(frame)
+        after = tracker.states[0]
+        _, spec_side, _ = crop_sides(float(before.size[0]), float(before.size[1]), c)
+        step = float(np.hypot(*before.velocity))
+        side = max(spec_side, WIDE_PER_STEP * step)
+        widened += side > spec_side
+        lead = before.center + 0.5 * before.velocity
+        want = crop(frame, (lead[0], lead[1]), side, c.search_size, channel_mean(frame))
+        np.testing.assert_array_equal(engine.last_search[0], want)
+        # Offsets and sizes come back at the widened crop's scale, not the template's.
+        scale = c.search_size / side
+        h = engine.last_heads
+        score, boxes = decode_heads(h.cls, h.quality, h.loc, c)
+        sel = select_box(score[0], boxes[0], (before.size[0], before.size[1]), scale,
+                         tracker.window, c)
+        np.testing.assert_allclose(after.center, lead + np.array([sel.dx, sel.dy]) / scale)
+        want_w = (1 - sel.lr) * before.size[0] + sel.lr * sel.w / scale
+        np.testing.assert_allclose(after.size[0], max(c.min_size, want_w))
+        before = after.copy()
+    assert 0 < widened < len(frames)  # both the spec's side and the widened one were cut
+
+
+def test_search_side_is_the_specs_until_the_step_asks_for_more() -> None:
+    from mtt_runtime.constants import TrackingConstants
+
+    c = TrackingConstants(search_per_step=4.0)
+    _, spec_side, spec_scale = crop_sides(16.0, 12.0, c)
+    assert search_side(16.0, 12.0, 0.0, c) == (spec_side, spec_scale)
+    assert search_side(16.0, 12.0, spec_side / 4 - 1, c) == (spec_side, spec_scale)
+    side, scale = search_side(16.0, 12.0, 30.0, c)  # a 16x12 target moving 30 px a frame
+    assert side == 120.0 > spec_side and scale == c.search_size / 120.0
+    off = TrackingConstants()  # 0: the spec's side whatever the step
+    assert search_side(16.0, 12.0, 1e4, off)[0] == crop_sides(16.0, 12.0, off)[1]
+
+
+@pytest.mark.parametrize("name, value", [("motion_lead", 0.5), ("search_per_step", 4.0)])
+def test_a_manifest_names_a_newer_constant_only_when_it_is_used(small_model_dir, name: str,
+                                                                 value: float) -> None:
+    # Left out at its default, an export still loads in a runtime that predates the constant.
     from mtt_runtime.constants import TrackingConstants
 
     plain = Tracker(small_model_dir).constants
-    assert "motion_lead" not in plain.to_dict()
-    led = plain.replace(motion_lead=0.5)
-    assert led.to_dict()["motion_lead"] == 0.5
-    assert TrackingConstants.from_dict(led.to_dict()) == led
+    assert name not in plain.to_dict()
+    used = plain.replace(**{name: value})
+    assert used.to_dict()[name] == value
+    assert TrackingConstants.from_dict(used.to_dict()) == used
     assert TrackingConstants.from_dict(plain.to_dict()) == plain
 
 
@@ -206,14 +265,15 @@ def _three_boxes(clip):
     return [tuple(b), tuple(d), (40.0, 50.0, 30.0, 60.0)]
 
 
-@pytest.mark.parametrize("motion", [0.0, 0.5])
+@pytest.mark.parametrize("motion, per_step", [(0.0, 0.0), (0.5, 0.0), (0.5, WIDE_PER_STEP)])
 def test_three_targets_batched_equal_three_single_runs(small_model_dir, parity_clip,
-                                                       motion: float):
+                                                       motion: float, per_step: float):
     frames = parity_clip.frames[:15]
     boxes = _three_boxes(parity_clip)
     tracker = Tracker(small_model_dir, tau=PARITY_TAU)
-    # With a lead, each target's crop also depends on its own last step: nothing may mix.
-    tracker.constants = tracker.constants.replace(motion_lead=motion)
+    # With a lead (and a widened side), each target's crop also depends on its own last step,
+    # so each has its own crop scale in the batch: nothing may mix.
+    tracker.constants = tracker.constants.replace(motion_lead=motion, search_per_step=per_step)
     tracker.init_many(frames[0], boxes)
     batched = [tracker.update_many(f) for f in frames[1:]]
     for k, box in enumerate(boxes):
