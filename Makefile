@@ -10,10 +10,10 @@ DEMO_DIR := demo_out
 # The committed demo checkpoint (quarter width, trained on generated sequences: weights/README.md)
 DEMO_WEIGHTS := weights/demo.pt
 # Tracking constants chosen for the demo weights on the uav-val suite (weights/README.md): a
-# weaker window, a box size that changes more slowly than TCTrack's defaults let it, and a search
-# crop that leads the target by half its last step.
+# weaker window, a box size that changes more slowly than TCTrack's defaults let it, a search
+# crop that leads the target by half its last step, and is at least four of those steps wide.
 DEMO_CONSTANTS := --constant window_influence=0.2 --constant penalty_k=1 --constant lr=0.08 \
-	--constant motion_lead=0.5
+	--constant motion_lead=0.5 --constant search_per_step=4
 # How weights/demo.pt was made, in three phases: the first 800 steps of a 3000-step schedule on
 # the base sequences, then 1200 steps from there on the uav mix (tiny targets, blur, darkness,
 # full occlusion, leaving the view) with a schedule that continues the first one's lr, then 400
