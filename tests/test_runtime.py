@@ -311,9 +311,14 @@ def test_threads_give_the_same_boxes_as_sequential_use(small_model_dir, parity_c
     assert [threaded[k] for k in range(3)] == sequential
 
 
-def test_a_target_outside_the_frame_or_tiny_stays_finite(small_model_dir, parity_clip):
+@pytest.mark.parametrize("motion, per_step", [(0.0, 0.0), (0.5, 4.0)])
+def test_a_target_outside_the_frame_or_tiny_stays_finite(small_model_dir, parity_clip,
+                                                         motion: float, per_step: float):
     frames = parity_clip.frames[:6]
     tracker = Tracker(small_model_dir)
+    # With the demo's lead and widening, the clip back into the frame is a step of hundreds of
+    # pixels, so the next crops are cut far ahead and thousands of pixels wide.
+    tracker.constants = tracker.constants.replace(motion_lead=motion, search_per_step=per_step)
     h, w = frames[0].shape[:2]
     # A 2x2 px box at the corner, then moved far outside the frame.
     tracker.init(frames[0], (w - 2.0, h - 2.0, 2.0, 2.0))
