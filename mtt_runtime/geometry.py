@@ -79,7 +79,9 @@ def search_side(
     scale in the crop. The head reaches about +-80 crop pixels (0.28 s_x frame pixels) from the
     crop centre, which for a 16x12 target is +-18 frame pixels: a faster one leaves the region
     in a frame. ``search_per_step`` widens the side to that many steps when this is larger; the
-    target then appears smaller in the crop, which the network was trained for (scale jitter).
+    target then appears smaller in the crop. The demo weights were trained with the crop's scale
+    off by up to e^0.4 (1.5x), so a modest widening stays inside what the network has seen; the
+    region of interest the tau rule takes from a widened crop covers more of the frame too.
     """
     _, s_x, _ = crop_sides(w, h, constants)
     s_x = max(s_x, constants.search_per_step * float(step))
