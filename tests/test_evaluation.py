@@ -305,17 +305,6 @@ def test_runner_writes_pysot_results_in_process(tmp_path: Path) -> None:
     assert "2/2 sequences" in progress.read_text() and "10/10 frames" in progress.read_text()
 
 
-def test_runner_removes_results_of_sequences_the_dataset_does_not_have(tmp_path: Path) -> None:
-    data = load_dataset(ensure_suite("tiny", tmp_path / "cache"))
-    res = tmp_path / "res"
-    res.mkdir()
-    (res / "retired_seed.txt").write_text("1,1,5,5\n")  # from a run over other sequences
-    (res / "notes.md").write_text("mine")  # not a result: left alone
-    run_dataset(data, _EchoFactory(), res, workers=1, progress=False)
-    assert sorted(p.name for p in res.iterdir()) == sorted(
-        [f"{seq.name}.txt" for seq in data.sequences] + ["notes.md"])
-
-
 def test_truncated_source_holds_the_last_box(tmp_path: Path) -> None:
     seq_dir = ensure_suite("tiny", tmp_path / "cache") / "tiny_a"
     gt = seq_dir / "groundtruth_rect.txt"

@@ -267,22 +267,6 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _remove_stale_results(folder: Path, names: set[str]) -> None:
-    """Delete the ``<sequence>.txt`` results in ``folder`` of sequences not in ``names``.
-
-    The folder then holds this run's results only. A result left there by an earlier run over
-    other sequences (a suite whose seeds changed, another dataset) would not be scored, since
-    scoring reads the dataset's own sequences, but it would mislead whoever reads the folder.
-    """
-    for path in folder.glob("*.txt"):
-        if path.stem not in names and path.is_file():
-            try:
-                path.unlink()
-            except OSError as exc:
-                raise InputError(f"{path}: cannot remove a stale result ({exc.strerror or exc})"
-                                 ) from None
-
-
 def run_dataset(
     dataset: Dataset,
     factory: TrackerFactory,
@@ -290,8 +274,7 @@ def run_dataset(
     workers: int | None = None,
     progress: bool | TextIO = True,
 ) -> dict[str, SequenceRun]:
-    """Track every sequence of ``dataset``; write ``results_dir/<sequence>.txt`` for each, and
-    remove the results there of sequences the dataset does not have.
+    """Track every sequence of ``dataset``; write ``results_dir/<sequence>.txt`` for each.
 
     ``workers``: processes (default: one per core; 1 runs in this process). The factory is
     called once here first, so a bad model fails at once with its own one-line error.
@@ -302,7 +285,6 @@ def run_dataset(
     except OSError as exc:
         raise InputError(f"{out}: cannot create folder ({exc.strerror or exc})") from None
     sequences: Sequence[DatasetSequence] = dataset.sequences
-    _remove_stale_results(out, {seq.name for seq in sequences})
     count = max(1, min(workers or default_workers(), len(sequences)))
     bar: Progress | None = None
     if progress:
