@@ -11,7 +11,8 @@ DEMO_DIR := demo_out
 DEMO_WEIGHTS := weights/demo.pt
 # Tracking constants chosen for the demo weights on the uav-val suite (weights/README.md): a
 # weaker window, a box size that changes more slowly than TCTrack's defaults let it, a search
-# crop that leads the target by half its last step, and is at least four of those steps wide.
+# crop that leads the target by half its last step, and is at least four of those steps wide
+# (at most twice its usual side: max_search_widening keeps its default, 2).
 DEMO_CONSTANTS := --constant window_influence=0.2 --constant penalty_k=1 --constant lr=0.08 \
 	--constant motion_lead=0.5 --constant search_per_step=4
 # How weights/demo.pt was made, in three phases: the first 800 steps of a 3000-step schedule on

@@ -118,7 +118,8 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
               help="Set a tracking constant in the manifest (repeatable): penalty_k, "
                    "window_influence, lr (size smoothing), tau, min_size, motion_lead (0..1: how "
                    "far the search crop leads the target along its last step), search_per_step "
-                   "(the search side is at least this many times the last step's length).")
+                   "(the search side is at least this many times the last step's length), "
+                   "max_search_widening (... and at most this many times the usual side; 2).")
 @user_errors("mtt-export")
 def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
                 check_frames: int, constants: tuple[str, ...]) -> None:

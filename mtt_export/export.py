@@ -201,6 +201,7 @@ def _package_version() -> str:
 # (crop sizes, strides, offsets, decoding scale, memory length) follow from the network.
 TUNABLE_CONSTANTS = (
     "penalty_k", "window_influence", "lr", "tau", "min_size", "motion_lead", "search_per_step",
+    "max_search_widening",
 )
 
 

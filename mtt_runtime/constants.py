@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 # Fields newer than manifest format 1: written only when they differ from their default.
-OPTIONAL_FIELDS = frozenset({"motion_lead", "search_per_step"})
+OPTIONAL_FIELDS = frozenset({"motion_lead", "search_per_step", "max_search_widening"})
 
 
 @dataclass(frozen=True)
@@ -47,6 +47,10 @@ class TrackingConstants:
     # target's last step, so a small target that moves far in a frame stays inside its search
     # region; 0 is the spec's side, s_z * search_size / template_size, whatever the motion.
     search_per_step: float = 0.0
+    # ... and at most max_search_widening times the spec's side. A step can be longer than the
+    # last one, since the head reaches far into a widened crop: without a bound, one wrong jump
+    # would widen the next crop, allow a longer jump, and so on up to the frame's size.
+    max_search_widening: float = 2.0
 
     def __post_init__(self) -> None:
         # Coerce to plain Python numbers so to_dict() is always JSON-serialisable, even when the
@@ -82,6 +86,10 @@ class TrackingConstants:
             raise ValueError(f"lr must lie in [0, 1], got {self.lr}")
         if not 0.0 <= self.motion_lead <= 1.0:  # a damping factor: above 1 it overshoots
             raise ValueError(f"motion_lead must lie in [0, 1], got {self.motion_lead}")
+        if self.max_search_widening < 1.0:  # a bound on widening: below 1 it would shrink
+            raise ValueError(
+                f"max_search_widening must be at least 1, got {self.max_search_widening}"
+            )
 
     def to_dict(self) -> dict[str, int | float]:
         """Plain dict of every field, in declaration order; a field added after format 1

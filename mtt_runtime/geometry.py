@@ -71,21 +71,25 @@ def crop_sides(w: float, h: float, constants: TrackingConstants) -> tuple[float,
 
 def search_side(
     w: float, h: float, step: float, constants: TrackingConstants
-) -> tuple[float, float]:
-    """(s_x, scale) of the search crop for a target of size (w, h) whose last step was ``step``
-    frame pixels long: scale converts frame pixels to search-crop pixels.
+) -> tuple[float, float, bool]:
+    """(s_x, scale, widened) of the search crop for a target of size (w, h) whose last step was
+    ``step`` frame pixels long: scale converts frame pixels to search-crop pixels, and widened
+    says whether s_x is larger than the spec's side.
 
     The spec's side is s_z * search_size / template_size, which puts the target at template
     scale in the crop. The head reaches about +-80 crop pixels (0.28 s_x frame pixels) from the
     crop centre, which for a 16x12 target is +-18 frame pixels: a faster one leaves the region
-    in a frame. ``search_per_step`` widens the side to that many steps when this is larger; the
-    target then appears smaller in the crop. The demo weights were trained with the crop's scale
-    off by up to e^0.4 (1.5x), so a modest widening stays inside what the network has seen; the
-    region of interest the tau rule takes from a widened crop covers more of the frame too.
+    in a frame. ``search_per_step`` widens the side to that many steps when this is larger, up
+    to ``max_search_widening`` times the spec's side. The target then appears smaller in the
+    crop; the demo weights were trained with the crop's scale off by up to e^0.4 (1.5x), so the
+    default bound of 2 stays near what the network has seen.
     """
-    _, s_x, _ = crop_sides(w, h, constants)
-    s_x = max(s_x, constants.search_per_step * float(step))
-    return s_x, constants.search_size / s_x
+    _, spec_side, spec_scale = crop_sides(w, h, constants)
+    wanted = min(constants.search_per_step * float(step),
+                 constants.max_search_widening * spec_side)
+    if not wanted > spec_side:
+        return spec_side, spec_scale, False
+    return wanted, constants.search_size / wanted, True
 
 
 def box_to_center(box: tuple[float, float, float, float]) -> tuple[float, float, float, float]:

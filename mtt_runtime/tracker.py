@@ -220,12 +220,13 @@ class Tracker:
         fill = channel_mean(frame)
         searches = self._scratch.get(n, c.search_size)
         scales = np.empty(n)
+        widened = np.zeros(n, dtype=bool)
         # Where each search crop is cut; the selected offsets are relative to it, so a selection
         # with no offset (all head cells non-finite, say) leaves the target at the lead: it
         # coasts, its step shrinking by motion_lead each frame.
         leads = [s.center + c.motion_lead * s.velocity for s in states]
         for i, s in enumerate(states):
-            s_x, scales[i] = search_side(
+            s_x, scales[i], widened[i] = search_side(
                 float(s.size[0]), float(s.size[1]), float(np.hypot(*s.velocity)), c
             )
             crop_into(frame, (leads[i][0], leads[i][1]), s_x, c.search_size, fill, searches[i])
@@ -250,7 +251,10 @@ class Tracker:
             confidences[i] = sel.confidence
             # The region of interest sits at the predicted box centre in search-crop pixels.
             crop_centers[i] = (c.search_center + sel.dx, c.search_center + sel.dy)
-        update = np.asarray(should_update(confidences, c.tau), dtype=bool) & self.memory_update
+        # A widened crop shows the target smaller than T_0 does, so its region of interest
+        # would put a descriptor of another scale into the memory: such frames never update it.
+        update = (np.asarray(should_update(confidences, c.tau), dtype=bool) & self.memory_update
+                  & ~widened)
         memory, previous = batch.memory, batch.previous
         if update.any():
             windows = np.zeros_like(previous)

@@ -221,6 +221,7 @@ def test_cli_reports_a_missing_parent(small_checkpoint, tmp_path: Path) -> None:
     ("penalty_k=-1", "penalty_k must be non-negative"),
     ("motion_lead=1.5", "motion_lead must lie in [0, 1]"),
     ("search_per_step=-2", "search_per_step must be non-negative"),
+    ("max_search_widening=0.5", "max_search_widening must be at least 1"),
 ])
 def test_cli_rejects_bad_constants_before_writing(small_checkpoint, tmp_path: Path,
                                                   constant: str, message: str) -> None:

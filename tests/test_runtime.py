@@ -176,20 +176,22 @@ def test_the_search_crop_leads_the_target_by_motion_times_its_last_step(small_mo
 def test_the_search_side_widens_to_search_per_step_times_the_last_step(small_model_dir,
                                                                        parity_clip) -> None:
     engine = _RecordingEngine(small_model_dir)
-    tracker = Tracker(engine)
+    tracker = Tracker(engine, tau=PARITY_TAU)
     c = tracker.constants = tracker.constants.replace(motion_lead=0.5,
                                                       search_per_step=WIDE_PER_STEP)
     tracker.init(parity_clip.frames[0], tuple(parity_clip.boxes[0]))
     before = tracker.states[0].copy()
-    widened = 0
+    kinds = {"spec": 0, "widened": 0, "bounded": 0}
+    updates_at_spec_side = 0
     frames = parity_clip.frames[1:40]
     for frame in frames:
-        tracker.update(frame)
+        result = tracker.update(frame)
         after = tracker.states[0]
         _, spec_side, _ = crop_sides(float(before.size[0]), float(before.size[1]), c)
-        step = float(np.hypot(*before.velocity))
-        side = max(spec_side, WIDE_PER_STEP * step)
-        widened += side > spec_side
+        wanted = WIDE_PER_STEP * float(np.hypot(*before.velocity))
+        side = min(max(spec_side, wanted), c.max_search_widening * spec_side)
+        kind = "spec" if side == spec_side else "widened" if side == wanted else "bounded"
+        kinds[kind] += 1
         lead = before.center + 0.5 * before.velocity
         want = crop(frame, (lead[0], lead[1]), side, c.search_size, channel_mean(frame))
         np.testing.assert_array_equal(engine.last_search[0], want)
@@ -202,8 +204,14 @@ def test_the_search_side_widens_to_search_per_step_times_the_last_step(small_mod
         np.testing.assert_allclose(after.center, lead + np.array([sel.dx, sel.dy]) / scale)
         want_w = (1 - sel.lr) * before.size[0] + sel.lr * sel.w / scale
         np.testing.assert_allclose(after.size[0], max(c.min_size, want_w))
+        # A widened crop shows the target at another scale than T_0: it never updates memory.
+        if kind == "spec":
+            updates_at_spec_side += result.memory_updated
+        else:
+            assert not result.memory_updated
         before = after.copy()
-    assert 0 < widened < len(frames)  # both the spec's side and the widened one were cut
+    assert all(kinds.values()), kinds  # the spec's side, a widened one and a bounded one
+    assert updates_at_spec_side > 0  # so the tau rule did fire where the side was the spec's
 
 
 def test_search_side_is_the_specs_until_the_step_asks_for_more() -> None:
@@ -211,15 +219,20 @@ def test_search_side_is_the_specs_until_the_step_asks_for_more() -> None:
 
     c = TrackingConstants(search_per_step=4.0)
     _, spec_side, spec_scale = crop_sides(16.0, 12.0, c)
-    assert search_side(16.0, 12.0, 0.0, c) == (spec_side, spec_scale)
-    assert search_side(16.0, 12.0, spec_side / 4 - 1, c) == (spec_side, spec_scale)
-    side, scale = search_side(16.0, 12.0, 30.0, c)  # a 16x12 target moving 30 px a frame
-    assert side == 120.0 > spec_side and scale == c.search_size / 120.0
+    assert search_side(16.0, 12.0, 0.0, c) == (spec_side, spec_scale, False)
+    assert search_side(16.0, 12.0, spec_side / 4 - 1, c) == (spec_side, spec_scale, False)
+    # A 16x12 target moving 30 px a frame: its 63 px side becomes 120 px.
+    assert search_side(16.0, 12.0, 30.0, c) == (120.0, c.search_size / 120.0, True)
+    # One wild jump (a switch to a distractor, a clip at the frame edge) is bounded.
+    assert search_side(16.0, 12.0, 1e4, c)[0] == pytest.approx(2.0 * spec_side)
+    wider = c.replace(max_search_widening=3.0)
+    assert search_side(16.0, 12.0, 1e4, wider)[0] == pytest.approx(3.0 * spec_side)
     off = TrackingConstants()  # 0: the spec's side whatever the step
-    assert search_side(16.0, 12.0, 1e4, off)[0] == crop_sides(16.0, 12.0, off)[1]
+    assert search_side(16.0, 12.0, 1e4, off) == (spec_side, spec_scale, False)
 
 
-@pytest.mark.parametrize("name, value", [("motion_lead", 0.5), ("search_per_step", 4.0)])
+@pytest.mark.parametrize("name, value", [("motion_lead", 0.5), ("search_per_step", 4.0),
+                                         ("max_search_widening", 3.0)])
 def test_a_manifest_names_a_newer_constant_only_when_it_is_used(small_model_dir, name: str,
                                                                  value: float) -> None:
     # Left out at its default, an export still loads in a runtime that predates the constant.
@@ -275,7 +288,14 @@ def test_three_targets_batched_equal_three_single_runs(small_model_dir, parity_c
     # so each has its own crop scale in the batch: nothing may mix.
     tracker.constants = tracker.constants.replace(motion_lead=motion, search_per_step=per_step)
     tracker.init_many(frames[0], boxes)
-    batched = [tracker.update_many(f) for f in frames[1:]]
+    batched, mixed = [], 0
+    for frame in frames[1:]:
+        sides = [search_side(float(s.size[0]), float(s.size[1]), float(np.hypot(*s.velocity)),
+                             tracker.constants) for s in tracker.states]
+        mixed += len({widened for _, _, widened in sides}) == 2
+        batched.append(tracker.update_many(frame))
+    if per_step:  # some frame batched a widened crop beside one at the spec's side
+        assert mixed > 0
     for k, box in enumerate(boxes):
         single = Tracker(small_model_dir, tau=PARITY_TAU)
         single.constants = tracker.constants
@@ -317,13 +337,19 @@ def test_a_target_outside_the_frame_or_tiny_stays_finite(small_model_dir, parity
     frames = parity_clip.frames[:6]
     tracker = Tracker(small_model_dir)
     # With the demo's lead and widening, the clip back into the frame is a step of hundreds of
-    # pixels, so the next crops are cut far ahead and thousands of pixels wide.
-    tracker.constants = tracker.constants.replace(motion_lead=motion, search_per_step=per_step)
+    # pixels, so the next crop is cut far ahead and as wide as the bound allows.
+    c = tracker.constants = tracker.constants.replace(motion_lead=motion,
+                                                      search_per_step=per_step)
     h, w = frames[0].shape[:2]
     # A 2x2 px box at the corner, then moved far outside the frame.
     tracker.init(frames[0], (w - 2.0, h - 2.0, 2.0, 2.0))
     tracker.states[0].center[:] = (w + 500.0, -300.0)
-    for frame in frames[1:]:
+    for k, frame in enumerate(frames[1:]):
+        s = tracker.states[0]
+        _, _, widened = search_side(float(s.size[0]), float(s.size[1]),
+                                    float(np.hypot(*s.velocity)), c)
+        if per_step and k == 1:
+            assert widened  # the clip back into the frame was a long step
         r = tracker.update(frame)
         assert np.isfinite(r.box).all() and np.isfinite(r.confidence)
         assert r.box[2] >= 10 and r.box[3] >= 10  # clipped to min_size
