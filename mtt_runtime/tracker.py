@@ -58,6 +58,11 @@ class TargetState:
     # (2,) the centre's displacement on the last frame, frame pixels (zero after init)
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
+    @property
+    def step_length(self) -> float:
+        """How far the centre moved on the last frame, frame pixels."""
+        return float(np.hypot(self.velocity[0], self.velocity[1]))
+
     def copy(self) -> TargetState:
         return replace(
             self,
@@ -227,7 +232,7 @@ class Tracker:
         leads = [s.center + c.motion_lead * s.velocity for s in states]
         for i, s in enumerate(states):
             s_x, scales[i], widened[i] = search_side(
-                float(s.size[0]), float(s.size[1]), float(np.hypot(*s.velocity)), c
+                float(s.size[0]), float(s.size[1]), s.step_length, c
             )
             crop_into(frame, (leads[i][0], leads[i][1]), s_x, c.search_size, fill, searches[i])
         batch = _stack(states)

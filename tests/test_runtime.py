@@ -290,7 +290,7 @@ def test_three_targets_batched_equal_three_single_runs(small_model_dir, parity_c
     tracker.init_many(frames[0], boxes)
     batched, mixed = [], 0
     for frame in frames[1:]:
-        sides = [search_side(float(s.size[0]), float(s.size[1]), float(np.hypot(*s.velocity)),
+        sides = [search_side(float(s.size[0]), float(s.size[1]), s.step_length,
                              tracker.constants) for s in tracker.states]
         mixed += len({widened for _, _, widened in sides}) == 2
         batched.append(tracker.update_many(frame))
@@ -346,8 +346,7 @@ def test_a_target_outside_the_frame_or_tiny_stays_finite(small_model_dir, parity
     tracker.states[0].center[:] = (w + 500.0, -300.0)
     for k, frame in enumerate(frames[1:]):
         s = tracker.states[0]
-        _, _, widened = search_side(float(s.size[0]), float(s.size[1]),
-                                    float(np.hypot(*s.velocity)), c)
+        _, _, widened = search_side(float(s.size[0]), float(s.size[1]), s.step_length, c)
         if per_step and k == 1:
             assert widened  # the clip back into the frame was a long step
         r = tracker.update(frame)
