@@ -56,7 +56,8 @@ def _usable(boxes: np.ndarray) -> np.ndarray:
     return np.isfinite(boxes).all(axis=1) & (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
 
 
-def _centers(boxes: np.ndarray) -> np.ndarray:
+def box_centers(boxes: np.ndarray) -> np.ndarray:
+    """(F, 2) centres (x + (w-1)/2, y + (h-1)/2) of (F, 4) boxes, the convention scored here."""
     return boxes[:, :2] + (boxes[:, 2:] - 1.0) / 2.0
 
 
@@ -64,7 +65,7 @@ def center_errors(pred: np.ndarray | list, gt: np.ndarray | list) -> np.ndarray:
     """Euclidean distance (px) between centres per frame; NaN where gt is unusable."""
     p, g = _pair(pred, gt)
     with np.errstate(invalid="ignore"):
-        errors = np.linalg.norm(_centers(p) - _centers(g), axis=1)
+        errors = np.linalg.norm(box_centers(p) - box_centers(g), axis=1)
     errors[~_usable(p)] = np.inf
     errors[~_usable(g)] = np.nan
     return errors
@@ -78,7 +79,7 @@ def normalized_center_errors(pred: np.ndarray | list, gt: np.ndarray | list) -> 
     """
     p, g = _pair(pred, gt)
     with np.errstate(invalid="ignore", divide="ignore"):
-        errors = np.linalg.norm((_centers(p) - _centers(g)) / g[:, 2:], axis=1)
+        errors = np.linalg.norm((box_centers(p) - box_centers(g)) / g[:, 2:], axis=1)
     errors[~_usable(p)] = np.inf
     errors[~_usable(g)] = np.nan
     return errors

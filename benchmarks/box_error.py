@@ -1,0 +1,297 @@
+"""Where a tracker's box error comes from: the network's own centre bias, and what its boxes
+would score with their size or centre replaced by the ground truth.
+
+    python -m benchmarks.box_error --suite uav --with MT-Track=eval_out \
+        [--with CSRT=eval_out/rivals/CSRT] [--model MODEL_DIR] [--out benchmarks/results]
+
+The first ``--with`` folder (an ``mtt-eval --out`` folder, or any pysot result folder) is the one
+analysed; the others are scored as they are, for reference.
+
+1. Recentred run (the model, default the demo model): every frame's search crop is cut on the
+   previous frame's true box, with no motion lead, so the error of the new centre is the
+   network's own, not one carried over from earlier frames. Its mean (dx, dy) over the frames
+   within 20 px of the truth, per sequence and overall, in frame pixels, in the init convention
+   ``cx = x + (w-1)/2`` (the reported box adds the spec's -0.5 px on top; see oracles).
+2. Oracles: the analysed boxes, on the frames they track (centre within 20 px of the truth),
+   with each frame's true size; with the recentred bias taken off each centre; both; with the
+   true centre, reported as the spec reports a centre (x = cx - w/2, so half a pixel up and left
+   of the truth); and with the true centre and size. Frames not tracked are left as they are.
+   These bound what a better size or centre answer could give; no tracker produces them.
+
+Writes OUT/box_error.md and OUT/box_error.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from mtt_runtime.defaults import resolve_model_dir
+from mtt_runtime.errors import MttError
+from mtt_runtime.evaluation.cli import parse_compare
+from mtt_runtime.evaluation.datasets import Dataset, Sequence, load_dataset
+from mtt_runtime.evaluation.ope import average, json_number, load_results, sequence_curves
+from mtt_runtime.evaluation.suite import ensure_suite, suite_names
+from mtt_runtime.geometry import box_to_center, center_to_box
+from mtt_runtime.scoring import PRECISION_PX, box_centers, center_errors
+from mtt_runtime.tracker import Tracker
+from mtt_runtime.video import open_source
+
+from .harness_cli import run_reporting_errors, write_together
+
+PROG = "box_error.py"
+
+
+def tracked_frames(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """(F,) bool: frames after the first whose predicted centre is within 20 px of the truth
+    (frames without usable ground truth are never tracked)."""
+    errors = center_errors(pred, gt)
+    with np.errstate(invalid="ignore"):
+        tracked = errors <= PRECISION_PX  # NaN (no ground truth) compares False
+    tracked[0] = False  # the init box is the ground truth itself
+    return tracked
+
+
+def oracle_boxes(
+    pred: np.ndarray,
+    gt: np.ndarray,
+    tracked: np.ndarray,
+    true_size: bool = False,
+    true_center: bool = False,
+    center_shift: tuple[float, float] = (0.0, 0.0),
+) -> np.ndarray:
+    """``pred`` with, on the ``tracked`` frames, the true size and/or centre put in.
+
+    ``true_center``: the box the spec reports for the true centre (x = cx - w/2 from the init's
+    cx = x + (w-1)/2). Otherwise the predicted centre is kept, moved by ``center_shift``.
+    Centres are in the scored convention (:func:`mtt_runtime.scoring.box_centers`), so a box
+    whose size alone is replaced keeps its scored centre.
+    """
+    pred = np.asarray(pred, dtype=np.float64)
+    gt = np.asarray(gt, dtype=np.float64)
+    out = pred.copy()
+    rows = np.flatnonzero(tracked)
+    if len(rows) == 0:
+        return out
+    sizes = gt[rows, 2:] if true_size else pred[rows, 2:]
+    if true_center:
+        # box_centers is the init's formula too (cx = x + (w-1)/2), here over arrays.
+        true = box_centers(gt[rows])
+        x, y, _, _ = center_to_box(true[:, 0], true[:, 1], sizes[:, 0], sizes[:, 1])  # type: ignore[arg-type]
+        out[rows, 0], out[rows, 1] = x, y
+    else:
+        centers = box_centers(pred[rows]) + np.asarray(center_shift, dtype=np.float64)
+        out[rows, :2] = centers - (sizes - 1.0) / 2.0
+    out[rows, 2:] = sizes
+    return out
+
+
+def size_ratio(pred: np.ndarray, gt: np.ndarray, tracked: np.ndarray) -> tuple[float, float]:
+    """Geometric mean of predicted / true width and height over the tracked frames."""
+    if not tracked.any():
+        return float("nan"), float("nan")
+    ratio = np.exp(np.log(pred[tracked, 2:] / gt[tracked, 2:]).mean(axis=0))
+    return float(ratio[0]), float(ratio[1])
+
+
+def recentred_errors(tracker: Tracker, seq: Sequence) -> np.ndarray:
+    """(K, 2) centre errors (frame px) of ``tracker`` on ``seq`` when every frame's crop is cut
+    on the previous frame's true box: one row per frame whose truth, and the previous frame's,
+    is usable. Frames that cannot be decoded are left out."""
+    gt = seq.ground_truth()
+    usable = np.isfinite(gt).all(axis=1) & (gt[:, 2] > 0) & (gt[:, 3] > 0)
+    errors = []
+    states = None
+    with open_source(seq.source, on_bad_frame=lambda index, reason: None) as source:
+        for frame in source:
+            i = frame.index
+            if i >= len(gt):
+                break
+            if states is None:
+                if usable[i]:
+                    states = tracker.start(frame.image, [tuple(gt[i])])  # type: ignore[list-item]
+                continue
+            if not (usable[i] and usable[i - 1]):
+                continue
+            cx, cy, w, h = box_to_center(tuple(gt[i - 1]))  # type: ignore[arg-type]
+            placed = replace(states[0], center=np.array([cx, cy]), size=np.array([w, h]),
+                             velocity=np.zeros(2))
+            states, _ = tracker.advance(frame.image, [placed])
+            true_x, true_y, _, _ = box_to_center(tuple(gt[i]))  # type: ignore[arg-type]
+            errors.append(states[0].center - np.array([true_x, true_y]))
+    return np.array(errors, dtype=np.float64).reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class SequenceRow:
+    name: str
+    tracked: int
+    frames: int
+    auc: float
+    size_ratio: tuple[float, float]
+    recentred_bias: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class OracleRow:
+    label: str
+    precision: float
+    auc: float
+
+
+def _bias(errors: np.ndarray) -> tuple[float, float]:
+    near = errors[np.linalg.norm(errors, axis=1) <= PRECISION_PX]
+    if len(near) == 0:
+        return float("nan"), float("nan")
+    mean = near.mean(axis=0)
+    return float(mean[0]), float(mean[1])
+
+
+def analyse(
+    dataset: Dataset,
+    predictions: dict[str, np.ndarray],
+    tracker: Tracker,
+    progress: bool = True,
+) -> tuple[list[SequenceRow], tuple[float, float], list[OracleRow]]:
+    """Per-sequence rows, the overall recentred bias, and the oracle rows."""
+    rows, all_errors = [], []
+    for seq in dataset.sequences:
+        pred, gt = predictions[seq.name], seq.ground_truth()
+        tracked = tracked_frames(pred, gt)
+        errors = recentred_errors(tracker, seq)
+        all_errors.append(errors)
+        rows.append(SequenceRow(seq.name, int(tracked.sum()), len(gt),
+                                float(sequence_curves(pred, gt).success.mean()),
+                                size_ratio(pred, gt, tracked), _bias(errors)))
+        if progress:
+            print(f"{PROG}: {seq.name} done", file=sys.stderr, flush=True)
+    bias = _bias(np.concatenate(all_errors))
+    unbiased = (-bias[0], -bias[1]) if np.isfinite(bias).all() else (0.0, 0.0)
+    variants = [
+        ("as tracked", {}),
+        ("true size", {"true_size": True}),
+        ("recentred bias taken off the centre", {"center_shift": unbiased}),
+        ("true size, recentred bias taken off", {"true_size": True, "center_shift": unbiased}),
+        ("true centre, as the spec reports it", {"true_center": True}),
+        ("true centre, as the spec reports it, and true size",
+         {"true_center": True, "true_size": True}),
+    ]
+    oracles = []
+    for label, options in variants:
+        curves = []
+        for seq in dataset.sequences:
+            pred, gt = predictions[seq.name], seq.ground_truth()
+            boxes = oracle_boxes(pred, gt, tracked_frames(pred, gt), **options)  # type: ignore[arg-type]
+            curves.append(sequence_curves(boxes, gt))
+        scores = average(curves)
+        oracles.append(OracleRow(label, float(scores.precision[int(PRECISION_PX)]),
+                                 float(scores.success.mean())))
+    return rows, bias, oracles
+
+
+def _finite(value: object) -> object:
+    """``value`` with every float rounded and NaN made ``null`` (JSON has no NaN)."""
+    if isinstance(value, float):
+        return json_number(value)
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _pair(values: tuple[float, float], digits: int) -> str:
+    return " / ".join("-" if not np.isfinite(v) else f"{v:+.{digits}f}" for v in values)
+
+
+def markdown(title: str, analysed: str, rows: list[SequenceRow], bias: tuple[float, float],
+             oracles: list[OracleRow], references: dict[str, OracleRow]) -> str:
+    lines = [f"## {title}", "", f"### {analysed}: per sequence", "",
+             "| sequence | tracked frames | AUC | size ratio w / h | recentred bias dx / dy (px) |",
+             "|---|---:|---:|---:|---:|"]
+    for r in rows:
+        ratio = " / ".join("-" if not np.isfinite(v) else f"{v:.3f}" for v in r.size_ratio)
+        lines.append(f"| {r.name} | {r.tracked} / {r.frames} | {r.auc:.3f} | {ratio} | "
+                     f"{_pair(r.recentred_bias, 2)} |")
+    lines += ["", f"Recentred bias over all sequences: {_pair(bias, 3)} px (dx / dy).", "",
+              f"### {analysed}'s boxes with parts replaced by the truth (oracles)", "",
+              "| boxes | precision | AUC |", "|---|---:|---:|"]
+    lines += [f"| {o.label} | {o.precision:.3f} | {o.auc:.3f} |" for o in oracles]
+    lines += [f"| {name}, as it is | {o.precision:.3f} | {o.auc:.3f} |"
+              for name, o in references.items()]
+    lines += [
+        "",
+        "- Tracked frames: centre within 20 px of the truth; only they get a true size or centre.",
+        "- Size ratio: geometric mean of predicted / true width and height on tracked frames.",
+        "- Recentred bias: the mean centre error when every search crop is cut on the previous "
+        "frame's true box (init convention cx = x + (w-1)/2; the spec's reported box is half a "
+        "pixel further up and left).",
+        "- Produced by `python -m benchmarks.box_error` (its docstring says what each row is).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    parser.add_argument("dataset", nargs="?", type=Path, help="dataset folder (or use --suite)")
+    parser.add_argument("--suite", help=f"a generated suite ({', '.join(suite_names())})")
+    parser.add_argument("--cache", type=Path, help="suite cache folder")
+    parser.add_argument("--layout", help="force a dataset layout")
+    parser.add_argument("--with", dest="ran", action="append", default=[], metavar="NAME=DIR",
+                        required=True,
+                        help="result folder; the first is analysed, the rest are references")
+    parser.add_argument("--model", type=Path,
+                        help="model folder for the recentred run (default $MTT_MODEL, else the "
+                             "demo model)")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results"),
+                        help="where box_error.md and box_error.json go (default: %(default)s)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    return run_reporting_errors(PROG, _run, parser.parse_args(argv))
+
+
+def _run(args: argparse.Namespace) -> int:
+    if (args.dataset is None) == (args.suite is None):
+        raise MttError("give either DATASET or --suite NAME")
+    root = ensure_suite(args.suite, args.cache) if args.suite else args.dataset
+    dataset = load_dataset(root, args.layout)
+    if args.suite:
+        dataset = dataclasses.replace(dataset, name=f"{args.suite} suite")
+    ran = [parse_compare(text) for text in args.ran]
+    # Every folder is read before the slow part, so a wrong one costs nothing.
+    results = {name: load_results(folder, dataset) for name, folder in ran}
+    tracker = Tracker(resolve_model_dir(args.model), threads=1)
+    analysed = ran[0][0]
+    rows, bias, oracles = analyse(dataset, results[analysed], tracker, not args.quiet)
+    references = {}
+    for name, predictions in list(results.items())[1:]:
+        scores = average(sequence_curves(predictions[s.name], s.ground_truth())
+                         for s in dataset.sequences)
+        references[name] = OracleRow(name, float(scores.precision[int(PRECISION_PX)]),
+                                     float(scores.success.mean()))
+    title = f"Where {analysed}'s box error comes from, on {dataset.name}"
+    document = {
+        "dataset": dataset.name,
+        "analysed": analysed,
+        "recentred_bias": _finite(list(bias)),
+        "sequences": [_finite(dataclasses.asdict(r)) for r in rows],
+        "oracles": [_finite(dataclasses.asdict(o)) for o in oracles],
+        "references": {name: _finite(dataclasses.asdict(o)) for name, o in references.items()},
+    }
+    text = json.dumps(document, indent=1, allow_nan=False) + "\n"
+    write_together(args.out, {
+        "box_error.md": lambda p: p.write_text(
+            markdown(title, analysed, rows, bias, oracles, references), "utf-8"),
+        "box_error.json": lambda p: p.write_text(text, "utf-8"),
+    })
+    print(f"wrote {args.out / 'box_error.md'} and box_error.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,129 @@
+"""benchmarks/box_error.py: the oracle boxes on hand-made boxes, the recentred run on a real
+model and clip, and the command end to end (files, one-line errors)."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks import box_error
+from mtt_runtime.evaluation.datasets import load_dataset
+from mtt_runtime.evaluation.suite import ensure_suite
+from mtt_runtime.geometry import box_to_center
+from mtt_runtime.tracker import Tracker
+from mtt_runtime.video import open_source
+
+GT = np.array([[10.0, 20.0, 8.0, 6.0], [12.0, 20.0, 8.0, 6.0], [14.0, 20.0, 8.0, 6.0],
+               [np.nan] * 4])
+# Frame 1 is tracked (centre 2.24 px off), frame 2 is lost, frame 3 has no ground truth.
+PRED = np.array([[10.0, 20.0, 8.0, 6.0], [13.0, 21.0, 10.0, 8.0], [60.0, 60.0, 8.0, 6.0],
+                 [16.0, 20.0, 8.0, 6.0]])
+
+
+def test_only_frames_near_the_truth_after_the_first_are_tracked() -> None:
+    assert box_error.tracked_frames(PRED, GT).tolist() == [False, True, False, False]
+
+
+@pytest.mark.parametrize(
+    ("options", "frame_1"),
+    [
+        ({}, [13.0, 21.0, 10.0, 8.0]),
+        # The predicted centre (17.5, 24.5) kept, the true 8x6 size around it.
+        ({"true_size": True}, [14.0, 22.0, 8.0, 6.0]),
+        ({"center_shift": (1.0, -2.0)}, [14.0, 19.0, 10.0, 8.0]),
+        # True centre (15.5, 22.5), reported as x = cx - w/2 with the predicted 10x8 size.
+        ({"true_center": True}, [10.5, 18.5, 10.0, 8.0]),
+        # Both: the truth, half a pixel up and left (the spec's report of a perfect answer).
+        ({"true_center": True, "true_size": True}, [11.5, 19.5, 8.0, 6.0]),
+    ],
+)
+def test_oracle_boxes_replace_only_the_tracked_frames(options: dict, frame_1: list) -> None:
+    out = box_error.oracle_boxes(PRED, GT, box_error.tracked_frames(PRED, GT), **options)
+    np.testing.assert_allclose(out[1], frame_1)
+    np.testing.assert_array_equal(out[[0, 2, 3]], PRED[[0, 2, 3]])
+
+
+def test_size_ratio_is_the_geometric_mean_over_tracked_frames() -> None:
+    pred = PRED.copy()
+    pred[1, 2:] = (16.0, 3.0)  # 2x wide, half as tall on the one tracked frame
+    pred[2, 2:] = (800.0, 600.0)  # lost: must not count
+    assert box_error.size_ratio(pred, GT, box_error.tracked_frames(pred, GT)) == (2.0, 0.5)
+    nothing = np.zeros(4, dtype=bool)
+    assert all(math.isnan(v) for v in box_error.size_ratio(pred, GT, nothing))
+
+
+def test_recentred_run_starts_each_frame_from_the_previous_true_box(
+    small_model_dir: Path, tmp_path: Path
+) -> None:
+    dataset = load_dataset(ensure_suite("tiny", tmp_path / "cache"))
+    for seq in dataset.sequences:
+        gt = seq.ground_truth()
+        usable = np.isfinite(gt).all(axis=1)
+        errors = box_error.recentred_errors(Tracker(small_model_dir, threads=1), seq)
+        # One row per frame whose truth and the previous frame's are both known.
+        assert len(errors) == int((usable[1:] & usable[:-1]).sum())
+    # On frame 1 the crop is cut on frame 0's true box, where a plain tracker starts too.
+    seq = dataset.sequences[0]
+    gt = seq.ground_truth()
+    with open_source(seq.source) as source:
+        frames = [frame.image for frame, _ in zip(source, range(2), strict=False)]
+    plain = Tracker(small_model_dir, threads=1)
+    plain.init(frames[0], tuple(gt[0]))
+    plain.update(frames[1])
+    true_x, true_y, _, _ = box_to_center(tuple(gt[1]))
+    errors = box_error.recentred_errors(Tracker(small_model_dir, threads=1), seq)
+    np.testing.assert_allclose(errors[0], plain.states[0].center - (true_x, true_y), atol=1e-9)
+
+    # Frame 3's crop is cut on frame 2's true box: moving that box moves frame 3's answer
+    # (plain tracking never reads frame 2's truth).
+    moved = tmp_path / "moved"
+    shutil.copytree(seq.source if seq.source.name != "img" else seq.source.parent,
+                    moved / seq.name)
+    gt_moved = gt.copy()
+    gt_moved[2, 0] += 3.0
+    np.savetxt(moved / seq.name / "groundtruth_rect.txt", gt_moved, fmt="%.3f", delimiter=",")
+    (moved_seq,) = [s for s in load_dataset(moved).sequences if s.name == seq.name]
+    again = box_error.recentred_errors(Tracker(small_model_dir, threads=1), moved_seq)
+    np.testing.assert_allclose(again[:2] - errors[:2], [[0, 0], [-3, 0]], atol=1e-9)
+    assert not np.allclose(again[2], errors[2])
+
+
+def test_box_error_command_writes_both_files(small_model_dir: Path, tmp_path: Path) -> None:
+    cache = tmp_path / "cache"
+    suite = ensure_suite("tiny", cache)
+    perfect = tmp_path / "perfect"
+    perfect.mkdir()
+    for seq in load_dataset(suite).sequences:
+        (perfect / f"{seq.name}.txt").write_text(seq.gt_path.read_text())
+    out = tmp_path / "out"
+    code = box_error.main(["--suite", "tiny", "--cache", str(cache), "--with",
+                           f"Perfect={perfect}", "--with", f"Again={perfect}", "--model",
+                           str(small_model_dir), "--out", str(out), "--quiet"])
+    assert code == 0
+    document = json.loads((out / "box_error.json").read_text())
+    oracles = {o["label"]: o for o in document["oracles"]}
+    # A perfect tracker's AUC is 20/21 (no IoU is above 1); its true size changes nothing,
+    # and the spec's half pixel costs it on these small boxes.
+    assert oracles["as tracked"]["auc"] == pytest.approx(20 / 21, abs=1e-6)
+    assert oracles["true size"]["auc"] == oracles["as tracked"]["auc"]
+    assert oracles["true centre, as the spec reports it"]["auc"] < 20 / 21
+    assert document["references"]["Again"]["auc"] == oracles["as tracked"]["auc"]
+    assert [s["name"] for s in document["sequences"]] == ["tiny_a", "tiny_b"]
+    assert "| as tracked |" in (out / "box_error.md").read_text()
+
+
+def test_box_error_user_errors_are_one_line(
+    small_model_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    code = box_error.main(["--suite", "tiny", "--cache", str(tmp_path / "cache"), "--with",
+                           f"X={tmp_path / 'missing'}", "--model", str(small_model_dir),
+                           "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "\n" not in err and "missing" in err
+    assert not out.exists()
