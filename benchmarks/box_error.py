@@ -1,22 +1,25 @@
 """Where a tracker's box error comes from: the network's own centre bias, and what its boxes
 would score with their size or centre replaced by the ground truth.
 
-    python -m benchmarks.box_error --suite uav --with MT-Track=eval_out \
+    python -m benchmarks.box_error --suite uav --with MT-Track=eval_out
         [--with CSRT=eval_out/rivals/CSRT] [--model MODEL_DIR] [--out benchmarks/results]
 
-The first ``--with`` folder (an ``mtt-eval --out`` folder, or any pysot result folder) is the one
-analysed; the others are scored as they are, for reference.
+The first ``--with`` folder is the one analysed: an ``mtt-eval --out`` folder of the model given
+by ``--model`` (the recentred run below measures that model's bias). The others (any pysot
+result folder) are scored as they are, for reference.
 
 1. Recentred run (the model, default the demo model): every frame's search crop is cut on the
    previous frame's true box, with no motion lead, so the error of the new centre is the
-   network's own, not one carried over from earlier frames. Its mean (dx, dy) over the frames
-   within 20 px of the truth, per sequence and overall, in frame pixels, in the init convention
+   answer of the network, as the runtime selects it (cosine window and penalties included), and
+   not an error carried over from earlier frames. Its mean (dx, dy) over the frames within 20 px
+   of the truth, per sequence and overall, in frame pixels, in the init convention
    ``cx = x + (w-1)/2`` (the reported box adds the spec's -0.5 px on top; see oracles).
 2. Oracles: the analysed boxes, on the frames they track (centre within 20 px of the truth),
    with each frame's true size; with the recentred bias taken off each centre; both; with the
    true centre, reported as the spec reports a centre (x = cx - w/2, so half a pixel up and left
    of the truth); and with the true centre and size. Frames not tracked are left as they are.
-   These bound what a better size or centre answer could give; no tracker produces them.
+   These bound what a better size or centre answer could give; no tracker produces them (and
+   the bias row takes off a bias measured on the same sequences).
 
 Writes OUT/box_error.md and OUT/box_error.json.
 """
@@ -29,21 +32,33 @@ import json
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import MttError
 from mtt_runtime.evaluation.cli import parse_compare
-from mtt_runtime.evaluation.datasets import Dataset, Sequence, load_dataset
-from mtt_runtime.evaluation.ope import average, json_number, load_results, sequence_curves
-from mtt_runtime.evaluation.suite import ensure_suite, suite_names
+from mtt_runtime.evaluation.datasets import Dataset, Sequence
+from mtt_runtime.evaluation.ope import (
+    TrackerEvaluation,
+    average,
+    evaluate,
+    json_number,
+    load_results,
+    sequence_curves,
+)
 from mtt_runtime.geometry import box_to_center, center_to_box
-from mtt_runtime.scoring import PRECISION_PX, box_centers, center_errors
+from mtt_runtime.scoring import PRECISION_PX, box_centers, center_errors, usable_boxes
 from mtt_runtime.tracker import Tracker
 from mtt_runtime.video import open_source
 
-from .harness_cli import run_reporting_errors, write_together
+from .harness_cli import (
+    add_dataset_arguments,
+    dataset_from_args,
+    run_reporting_errors,
+    write_together,
+)
 
 PROG = "box_error.py"
 
@@ -83,7 +98,9 @@ def oracle_boxes(
     if true_center:
         # box_centers is the init's formula too (cx = x + (w-1)/2), here over arrays.
         true = box_centers(gt[rows])
-        x, y, _, _ = center_to_box(true[:, 0], true[:, 1], sizes[:, 0], sizes[:, 1])  # type: ignore[arg-type]
+        x, y, _, _ = center_to_box(
+            true[:, 0], true[:, 1], sizes[:, 0], sizes[:, 1]  # type: ignore[arg-type]
+        )
         out[rows, 0], out[rows, 1] = x, y
     else:
         centers = box_centers(pred[rows]) + np.asarray(center_shift, dtype=np.float64)
@@ -105,7 +122,7 @@ def recentred_errors(tracker: Tracker, seq: Sequence) -> np.ndarray:
     on the previous frame's true box: one row per frame whose truth, and the previous frame's,
     is usable. Frames that cannot be decoded are left out."""
     gt = seq.ground_truth()
-    usable = np.isfinite(gt).all(axis=1) & (gt[:, 2] > 0) & (gt[:, 3] > 0)
+    usable = usable_boxes(gt)
     errors = []
     states = None
     with open_source(seq.source, on_bad_frame=lambda index, reason: None) as source:
@@ -155,11 +172,13 @@ def _bias(errors: np.ndarray) -> tuple[float, float]:
 
 def analyse(
     dataset: Dataset,
+    evaluation: TrackerEvaluation,
     predictions: dict[str, np.ndarray],
     tracker: Tracker,
     progress: bool = True,
 ) -> tuple[list[SequenceRow], tuple[float, float], list[OracleRow]]:
-    """Per-sequence rows, the overall recentred bias, and the oracle rows."""
+    """Per-sequence rows, the overall recentred bias, and the oracle rows, for ``predictions``
+    (already scored, and so checked against the ground truth, in ``evaluation``)."""
     rows, all_errors = [], []
     for seq in dataset.sequences:
         pred, gt = predictions[seq.name], seq.ground_truth()
@@ -167,17 +186,21 @@ def analyse(
         errors = recentred_errors(tracker, seq)
         all_errors.append(errors)
         rows.append(SequenceRow(seq.name, int(tracked.sum()), len(gt),
-                                float(sequence_curves(pred, gt).success.mean()),
+                                evaluation.sequences[seq.name].success_auc,
                                 size_ratio(pred, gt, tracked), _bias(errors)))
         if progress:
             print(f"{PROG}: {seq.name} done", file=sys.stderr, flush=True)
     bias = _bias(np.concatenate(all_errors))
-    unbiased = (-bias[0], -bias[1]) if np.isfinite(bias).all() else (0.0, 0.0)
-    variants = [
+    if np.isfinite(bias).all():
+        bias_label, unbiased = "recentred bias taken off the centre", (-bias[0], -bias[1])
+    else:  # no frame within 20 px even when recentred: nothing to take off
+        bias_label, unbiased = "recentred bias taken off (none measured)", (0.0, 0.0)
+    variants: list[tuple[str, dict[str, Any]]] = [
         ("as tracked", {}),
         ("true size", {"true_size": True}),
-        ("recentred bias taken off the centre", {"center_shift": unbiased}),
-        ("true size, recentred bias taken off", {"true_size": True, "center_shift": unbiased}),
+        (bias_label, {"center_shift": unbiased}),
+        ("true size, " + bias_label.replace(" the centre", ""),
+         {"true_size": True, "center_shift": unbiased}),
         ("true centre, as the spec reports it", {"true_center": True}),
         ("true centre, as the spec reports it, and true size",
          {"true_center": True, "true_size": True}),
@@ -187,11 +210,10 @@ def analyse(
         curves = []
         for seq in dataset.sequences:
             pred, gt = predictions[seq.name], seq.ground_truth()
-            boxes = oracle_boxes(pred, gt, tracked_frames(pred, gt), **options)  # type: ignore[arg-type]
+            boxes = oracle_boxes(pred, gt, tracked_frames(pred, gt), **options)
             curves.append(sequence_curves(boxes, gt))
         scores = average(curves)
-        oracles.append(OracleRow(label, float(scores.precision[int(PRECISION_PX)]),
-                                 float(scores.success.mean())))
+        oracles.append(OracleRow(label, scores.precision_score, scores.success_auc))
     return rows, bias, oracles
 
 
@@ -206,25 +228,38 @@ def _finite(value: object) -> object:
     return value
 
 
-def _pair(values: tuple[float, float], digits: int) -> str:
-    return " / ".join("-" if not np.isfinite(v) else f"{v:+.{digits}f}" for v in values)
+def _home_relative(path: Path) -> str:
+    """``path`` with the home folder written ``~`` (the result files are committed)."""
+    try:
+        return str(Path("~") / Path(path).resolve().relative_to(Path.home().resolve()))
+    except ValueError:
+        return str(path)
 
 
-def markdown(title: str, analysed: str, rows: list[SequenceRow], bias: tuple[float, float],
-             oracles: list[OracleRow], references: dict[str, OracleRow]) -> str:
-    lines = [f"## {title}", "", f"### {analysed}: per sequence", "",
+def _number(value: float, spec: str) -> str:
+    return f"{value:{spec}}" if np.isfinite(value) else "-"
+
+
+def _pair(values: tuple[float, float], spec: str) -> str:
+    return " / ".join(_number(v, spec) for v in values)
+
+
+def markdown(title: str, analysed: str, model: str, rows: list[SequenceRow],
+             bias: tuple[float, float], oracles: list[OracleRow],
+             references: dict[str, OracleRow]) -> str:
+    lines = [f"## {title}", "", f"Recentred run: the model in `{model}`.", "",
+             f"### {analysed}: per sequence", "",
              "| sequence | tracked frames | AUC | size ratio w / h | recentred bias dx / dy (px) |",
              "|---|---:|---:|---:|---:|"]
     for r in rows:
-        ratio = " / ".join("-" if not np.isfinite(v) else f"{v:.3f}" for v in r.size_ratio)
-        lines.append(f"| {r.name} | {r.tracked} / {r.frames} | {r.auc:.3f} | {ratio} | "
-                     f"{_pair(r.recentred_bias, 2)} |")
-    lines += ["", f"Recentred bias over all sequences: {_pair(bias, 3)} px (dx / dy).", "",
+        lines.append(f"| {r.name} | {r.tracked} / {r.frames} | {_number(r.auc, '.3f')} | "
+                     f"{_pair(r.size_ratio, '.3f')} | {_pair(r.recentred_bias, '+.2f')} |")
+    lines += ["", f"Recentred bias over all sequences: {_pair(bias, '+.3f')} px (dx / dy).", "",
               f"### {analysed}'s boxes with parts replaced by the truth (oracles)", "",
               "| boxes | precision | AUC |", "|---|---:|---:|"]
-    lines += [f"| {o.label} | {o.precision:.3f} | {o.auc:.3f} |" for o in oracles]
-    lines += [f"| {name}, as it is | {o.precision:.3f} | {o.auc:.3f} |"
-              for name, o in references.items()]
+    lines += [f"| {o.label} | {_number(o.precision, '.3f')} | {_number(o.auc, '.3f')} |"
+              for o in oracles + [replace(o, label=f"{n}, as it is") for n, o in
+                                  references.items()]]
     lines += [
         "",
         "- Tracked frames: centre within 20 px of the truth; only they get a true size or centre.",
@@ -232,23 +267,23 @@ def markdown(title: str, analysed: str, rows: list[SequenceRow], bias: tuple[flo
         "- Recentred bias: the mean centre error when every search crop is cut on the previous "
         "frame's true box (init convention cx = x + (w-1)/2; the spec's reported box is half a "
         "pixel further up and left).",
-        "- Produced by `python -m benchmarks.box_error` (its docstring says what each row is).",
+        "- Produced by `python -m benchmarks.box_error` (`--help` says what each row is).",
     ]
     return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    parser.add_argument("dataset", nargs="?", type=Path, help="dataset folder (or use --suite)")
-    parser.add_argument("--suite", help=f"a generated suite ({', '.join(suite_names())})")
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_dataset_arguments(parser)
     parser.add_argument("--cache", type=Path, help="suite cache folder")
-    parser.add_argument("--layout", help="force a dataset layout")
     parser.add_argument("--with", dest="ran", action="append", default=[], metavar="NAME=DIR",
                         required=True,
-                        help="result folder; the first is analysed, the rest are references")
+                        help="result folder (repeatable): the first is --model's, analysed; "
+                             "the rest are references")
     parser.add_argument("--model", type=Path,
-                        help="model folder for the recentred run (default $MTT_MODEL, else the "
-                             "demo model)")
+                        help="the model the first folder came from, for the recentred run "
+                             "(default $MTT_MODEL, else the demo model)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"),
                         help="where box_error.md and box_error.json go (default: %(default)s)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -256,28 +291,31 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    if (args.dataset is None) == (args.suite is None):
-        raise MttError("give either DATASET or --suite NAME")
-    root = ensure_suite(args.suite, args.cache) if args.suite else args.dataset
-    dataset = load_dataset(root, args.layout)
-    if args.suite:
-        dataset = dataclasses.replace(dataset, name=f"{args.suite} suite")
+    dataset = dataset_from_args(args)
     ran = [parse_compare(text) for text in args.ran]
-    # Every folder is read before the slow part, so a wrong one costs nothing.
+    names = [name for name, _ in ran]
+    if len(set(names)) != len(names):
+        raise MttError(f"--with names must differ (got {', '.join(names)}): write NAME=DIR")
+    # Every folder is read and scored before the slow part, so a wrong one costs nothing;
+    # evaluate() also checks each file's row count against the ground truth.
     results = {name: load_results(folder, dataset) for name, folder in ran}
-    tracker = Tracker(resolve_model_dir(args.model), threads=1)
-    analysed = ran[0][0]
-    rows, bias, oracles = analyse(dataset, results[analysed], tracker, not args.quiet)
-    references = {}
-    for name, predictions in list(results.items())[1:]:
-        scores = average(sequence_curves(predictions[s.name], s.ground_truth())
-                         for s in dataset.sequences)
-        references[name] = OracleRow(name, float(scores.precision[int(PRECISION_PX)]),
-                                     float(scores.success.mean()))
+    evaluations = {name: evaluate(name, dataset, predictions)
+                   for name, predictions in results.items()}
+    model = resolve_model_dir(args.model)
+    tracker = Tracker(model, threads=1)
+    analysed = names[0]
+    rows, bias, oracles = analyse(dataset, evaluations[analysed], results[analysed], tracker,
+                                  not args.quiet)
+    references = {
+        name: OracleRow(name, e.overall.precision_score, e.overall.success_auc)
+        for name, e in list(evaluations.items())[1:]
+    }
     title = f"Where {analysed}'s box error comes from, on {dataset.name}"
+    shown = _home_relative(model)
     document = {
         "dataset": dataset.name,
         "analysed": analysed,
+        "model": shown,
         "recentred_bias": _finite(list(bias)),
         "sequences": [_finite(dataclasses.asdict(r)) for r in rows],
         "oracles": [_finite(dataclasses.asdict(o)) for o in oracles],
@@ -286,7 +324,7 @@ def _run(args: argparse.Namespace) -> int:
     text = json.dumps(document, indent=1, allow_nan=False) + "\n"
     write_together(args.out, {
         "box_error.md": lambda p: p.write_text(
-            markdown(title, analysed, rows, bias, oracles, references), "utf-8"),
+            markdown(title, analysed, shown, rows, bias, oracles, references), "utf-8"),
         "box_error.json": lambda p: p.write_text(text, "utf-8"),
     })
     print(f"wrote {args.out / 'box_error.md'} and box_error.json")

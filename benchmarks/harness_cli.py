@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
 from mtt_runtime.errors import MttError
+from mtt_runtime.evaluation.datasets import Dataset, load_dataset
+from mtt_runtime.evaluation.suite import ensure_suite, suite_names
 
 # A set of result files: file name -> a function that writes that file's content to a path.
 FileWriters = dict[str, Callable[[Path], object]]
@@ -35,6 +38,24 @@ def harness_parser(prog: str, doc: str, work: str) -> argparse.ArgumentParser:
                         help="result folders, one per tracker or setting (default: %(default)s)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     return parser
+
+
+def add_dataset_arguments(parser: argparse.ArgumentParser) -> None:
+    """DATASET (a folder) or --suite NAME, and --layout: what :func:`dataset_from_args` reads."""
+    parser.add_argument("dataset", nargs="?", type=Path, help="dataset folder (or use --suite)")
+    parser.add_argument("--suite", help=f"a generated suite ({', '.join(suite_names())})")
+    parser.add_argument("--layout", help="force a dataset layout")
+
+
+def dataset_from_args(args: argparse.Namespace) -> Dataset:
+    """The dataset that DATASET or --suite names (a suite is rendered into --cache if needed)."""
+    if (args.dataset is None) == (args.suite is None):
+        raise MttError("give either DATASET or --suite NAME")
+    root = ensure_suite(args.suite, args.cache) if args.suite else args.dataset
+    dataset = load_dataset(root, args.layout)
+    if args.suite:
+        dataset = dataclasses.replace(dataset, name=f"{args.suite} suite")
+    return dataset
 
 
 def run_reporting_errors(prog: str, run: Callable[[argparse.Namespace], int],

@@ -29,13 +29,11 @@ OUT/rivals_precision.png; the per-sequence result files go to --work (default
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import cv2
@@ -44,7 +42,6 @@ import numpy as np
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import MttError
 from mtt_runtime.evaluation.cli import parse_compare
-from mtt_runtime.evaluation.datasets import load_dataset
 from mtt_runtime.evaluation.ope import (
     TrackerEvaluation,
     evaluate,
@@ -54,9 +51,13 @@ from mtt_runtime.evaluation.ope import (
     results_fps,
 )
 from mtt_runtime.evaluation.runner import MttFactory, default_workers, run_dataset
-from mtt_runtime.evaluation.suite import ensure_suite, suite_names
 
-from .harness_cli import harness_parser, run_reporting_errors
+from .harness_cli import (
+    add_dataset_arguments,
+    dataset_from_args,
+    harness_parser,
+    run_reporting_errors,
+)
 
 PROG = "rivals.py"
 MTT = "MT-Track"
@@ -152,9 +153,7 @@ def rivals_markdown(
 
 def main(argv: list[str] | None = None) -> int:
     parser = harness_parser(PROG, __doc__, "eval_out/rivals")
-    parser.add_argument("dataset", nargs="?", type=Path, help="dataset folder (or use --suite)")
-    parser.add_argument("--suite", help=f"a generated suite ({', '.join(suite_names())})")
-    parser.add_argument("--layout", help="force a dataset layout")
+    add_dataset_arguments(parser)
     parser.add_argument("--trackers", default=",".join(DEFAULT_TRACKERS),
                         help="comma-separated (default: %(default)s)")
     parser.add_argument("--with", dest="ran", action="append", default=[], metavar="NAME=DIR",
@@ -163,12 +162,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    if (args.dataset is None) == (args.suite is None):
-        raise MttError("give either DATASET or --suite NAME")
-    root = ensure_suite(args.suite, args.cache) if args.suite else args.dataset
-    dataset = load_dataset(root, args.layout)
-    if args.suite:
-        dataset = dataclasses.replace(dataset, name=f"{args.suite} suite")
+    dataset = dataset_from_args(args)
     ran = [parse_compare(text) for text in args.ran]
     # Read before tracking, so a wrong folder costs no tracking time.
     done = [(name, load_results(folder, dataset), results_fps(folder)) for name, folder in ran]

@@ -51,7 +51,7 @@ def _pair(pred: np.ndarray | list, gt: np.ndarray | list) -> tuple[np.ndarray, n
     return p, g
 
 
-def _usable(boxes: np.ndarray) -> np.ndarray:
+def usable_boxes(boxes: np.ndarray) -> np.ndarray:
     """Rows with four finite numbers and a positive width and height."""
     return np.isfinite(boxes).all(axis=1) & (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
 
@@ -66,8 +66,8 @@ def center_errors(pred: np.ndarray | list, gt: np.ndarray | list) -> np.ndarray:
     p, g = _pair(pred, gt)
     with np.errstate(invalid="ignore"):
         errors = np.linalg.norm(box_centers(p) - box_centers(g), axis=1)
-    errors[~_usable(p)] = np.inf
-    errors[~_usable(g)] = np.nan
+    errors[~usable_boxes(p)] = np.inf
+    errors[~usable_boxes(g)] = np.nan
     return errors
 
 
@@ -80,8 +80,8 @@ def normalized_center_errors(pred: np.ndarray | list, gt: np.ndarray | list) -> 
     p, g = _pair(pred, gt)
     with np.errstate(invalid="ignore", divide="ignore"):
         errors = np.linalg.norm((box_centers(p) - box_centers(g)) / g[:, 2:], axis=1)
-    errors[~_usable(p)] = np.inf
-    errors[~_usable(g)] = np.nan
+    errors[~usable_boxes(p)] = np.inf
+    errors[~usable_boxes(g)] = np.nan
     return errors
 
 
@@ -96,8 +96,8 @@ def ious(pred: np.ndarray | list, gt: np.ndarray | list) -> np.ndarray:
         inter = np.clip(right - left, 0.0, None) * np.clip(bottom - top, 0.0, None)
         union = p[:, 2] * p[:, 3] + g[:, 2] * g[:, 3] - inter
         result = np.clip(inter / union, 0.0, 1.0)
-    result[~_usable(p)] = 0.0
-    result[~_usable(g)] = np.nan
+    result[~usable_boxes(p)] = 0.0
+    result[~usable_boxes(g)] = np.nan
     return result
 
 
