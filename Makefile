@@ -86,8 +86,8 @@ $(DEMO_MODEL)/manifest.json: $(DEMO_WEIGHTS) Makefile | $(STAMP)
 # The two held-out benchmarks (seeds in mtt_runtime/evaluation/suite.py): `uav` (12 sequences)
 # and `uav-test` (the same conditions on 36 other seeds), each through mtt-eval, then the OpenCV
 # rivals through the same harness; tables and plots go to benchmarks/results/ (uav) and
-# benchmarks/results/uav-test/. Last, where MT-Track's box error on uav comes from (its network's
-# own centre bias, and oracle AUCs with the true size or centre): benchmarks/results/box_error.md.
+# benchmarks/results/uav-test/. Last, where MT-Track's box error comes from on each (its network's
+# own centre bias, and oracle AUCs with the true size or centre): box_error.md beside them.
 eval: install $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 	$(BIN)/mtt-eval --suite uav --model $(DEMO_MODEL) --out $(EVAL_DIR)
 	$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite uav --trackers MIL,KCF,CSRT \
@@ -98,6 +98,9 @@ eval: install $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 		--out benchmarks/results/uav-test
 	$(BIN)/python -m benchmarks.box_error --suite uav --with MT-Track=$(EVAL_DIR) \
 		--with CSRT=$(EVAL_DIR)/rivals/CSRT --model $(DEMO_MODEL) --out benchmarks/results --quiet
+	$(BIN)/python -m benchmarks.box_error --suite uav-test --with MT-Track=$(EVAL_DIR)/uav-test \
+		--with CSRT=$(EVAL_DIR)/uav-test/rivals/CSRT --model $(DEMO_MODEL) \
+		--out benchmarks/results/uav-test --quiet
 
 # The paper's threshold analysis on the uav suite: memory update off, tau 1..5, and taus
 # inside the range of confidences the demo weights give (weights/README.md).
