@@ -419,9 +419,16 @@ def test_mtt_eval_end_to_end(small_model_dir: Path, tmp_path: Path) -> None:
     oracle.mkdir()
     for seq in load_dataset(suite).sequences:
         (oracle / f"{seq.name}.txt").write_text(seq.gt_path.read_text())
+    # A result file left in --out by an earlier run over another sequence.
+    (out / "results").mkdir(parents=True)
+    (out / "results" / "earlier_seq.txt").write_text("1,2,3,4\n")
     done = _mtt_eval("--suite", "tiny", "--cache", str(cache), "--model", str(small_model_dir),
                      "--out", str(out), "--workers", "2", "--compare", f"Oracle={oracle}")
     assert done.returncode == 0, done.stderr
+    # Kept, and said so in one line; the summary scores this run's sequences only.
+    assert (out / "results" / "earlier_seq.txt").read_text() == "1,2,3,4\n"
+    notes = [line for line in done.stderr.splitlines() if "note:" in line]
+    assert len(notes) == 1 and "1 result file(s)" in notes[0] and "earlier_seq.txt" in notes[0]
     for name in ("tiny_a", "tiny_b"):
         lines = (out / "results" / f"{name}.txt").read_text().splitlines()
         assert len(lines) == 5 and all(line.count(",") == 3 for line in lines)

@@ -110,7 +110,8 @@ def write_outputs(
 @click.option("--name", "tracker_name", default="MT-Track", show_default=True,
               help="Our tracker's name in tables and plots.")
 @click.option("--out", type=click.Path(path_type=Path), default=DEFAULT_OUT, show_default=True,
-              help="Output folder.")
+              help="Output folder. Result files there from an earlier run over other "
+                   "sequences are kept, with a note.")
 @click.option("--workers", type=click.IntRange(min=1),
               help="Processes, one sequence each at a time (default: one per core).")
 @click.option("--compare", multiple=True, metavar="[NAME=]DIR",
@@ -201,6 +202,7 @@ def eval_main(
         # Scored from the files as written, so the summary is what anyone re-scoring the
         # results folder gets (the files round boxes to 1e-4 px).
         predictions = load_results(out / "results", dataset)
+        _note_other_results(out / "results", dataset)
         ours = evaluate(tracker_name, dataset, predictions, fps=run_fps(runs))
         evaluations.append(ours)
         extra = {
@@ -218,6 +220,22 @@ def eval_main(
     click.echo((out / "table.md").read_text(encoding="utf-8"), nl=False)
     for path in written:
         click.echo(f"{PROG}: wrote {path}", err=True)
+
+
+def _note_other_results(folder: Path, dataset: Dataset) -> None:
+    """Say when ``folder`` also holds result files of sequences this run did not track (from an
+    earlier run into the same --out). They are left alone: they may be results a user wants
+    (a run over other --sequences, another dataset), and nothing here scores them."""
+    ours = {s.name for s in dataset.sequences}
+    others = sorted(p.name for p in folder.glob("*.txt") if p.stem not in ours)
+    if others:
+        shown = ", ".join(others[:3]) + (", ..." if len(others) > 3 else "")
+        click.echo(
+            f"{PROG}: note: {folder} also holds {len(others)} result file(s) of sequences not "
+            f"in this run ({shown}), left as they were; summary.json scores this run's "
+            f"{len(ours)} only",
+            err=True,
+        )
 
 
 if __name__ == "__main__":  # python -m mtt_runtime.evaluation.cli
