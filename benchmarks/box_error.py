@@ -179,10 +179,13 @@ def analyse(
 ) -> tuple[list[SequenceRow], tuple[float, float], list[OracleRow]]:
     """Per-sequence rows, the overall recentred bias, and the oracle rows, for ``predictions``
     (already scored, and so checked against the ground truth, in ``evaluation``)."""
-    rows, all_errors = [], []
+    # Each sequence's boxes, truth and tracked frames, read and found once for every row below.
+    inputs = []
     for seq in dataset.sequences:
         pred, gt = predictions[seq.name], seq.ground_truth()
-        tracked = tracked_frames(pred, gt)
+        inputs.append((seq, pred, gt, tracked_frames(pred, gt)))
+    rows, all_errors = [], []
+    for seq, pred, gt, tracked in inputs:
         errors = recentred_errors(tracker, seq)
         all_errors.append(errors)
         rows.append(SequenceRow(seq.name, int(tracked.sum()), len(gt),
@@ -191,28 +194,22 @@ def analyse(
         if progress:
             print(f"{PROG}: {seq.name} done", file=sys.stderr, flush=True)
     bias = _bias(np.concatenate(all_errors))
-    if np.isfinite(bias).all():
-        bias_label, unbiased = "recentred bias taken off the centre", (-bias[0], -bias[1])
-    else:  # no frame within 20 px even when recentred: nothing to take off
-        bias_label, unbiased = "recentred bias taken off (none measured)", (0.0, 0.0)
+    measured = bool(np.isfinite(bias).all())  # not when no frame came within 20 px
+    unbiased = (-bias[0], -bias[1]) if measured else (0.0, 0.0)
+    off = "recentred bias taken off" + ("" if measured else " (none measured)")
     variants: list[tuple[str, dict[str, Any]]] = [
         ("as tracked", {}),
         ("true size", {"true_size": True}),
-        (bias_label, {"center_shift": unbiased}),
-        ("true size, " + bias_label.replace(" the centre", ""),
-         {"true_size": True, "center_shift": unbiased}),
+        (off, {"center_shift": unbiased}),
+        (f"true size, {off}", {"true_size": True, "center_shift": unbiased}),
         ("true centre, as the spec reports it", {"true_center": True}),
         ("true centre, as the spec reports it, and true size",
          {"true_center": True, "true_size": True}),
     ]
     oracles = []
     for label, options in variants:
-        curves = []
-        for seq in dataset.sequences:
-            pred, gt = predictions[seq.name], seq.ground_truth()
-            boxes = oracle_boxes(pred, gt, tracked_frames(pred, gt), **options)
-            curves.append(sequence_curves(boxes, gt))
-        scores = average(curves)
+        scores = average(sequence_curves(oracle_boxes(pred, gt, tracked, **options), gt)
+                         for _, pred, gt, tracked in inputs)
         oracles.append(OracleRow(label, scores.precision_score, scores.success_auc))
     return rows, bias, oracles
 
