@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from mtt_runtime.crop import box_to_center, center_to_box
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import MttError
 from mtt_runtime.evaluation.cli import parse_compare
@@ -48,10 +49,9 @@ from mtt_runtime.evaluation.ope import (
     load_results,
     sequence_curves,
 )
-from mtt_runtime.geometry import box_to_center, center_to_box
-from mtt_runtime.scoring import PRECISION_PX, box_centers, center_errors, usable_boxes
+from mtt_runtime.evaluation.scoring import PRECISION_PX, box_centers, center_errors, usable_boxes
+from mtt_runtime.frontends.video import open_source
 from mtt_runtime.tracker import Tracker
-from mtt_runtime.video import open_source
 
 from .harness_cli import (
     add_dataset_arguments,
@@ -85,8 +85,8 @@ def oracle_boxes(
 
     ``true_center``: the box the spec reports for the true centre (x = cx - w/2 from the init's
     cx = x + (w-1)/2). Otherwise the predicted centre is kept, moved by ``center_shift``.
-    Centres are in the scored convention (:func:`mtt_runtime.scoring.box_centers`), so a box
-    whose size alone is replaced keeps its scored centre.
+    Centres are in the scored convention (:func:`mtt_runtime.evaluation.scoring.box_centers`),
+    so a box whose size alone is replaced keeps its scored centre.
     """
     pred = np.asarray(pred, dtype=np.float64)
     gt = np.asarray(gt, dtype=np.float64)

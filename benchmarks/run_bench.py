@@ -59,7 +59,9 @@ from mtt_export.config import ModelConfig  # noqa: E402
 from mtt_export.export import export_model  # noqa: E402
 from mtt_export.random_init import seeded_random_model  # noqa: E402
 from mtt_export.reference import reference_tracker  # noqa: E402
-from mtt_runtime.bench import (  # noqa: E402
+from mtt_runtime.engine import OnnxEngine, SessionConfig  # noqa: E402
+from mtt_runtime.manifest import Manifest, load_manifest  # noqa: E402
+from mtt_runtime.profiler.bench import (  # noqa: E402
     BUSY_SHARE,
     FRAME_GRAPHS,
     BenchResult,
@@ -72,8 +74,6 @@ from mtt_runtime.bench import (  # noqa: E402
     speed_ratio,
     target_boxes,
 )
-from mtt_runtime.engine import OnnxEngine, SessionConfig  # noqa: E402
-from mtt_runtime.manifest import Manifest, load_manifest  # noqa: E402
 from mtt_runtime.tracker import STAGES, Tracker  # noqa: E402
 
 PROG = "run_bench.py"

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import click
 
-from mtt_runtime.cli_support import parse_box_option, user_errors
 from mtt_runtime.errors import InputError, finite_number
+from mtt_runtime.frontends.cli_support import parse_box_option, user_errors
 
 from .checkpoint import CheckpointError, LoadReport, load_checkpoint, save_checkpoint
 from .config import ModelConfig
@@ -174,7 +174,7 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
 
 
 def _check_clip(frames: int):
-    from mtt_runtime.synthetic import ClipSpec, generate_clip
+    from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
     clip = generate_clip(ClipSpec(frames=frames, scale_change=0.2, distractor=True, seed=7))
     return clip.frames, tuple(float(v) for v in clip.boxes[0])

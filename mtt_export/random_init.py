@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from mtt_runtime.geometry import box_to_center, channel_mean, crop, crop_sides
-from mtt_runtime.synthetic import ClipSpec, generate_clip
+from mtt_runtime.crop import box_to_center, channel_mean, crop, crop_sides
+from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
 from .checkpoint import build_model, exercise_weights
 from .config import ModelConfig

@@ -18,15 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from mtt_runtime.crop import box_to_center, channel_mean, crop, crop_sides
 from mtt_runtime.errors import InputError
-from mtt_runtime.geometry import (
-    SIZE_EPS,
-    box_to_center,
-    channel_mean,
-    crop,
-    crop_sides,
-    decode_heads,
-)
+from mtt_runtime.heads import SIZE_EPS, decode_heads
 
 from .model import MTTrack
 from .reference import tracking_constants

@@ -26,9 +26,9 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from mtt_runtime.constants import TrackingConstants
+from mtt_runtime.crop import box_to_center, channel_mean, crop, crop_sides
 from mtt_runtime.errors import InputError, MttError
-from mtt_runtime.geometry import box_to_center, channel_mean, crop, crop_sides
-from mtt_runtime.synthetic import Clip, ClipSpec, generate_clip
+from mtt_runtime.synthetic.clips import Clip, ClipSpec, generate_clip
 
 from .checkpoint import build_model, save_checkpoint
 from .config import ModelConfig

@@ -171,7 +171,7 @@ def compare_tracks(
     max_frames: int | None = None, tau: float | None = None,
 ) -> dict:
     """The reference tracker and the runtime over a video, side by side (``mtt-verify``)."""
-    from mtt_runtime.video import check_box_in_frame, open_source
+    from mtt_runtime.frontends.video import check_box_in_frame, open_source
 
     runtime = Tracker(model_dir, tau=tau)
     onnx_engine = runtime.engine

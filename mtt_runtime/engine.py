@@ -17,8 +17,8 @@ import onnxruntime as ort
 
 from .constants import TrackingConstants
 from .errors import ModelError
-from .geometry import roi_windows
 from .manifest import GRAPH_NAMES, Manifest, load_manifest, split_binding
+from .memory import roi_windows
 
 
 @dataclass

@@ -22,21 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .crop import box_to_center, center_to_box, channel_mean, crop_into, crop_sides, search_side
 from .engine import Engine, OnnxEngine, SessionConfig, StateBatch
-from .geometry import (
-    box_to_center,
-    center_to_box,
-    channel_mean,
-    crop_into,
-    crop_sides,
-    decode_heads,
-    hanning_window,
-    push_memory,
-    search_side,
-    select_box,
-    should_update,
-    update_target,
-)
+from .heads import decode_heads, hanning_window, select_box, update_target
+from .memory import push_memory, should_update
 
 Box = tuple[float, float, float, float]
 STAGES = ("crop", "temporal_correlation", "mutual_transformer", "decode_update")

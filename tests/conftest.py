@@ -81,7 +81,7 @@ def small_model_dir(small_model, tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def parity_clip():
     """300 frames with motion, scale change and a distractor (issue: sequence parity)."""
-    from mtt_runtime.synthetic import ClipSpec, generate_clip
+    from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
     return generate_clip(
         ClipSpec(frames=300, scale_change=0.4, distractor=True, camera_jitter=1.0, seed=11)

@@ -1,4 +1,4 @@
-"""The OpenCV-style adapter (mtt_runtime.opencv_adapter)."""
+"""The OpenCV-style adapter (mtt_runtime.frontends.opencv_adapter)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from mtt_runtime.errors import ModelError
-from mtt_runtime.opencv_adapter import CvTracker, box_ok, create_tracker, to_int_box
-from mtt_runtime.synthetic import Clip, ClipSpec, generate_clip
+from mtt_runtime.frontends.opencv_adapter import CvTracker, box_ok, create_tracker, to_int_box
+from mtt_runtime.synthetic.clips import Clip, ClipSpec, generate_clip
 from mtt_runtime.tracker import Tracker, TrackResult
 
 FRAMES = 5  # each frame costs the full network on CPU; a few show the wiring

@@ -1,5 +1,5 @@
-"""The benchmark's figure computations (``mtt_runtime.bench``, ``benchmarks/run_bench.py``) and
-``mtt-bench`` end to end.
+"""The benchmark's figure computations (``mtt_runtime.profiler.bench``,
+``benchmarks/run_bench.py``) and ``mtt-bench`` end to end.
 
 The figures are checked on tiny hand-computed inputs; the one real run is a few frames of the
 quarter-width model in an interpreter where torch cannot be imported. No test asserts a speed:
@@ -16,7 +16,9 @@ import pytest
 from click.testing import CliRunner
 from torchless import run_without_torch
 
-from mtt_runtime.bench import (
+from mtt_runtime.errors import InputError
+from mtt_runtime.manifest import GraphSpec
+from mtt_runtime.profiler.bench import (
     FLOPS_PER_MAC,
     UNITS,
     BenchResult,
@@ -31,9 +33,7 @@ from mtt_runtime.bench import (
     target_boxes,
     targets_per_s,
 )
-from mtt_runtime.bench_cli import bench_main, resolve_provider
-from mtt_runtime.errors import InputError
-from mtt_runtime.manifest import GraphSpec
+from mtt_runtime.profiler.cli import bench_main, resolve_provider
 from mtt_runtime.tracker import STAGES, TrackResult
 
 REQUIRED_TOP = {"fps", "targets_per_s", "overhead", "stages", "graphs"}
@@ -292,7 +292,7 @@ def test_busy_machine_gets_a_warning() -> None:
 
 
 def test_other_processes_share_of_the_cpus() -> None:
-    from mtt_runtime.bench import CpuMeter, others_share
+    from mtt_runtime.profiler.bench import CpuMeter, others_share
 
     # 2 cores for 10 s = 20 CPU-seconds; 15 busy of which 5 ours: others used 50%.
     assert others_share(15.0, 5.0, 10.0, 2) == pytest.approx(0.5)
@@ -378,7 +378,7 @@ def test_mtt_bench_runs_where_torch_cannot_be_imported(small_model_dir: Path,
     out = tmp_path / "bench.json"
     result = run_without_torch(f"""
         import sys
-        from mtt_runtime.bench_cli import bench_main
+        from mtt_runtime.profiler.cli import bench_main
         try:
             bench_main([{str(small_model_dir)!r}, "--frames", "3", "--warmup", "1",
                         "--targets", "2", "--threads", "1", "--json", {str(out)!r}])

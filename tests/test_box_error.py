@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from benchmarks import box_error
+from mtt_runtime.crop import box_to_center
 from mtt_runtime.evaluation.datasets import load_dataset
 from mtt_runtime.evaluation.suite import ensure_suite
-from mtt_runtime.geometry import box_to_center
+from mtt_runtime.frontends.video import open_source
 from mtt_runtime.tracker import Tracker
-from mtt_runtime.video import open_source
 
 GT = np.array([[10.0, 20.0, 8.0, 6.0], [12.0, 20.0, 8.0, 6.0], [14.0, 20.0, 8.0, 6.0],
                [np.nan] * 4])

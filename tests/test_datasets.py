@@ -18,7 +18,7 @@ from mtt_runtime.evaluation.datasets import (
     detect_layout,
     load_dataset,
 )
-from mtt_runtime.video import open_source
+from mtt_runtime.frontends.video import open_source
 
 BOX = "4,5,10,8"
 
@@ -133,7 +133,7 @@ def test_uavtrack112_l_layout(tmp_path: Path) -> None:
 
 
 def test_video_layout(tmp_path: Path) -> None:
-    from mtt_runtime.synthetic import ClipSpec, generate_clip, write_video
+    from mtt_runtime.synthetic.clips import ClipSpec, generate_clip, write_video
 
     clip = generate_clip(ClipSpec(frames=4, width=64, height=48, target_size=(12, 10), seed=3))
     write_video(clip, tmp_path / "clip.avi")

@@ -26,8 +26,7 @@ from mtt_runtime.evaluation.ope import (
     sequence_curves,
 )
 from mtt_runtime.evaluation.runner import SequenceRun, run_dataset, track_sequence
-from mtt_runtime.evaluation.suite import SUITES, ensure_suite
-from mtt_runtime.scoring import (
+from mtt_runtime.evaluation.scoring import (
     NORM_PRECISION_THRESHOLDS,
     PRECISION_THRESHOLDS,
     SUCCESS_THRESHOLDS,
@@ -36,7 +35,8 @@ from mtt_runtime.scoring import (
     normalized_center_errors,
     precision_at,
 )
-from mtt_runtime.synthetic import (
+from mtt_runtime.evaluation.suite import SUITES, ensure_suite
+from mtt_runtime.synthetic.clips import (
     ASPECT_RATIO_CHANGE,
     FULL_OCCLUSION,
     LOW_RESOLUTION,

@@ -11,9 +11,7 @@ import numpy as np
 import pytest
 
 from mtt_runtime.constants import TrackingConstants
-from mtt_runtime.geometry import (
-    SIZE_EPS,
-    Selection,
+from mtt_runtime.crop import (
     box_to_center,
     center_to_box,
     channel_mean,
@@ -21,16 +19,16 @@ from mtt_runtime.geometry import (
     crop,
     crop_into,
     crop_sides,
+)
+from mtt_runtime.heads import (
+    SIZE_EPS,
+    Selection,
     decode_heads,
-    descriptor,
     hanning_window,
-    push_memory,
-    roi_window,
-    roi_windows,
     select_box,
-    should_update,
     update_target,
 )
+from mtt_runtime.memory import descriptor, push_memory, roi_window, roi_windows, should_update
 
 C = TrackingConstants()
 

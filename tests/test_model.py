@@ -175,7 +175,7 @@ def test_region_of_interest_matches_the_runtime(random_model) -> None:
     import numpy as np
 
     from mtt_export.reference import tracking_constants
-    from mtt_runtime.geometry import roi_windows
+    from mtt_runtime.memory import roi_windows
 
     gen = np.random.default_rng(8)
     feature = gen.standard_normal((4, 256, 26, 26)).astype(np.float32)

@@ -1,4 +1,4 @@
-"""``mtt-run`` (mtt_runtime.cli): outputs, scores, bad input, Ctrl-C.
+"""``mtt-run`` (mtt_runtime.frontends.run_cli): outputs, scores, bad input, Ctrl-C.
 
 Every tracked frame runs the full network on the CPU, so clips are a handful of frames and one
 run serves several checks. Error paths run the installed console script in a subprocess, to see
@@ -24,11 +24,17 @@ import numpy as np
 import pytest
 from click.testing import CliRunner, Result
 
-from mtt_runtime import cli
-from mtt_runtime.cli import format_box, run_main
-from mtt_runtime.synthetic import Clip, ClipSpec, generate_clip, write_otb_sequence, write_video
+from mtt_runtime.frontends import run_cli as cli
+from mtt_runtime.frontends.run_cli import format_box, run_main
+from mtt_runtime.frontends.video import parse_box, read_boxes
+from mtt_runtime.synthetic.clips import (
+    Clip,
+    ClipSpec,
+    generate_clip,
+    write_otb_sequence,
+    write_video,
+)
 from mtt_runtime.tracker import STAGES, Tracker
-from mtt_runtime.video import parse_box, read_boxes
 
 FRAMES = 6
 ENTRY_KEYS = {"frame", "box", "confidence", "memory_updated", "latency_ms", "skipped"}
@@ -62,7 +68,7 @@ def _invoke(args: list[str]) -> Result:
 
 def _script(args: list[Any], env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
     command = [str(_SCRIPT)] if _SCRIPT.exists() else [
-        sys.executable, "-c", "from mtt_runtime.cli import run_main; run_main()"
+        sys.executable, "-c", "from mtt_runtime.frontends.run_cli import run_main; run_main()"
     ]
     return subprocess.run(
         command + [str(a) for a in args], capture_output=True, text=True, timeout=120,
@@ -361,7 +367,7 @@ def test_sigint_keeps_results(model_dir: Path, tmp_path: Path) -> None:
     video = write_video(long_clip, tmp_path / "long.mp4")
     out, doc, saved = tmp_path / "b.txt", tmp_path / "r.json", tmp_path / "v.avi"
     command = [str(_SCRIPT)] if _SCRIPT.exists() else [
-        sys.executable, "-c", "from mtt_runtime.cli import run_main; run_main()"
+        sys.executable, "-c", "from mtt_runtime.frontends.run_cli import run_main; run_main()"
     ]
     command += [str(video), "--init", format_box(tuple(long_clip.boxes[0])), "--model",
                 str(model_dir), "-o", str(out), "--json", str(doc), "--save-video", str(saved)]

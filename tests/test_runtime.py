@@ -12,16 +12,10 @@ import numpy as np
 import pytest
 from torchless import run_without_torch
 
+from mtt_runtime.crop import channel_mean, crop, crop_sides, search_side
 from mtt_runtime.engine import OnnxEngine
-from mtt_runtime.geometry import (
-    channel_mean,
-    crop,
-    crop_sides,
-    decode_heads,
-    search_side,
-    select_box,
-)
-from mtt_runtime.synthetic import write_video
+from mtt_runtime.heads import decode_heads, select_box
+from mtt_runtime.synthetic.clips import write_video
 from mtt_runtime.tracker import TargetState, Tracker
 
 BIN = Path(sys.executable).parent
@@ -41,9 +35,9 @@ def test_runtime_runs_end_to_end_where_torch_cannot_be_imported(small_model_dir,
             raise SystemExit("torch imported")
         except ImportError:
             pass
-        from mtt_runtime.synthetic import ClipSpec, generate_clip, write_video
+        from mtt_runtime.synthetic.clips import ClipSpec, generate_clip, write_video
         from mtt_runtime.tracker import Tracker
-        from mtt_runtime.cli import run_main
+        from mtt_runtime.frontends.run_cli import run_main
 
         clip = generate_clip(ClipSpec(frames=8, seed=3))
         tracker = Tracker({str(small_model_dir)!r})

@@ -1,4 +1,4 @@
-"""OTB-protocol scores (mtt_runtime.scoring), on boxes worked out by hand."""
+"""OTB-protocol scores (mtt_runtime.evaluation.scoring), on boxes worked out by hand."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from mtt_runtime.scoring import (
+from mtt_runtime.evaluation.scoring import (
     SUCCESS_THRESHOLDS,
     center_errors,
     ious,

@@ -1,4 +1,4 @@
-"""The seeded clip generator (mtt_runtime.synthetic)."""
+"""The seeded clip generator (mtt_runtime.synthetic.clips)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from mtt_runtime.errors import InputError
-from mtt_runtime.synthetic import (
+from mtt_runtime.frontends.video import open_source, read_boxes
+from mtt_runtime.synthetic.clips import (
     CAMERA_MOTION,
     FAST_MOTION,
     ILLUMINATION_VARIATION,
@@ -26,7 +27,6 @@ from mtt_runtime.synthetic import (
     write_otb_sequence,
     write_video,
 )
-from mtt_runtime.video import open_source, read_boxes
 
 MAGENTA = (255, 0, 255)  # a colour the muted ground texture never produces exactly
 

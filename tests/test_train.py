@@ -80,7 +80,7 @@ def test_the_full_size_network_trains_one_step(fresh_model) -> None:
 
 def test_frames_are_picked_only_where_the_target_shows() -> None:
     from mtt_export.train import _pick_frames
-    from mtt_runtime.synthetic import ClipSpec, generate_clip
+    from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
     clip = generate_clip(ClipSpec(frames=60, width=320, height=240, target_size=(30, 20),
                                   out_of_view=True, full_occlusion=True, seed=100_007))
@@ -169,7 +169,7 @@ def test_mtt_train_refuses_a_checkpoint_of_another_width(small_checkpoint, tmp_p
 
 
 def test_crops_follow_the_previous_frame_as_tracking_does(fresh_model) -> None:
-    from mtt_runtime.synthetic import ClipSpec, generate_clip
+    from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
     c = tracking_constants(fresh_model)
     clip = generate_clip(ClipSpec(frames=30, target_size=(40, 24), motion="fast", seed=100_011))
@@ -191,8 +191,8 @@ def test_crops_follow_the_previous_frame_as_tracking_does(fresh_model) -> None:
 
 
 def test_scale_jitter_sets_how_far_the_target_size_in_the_crop_strays(fresh_model) -> None:
-    from mtt_runtime.geometry import crop_sides
-    from mtt_runtime.synthetic import ClipSpec, generate_clip
+    from mtt_runtime.crop import crop_sides
+    from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
     c = tracking_constants(fresh_model)
     clip = generate_clip(ClipSpec(frames=20, target_size=(40, 24), motion="static", seed=100_013))

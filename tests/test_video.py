@@ -1,4 +1,4 @@
-"""Frame sources, box parsing and video writing (mtt_runtime.video)."""
+"""Frame sources, box parsing and video writing (mtt_runtime.frontends.video)."""
 
 from __future__ import annotations
 
@@ -9,15 +9,7 @@ import numpy as np
 import pytest
 
 from mtt_runtime.errors import InputError, MttError
-from mtt_runtime.synthetic import (
-    Clip,
-    ClipSpec,
-    generate_clip,
-    write_frames_folder,
-    write_otb_sequence,
-    write_video,
-)
-from mtt_runtime.video import (
+from mtt_runtime.frontends.video import (
     Frame,
     FrameSource,
     check_box_in_frame,
@@ -25,6 +17,14 @@ from mtt_runtime.video import (
     open_writer,
     parse_box,
     read_boxes,
+)
+from mtt_runtime.synthetic.clips import (
+    Clip,
+    ClipSpec,
+    generate_clip,
+    write_frames_folder,
+    write_otb_sequence,
+    write_video,
 )
 
 FRAMES, WIDTH, HEIGHT = 12, 160, 120

@@ -22,9 +22,9 @@ from typing import Any
 
 import click
 
-from mtt_runtime.cli_support import user_errors
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import InputError
+from mtt_runtime.frontends.cli_support import user_errors
 from mtt_runtime.manifest import MANIFEST_NAME
 
 from .datasets import LAYOUT_ALIASES, LAYOUTS, Dataset, load_dataset

@@ -23,8 +23,9 @@ them), so a downloaded dataset is evaluated where it was unpacked:
     ``DATASET/<seq>.mp4`` (or .avi) with ``<seq>.mp4.gt.txt`` (what ``mtt-clip`` writes) or
     ``<seq>.txt``, and optionally ``<seq>.attributes.txt``.
 
-Ground-truth files are read by :func:`mtt_runtime.video.read_boxes`: commas, tabs or spaces,
-NaN rows (UAV123: target fully occluded or out of view) kept as NaN so row i stays frame i.
+Ground-truth files are read by :func:`mtt_runtime.frontends.video.read_boxes`: commas, tabs
+or spaces, NaN rows (UAV123: target fully occluded or out of view) kept as NaN so row i stays
+frame i.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from mtt_runtime.errors import InputError, MttError
-from mtt_runtime.video import IMAGE_EXTENSIONS, VIDEO_FOURCC, read_boxes
+from mtt_runtime.frontends.video import IMAGE_EXTENSIONS, VIDEO_FOURCC, read_boxes
 
 LAYOUTS: tuple[str, ...] = ("otb", "uav123", "uavtrack112", "video")
 # The datasets' own names, accepted by --layout, to the layout that reads them.
@@ -56,7 +57,7 @@ GT_FILE = "groundtruth_rect.txt"
 ATTRIBUTES_FILE = "attributes.txt"
 
 # UAV123's 12 attribute flags, in the order of its att/<seq>.txt files (paper names; the same
-# strings as mtt_runtime.synthetic's tags, so generated and real sequences group together).
+# strings as mtt_runtime.synthetic.clips's tags, so generated and real sequences group together).
 UAV123_ATTRIBUTES: tuple[str, ...] = (
     "Scale Variation",
     "Aspect Ratio Change",
@@ -75,8 +76,8 @@ UAV123_ATTRIBUTES: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class Sequence:
-    """One sequence: ``source`` is what :func:`mtt_runtime.video.open_source` reads (a folder
-    of frames or a video file), ``gt_path`` its ground truth, ``frames`` the number of ground
+    """One sequence: ``source`` is what :func:`mtt_runtime.frontends.video.open_source` reads (a
+    folder of frames or a video file), ``gt_path`` its ground truth, ``frames`` the number of ground
     truth rows (= frames scored and written)."""
 
     name: str

@@ -1,9 +1,9 @@
 """One-pass evaluation (OPE): the precision, normalised precision and success plots and scores
 per sequence, per attribute and overall, for one tracker or several side by side.
 
-Per frame the quantities are :mod:`mtt_runtime.scoring`'s (centre error, normalised centre
-error, IoU; frames without usable ground truth excluded). Per sequence, a curve is the share of
-its scored frames under each threshold:
+Per frame the quantities are :mod:`mtt_runtime.evaluation.scoring`'s (centre error,
+normalised centre error, IoU; frames without usable ground truth excluded). Per sequence, a
+curve is the share of its scored frames under each threshold:
 
 * precision: ``PRECISION_THRESHOLDS`` 0..50 px, score = the value at 20 px;
 * normalised precision: ``NORM_PRECISION_THRESHOLDS`` 0..0.5, score = the value at 0.2;
@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from mtt_runtime.errors import InputError
-from mtt_runtime.scoring import (
+from mtt_runtime.evaluation.scoring import (
     NORM_PRECISION_AT,
     NORM_PRECISION_THRESHOLDS,
     PRECISION_PX,
@@ -43,7 +43,7 @@ from mtt_runtime.scoring import (
     precision_curve,
     success_curve,
 )
-from mtt_runtime.video import read_boxes
+from mtt_runtime.frontends.video import read_boxes
 
 from .datasets import Dataset
 

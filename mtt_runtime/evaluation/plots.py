@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from mtt_runtime.scoring import (
+from mtt_runtime.evaluation.scoring import (
     NORM_PRECISION_AT,
     NORM_PRECISION_THRESHOLDS,
     PRECISION_PX,

@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from mtt_runtime.errors import InputError, MttError
-from mtt_runtime.video import open_source
+from mtt_runtime.frontends.video import open_source
 
 from .datasets import Dataset
 from .datasets import Sequence as DatasetSequence

@@ -1,9 +1,9 @@
 """The fixed benchmark suites: named lists of generated sequences, made on demand.
 
 The list of specs and seeds below *is* the suite (it is in the repository; the frames are not):
-:func:`ensure_suite` renders it with :mod:`mtt_runtime.synthetic` into a cache folder in the OTB
-layout (``<seq>/img/0001.jpg``, ``groundtruth_rect.txt``, plus ``attributes.txt``) and reuses
-it while nothing changed. The cache folder's name carries a digest of the specs and of the
+:func:`ensure_suite` renders it with :mod:`mtt_runtime.synthetic.clips` into a cache folder in
+the OTB layout (``<seq>/img/0001.jpg``, ``groundtruth_rect.txt``, plus ``attributes.txt``) and
+reuses it while nothing changed. The cache folder's name carries a digest of the specs and of the
 generator's source, so editing either makes a fresh suite instead of reusing stale frames.
 
 Suites:
@@ -39,10 +39,10 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from mtt_runtime import synthetic
 from mtt_runtime.defaults import mtt_home
 from mtt_runtime.errors import InputError
-from mtt_runtime.synthetic import ClipSpec, generate_clip, write_otb_sequence
+from mtt_runtime.synthetic import clips as synthetic
+from mtt_runtime.synthetic.clips import ClipSpec, generate_clip, write_otb_sequence
 
 from .datasets import ATTRIBUTES_FILE
 

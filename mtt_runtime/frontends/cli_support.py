@@ -9,7 +9,7 @@ from typing import Any, TypeVar
 
 import click
 
-from .errors import InputError, MttError
+from mtt_runtime.errors import InputError, MttError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -40,7 +40,7 @@ def user_errors(prog: str) -> Callable[[F], F]:
 
 def parse_box_option(text: str) -> tuple[float, float, float, float]:
     """``x,y,w,h`` -> floats, or InputError (one line)."""
-    from .video import parse_box
+    from mtt_runtime.frontends.video import parse_box
 
     try:
         return parse_box(text)

@@ -38,8 +38,8 @@ from typing import Any
 
 import numpy as np
 
-from .manifest import GRAPH_NAMES, Manifest
-from .tracker import STAGES, Box, TargetState, Tracker
+from mtt_runtime.manifest import GRAPH_NAMES, Manifest
+from mtt_runtime.tracker import STAGES, Box, TargetState, Tracker
 
 FLOPS_PER_MAC = 2  # one multiply-accumulate = one multiply + one add
 # The graphs that run every frame, and the stage of TrackResult.timings that times each.
@@ -415,7 +415,7 @@ def machine_info() -> dict[str, Any]:
 def bench_clip(frames: int, seed: int = 0) -> tuple[list[np.ndarray], Box]:
     """Frames of a generated 640x360 clip (at most MAX_CLIP_FRAMES; the loop cycles them) and
     the target's box in the first."""
-    from .synthetic import ClipSpec, generate_clip
+    from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
     clip = generate_clip(ClipSpec(frames=max(2, min(frames, MAX_CLIP_FRAMES)), seed=seed))
     return list(clip.frames), tuple(float(v) for v in clip.boxes[0])

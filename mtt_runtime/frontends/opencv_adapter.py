@@ -22,8 +22,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .defaults import resolve_model_dir
-from .tracker import Tracker, TrackResult
+from mtt_runtime.defaults import resolve_model_dir
+from mtt_runtime.tracker import Tracker, TrackResult
 
 IntBox = tuple[int, int, int, int]
 

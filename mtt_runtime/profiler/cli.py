@@ -13,11 +13,11 @@ from pathlib import Path
 import click
 import onnxruntime as ort
 
-from .bench import format_table, run_benchmark
-from .cli_support import user_errors
-from .defaults import resolve_model_dir
-from .errors import InputError
-from .manifest import load_manifest
+from mtt_runtime.defaults import resolve_model_dir
+from mtt_runtime.errors import InputError
+from mtt_runtime.frontends.cli_support import user_errors
+from mtt_runtime.manifest import load_manifest
+from mtt_runtime.profiler.bench import format_table, run_benchmark
 
 PROG = "mtt-bench"
 OPTIMIZATIONS = ("disable", "basic", "extended", "all")

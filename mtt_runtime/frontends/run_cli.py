@@ -24,12 +24,11 @@ import click
 import cv2
 import numpy as np
 
-from .cli_support import parse_box_option, user_errors
-from .defaults import resolve_model_dir
-from .errors import InputError
-from .scoring import PRECISION_PX, score_sequence
-from .tracker import STAGES, Box, Tracker
-from .video import (
+from mtt_runtime.defaults import resolve_model_dir
+from mtt_runtime.errors import InputError
+from mtt_runtime.evaluation.scoring import PRECISION_PX, score_sequence
+from mtt_runtime.frontends.cli_support import parse_box_option, user_errors
+from mtt_runtime.frontends.video import (
     VIDEO_FOURCC,
     FrameSource,
     VideoWriter,
@@ -38,6 +37,7 @@ from .video import (
     open_writer,
     read_boxes,
 )
+from mtt_runtime.tracker import STAGES, Box, Tracker
 
 PROG = "mtt-run"
 # Without a terminal (logs, CI) the progress is one line this often, not a redrawn bar.

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import click
 
-from .cli_support import user_errors
-from .errors import InputError
-from .synthetic import ClipSpec, generate_clip, write_otb_sequence, write_video
+from mtt_runtime.errors import InputError
+from mtt_runtime.frontends.cli_support import user_errors
+from mtt_runtime.synthetic.clips import ClipSpec, generate_clip, write_otb_sequence, write_video
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})

@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 
 from mtt_runtime.errors import InputError, MttError
-from mtt_runtime.video import IMAGE_EXTENSIONS, open_writer
+from mtt_runtime.frontends.video import IMAGE_EXTENSIONS, open_writer
 
 MOTIONS: tuple[str, ...] = ("static", "smooth", "fast")
 
@@ -790,8 +790,9 @@ def write_otb_sequence(
     """Write an OTB-style sequence: ``folder/img/0001.jpg ...`` and ``groundtruth_rect.txt``.
 
     Ground-truth lines are "x,y,w,h" with the clip's 0-based sub-pixel values (3 decimals), as
-    :func:`mtt_runtime.video.read_boxes` reads them. Frames are numbered from 1 as in OTB. With
-    ``overwrite``, images already in ``img/`` are deleted first; otherwise they are an error.
+    :func:`mtt_runtime.frontends.video.read_boxes` reads them. Frames are numbered from 1 as in
+    OTB. With ``overwrite``, images already in ``img/`` are deleted first; otherwise they are
+    an error.
     """
     root = Path(folder)
     images = root / "img"

@@ -1,0 +1,191 @@
+"""Where the crops go and how big they are: the box conventions, the template and search sides,
+and the bilinear crop itself.
+
+Everything here follows ``design/model-spec.md`` ("Conventions", "Geometry"). Numbers come from
+:class:`TrackingConstants`, never literals. Units: "frame pixels" are pixels of the video frame;
+"crop pixels" are pixels of the 287x287 search crop, with offsets measured from the crop centre
+pixel (287-1)/2 = 143.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from .constants import TrackingConstants
+
+__all__ = [
+    "box_to_center",
+    "center_to_box",
+    "channel_mean",
+    "context_size",
+    "crop",
+    "crop_into",
+    "crop_sides",
+    "search_side",
+]
+
+# --------------------------------------------------------------------------------------------
+# Boxes and crop sizes
+
+
+def context_size(w: float, h: float, context_amount: float) -> float:
+    """Template-crop side s_z = sqrt((w + c(w+h)) * (h + c(w+h))) in frame pixels."""
+    pad = context_amount * (w + h)
+    return math.sqrt((w + pad) * (h + pad))
+
+
+def crop_sides(w: float, h: float, constants: TrackingConstants) -> tuple[float, float, float]:
+    """(s_z, s_x, scale_z) for a target of size (w, h): template side, search side, crop scale.
+
+    scale_z = template_size / s_z converts frame pixels to crop pixels (same for both crops,
+    since s_x = s_z * search_size / template_size).
+    """
+    s_z = context_size(w, h, constants.context_amount)
+    if not (math.isfinite(s_z) and s_z > 0.0):
+        raise ValueError(f"degenerate target size ({w}, {h})")
+    s_x = s_z * constants.search_size / constants.template_size
+    return s_z, s_x, constants.template_size / s_z
+
+
+def search_side(
+    w: float, h: float, step: float, constants: TrackingConstants
+) -> tuple[float, float, bool]:
+    """(s_x, scale, widened) of the search crop for a target of size (w, h) whose last step was
+    ``step`` frame pixels long: scale converts frame pixels to search-crop pixels, and widened
+    says whether s_x is larger than the spec's side.
+
+    The spec's side is s_z * search_size / template_size, which puts the target at template
+    scale in the crop. The head reaches about +-80 crop pixels (0.28 s_x frame pixels) from the
+    crop centre, which for a 16x12 target is +-18 frame pixels: a faster one leaves the region
+    in a frame. ``search_per_step`` widens the side to that many steps when this is larger, up
+    to ``max_search_widening`` times the spec's side. The target then appears smaller in the
+    crop; the demo weights were trained with the crop's scale off by up to e^0.4 (1.5x), so the
+    default bound of 2 stays near what the network has seen.
+    """
+    _, spec_side, spec_scale = crop_sides(w, h, constants)
+    wanted = min(constants.search_per_step * float(step),
+                 constants.max_search_widening * spec_side)
+    if not wanted > spec_side:
+        return spec_side, spec_scale, False
+    return wanted, constants.search_size / wanted, True
+
+
+def box_to_center(box: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    """(x, y, w, h) -> (cx, cy, w, h) with cx = x + (w-1)/2 (the pysot init convention)."""
+    x, y, w, h = (float(v) for v in box)
+    return x + (w - 1.0) / 2.0, y + (h - 1.0) / 2.0, w, h
+
+
+def center_to_box(cx: float, cy: float, w: float, h: float) -> tuple[float, float, float, float]:
+    """(cx, cy, w, h) -> reported box (cx - w/2, cy - h/2, w, h).
+
+    Deliberately NOT the inverse of :func:`box_to_center`: pysot initialises with
+    cx = x + (w-1)/2 but reports x = cx - w/2, so a round trip moves the box by -0.5 px.
+    The spec keeps this asymmetry so results stay comparable with the pysot/TCTrack lineage.
+    """
+    return cx - w / 2.0, cy - h / 2.0, w, h
+
+
+# --------------------------------------------------------------------------------------------
+# Crops
+
+
+def channel_mean(frame: np.ndarray) -> np.ndarray:
+    """Per-channel mean (3,) float64 of an HxWx3 frame (the crop's fill value)."""
+    if frame.ndim != 3 or frame.shape[2] != 3:
+        raise ValueError(f"expected an HxWx3 frame, got shape {frame.shape}")
+    # cv2.mean accumulates in double and is several times faster than ndarray.mean on big frames.
+    return np.asarray(cv2.mean(frame)[:3], dtype=np.float64)
+
+
+def crop_into(
+    frame: np.ndarray,
+    center_xy: tuple[float, float],
+    side: float,
+    out_size: int,
+    fill: np.ndarray | tuple[float, float, float],
+    out: np.ndarray,
+    work: np.ndarray | None = None,
+) -> np.ndarray:
+    """Write the crop of ``frame`` into ``out`` ((3, out_size, out_size) float32, BGR 0..255).
+
+    Crop pixel u samples frame x = cx + (u - (out_size-1)/2) * side/out_size (same for y), with
+    bilinear interpolation; samples outside the frame read ``fill``. ``work`` is an optional
+    (out_size, out_size, 3) float32 C-contiguous scratch buffer for the HWC warp result.
+    Returns ``out``.
+    """
+    if frame.ndim != 3 or frame.shape[2] != 3:
+        raise ValueError(f"expected an HxWx3 frame, got shape {frame.shape}")
+    if out.shape != (3, out_size, out_size) or out.dtype != np.float32:
+        raise ValueError(
+            f"out must be float32 (3, {out_size}, {out_size}), got {out.dtype} {out.shape}"
+        )
+    cx, cy = float(center_xy[0]), float(center_xy[1])
+    side = float(side)
+    if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(side) and side > 0.0):
+        raise ValueError(f"bad crop centre {center_xy} or side {side}")
+    fill_t = tuple(float(v) for v in np.asarray(fill, dtype=np.float64).reshape(3))
+
+    scale = side / out_size
+    half = (out_size - 1) / 2.0
+    # Affine map crop (u, v) -> frame (x, y): x = scale*u + tx, y = scale*v + ty.
+    tx = cx - half * scale
+    ty = cy - half * scale
+
+    # Only the frame pixels the bilinear samples can touch are converted to float32: converting
+    # a whole HD frame per crop would cost more than the warp. One pixel of margin each side
+    # (two on the high side) covers floor(x)+1 and any sub-pixel rounding inside OpenCV; pixels
+    # outside the frame are handled by BORDER_CONSTANT exactly as if the whole frame were warped.
+    height, width = frame.shape[:2]
+    x0 = max(math.floor(tx) - 1, 0)
+    y0 = max(math.floor(ty) - 1, 0)
+    x1 = min(math.floor(tx + scale * (out_size - 1)) + 3, width)
+    y1 = min(math.floor(ty + scale * (out_size - 1)) + 3, height)
+    if x0 >= x1 or y0 >= y1:
+        # The crop lies entirely outside the frame.
+        out[...] = np.asarray(fill_t, dtype=np.float32)[:, None, None]
+        return out
+    region = frame[y0:y1, x0:x1]
+    if region.dtype != np.float32:
+        # Warp in float so the fill is exactly the (fractional) mean and the bilinear result is
+        # not re-quantised to uint8.
+        region = region.astype(np.float32)
+
+    if work is None:
+        work = np.empty((out_size, out_size, 3), dtype=np.float32)
+    elif work.shape != (out_size, out_size, 3) or work.dtype != np.float32:
+        raise ValueError(f"work must be float32 ({out_size}, {out_size}, 3), got {work.shape}")
+    matrix = np.array([[scale, 0.0, tx - x0], [0.0, scale, ty - y0]], dtype=np.float64)
+    # WARP_INVERSE_MAP: the matrix maps destination (crop) pixels to source (frame) pixels, so
+    # it is exactly the map above with no inversion round-off.
+    result = cv2.warpAffine(
+        region,
+        matrix,
+        (out_size, out_size),
+        dst=work,
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=fill_t,
+    )
+    # HWC -> CHW; copyto into the caller's buffer avoids a second allocation.
+    np.copyto(out, result.transpose(2, 0, 1))
+    return out
+
+
+def crop(
+    frame: np.ndarray,
+    center_xy: tuple[float, float],
+    side: float,
+    out_size: int,
+    fill: np.ndarray | tuple[float, float, float],
+) -> np.ndarray:
+    """Square crop of ``side`` frame pixels centred on ``center_xy``, resized to out_size.
+
+    Returns float32 CHW (3, out_size, out_size), BGR raw 0..255; crop pixel (out_size-1)/2 is
+    the centre; outside-frame pixels are ``fill``. See :func:`crop_into`.
+    """
+    out = np.empty((3, out_size, out_size), dtype=np.float32)
+    return crop_into(frame, center_xy, side, out_size, fill, out)
