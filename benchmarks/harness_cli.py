@@ -9,13 +9,12 @@ set of result files together (``write_together``).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
-import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from mtt_runtime.atomic_output import StagedFile, commit_all
 from mtt_runtime.errors import MttError
 from mtt_runtime.evaluation.datasets import Dataset, load_dataset
 from mtt_runtime.evaluation.suite import ensure_suite, suite_names
@@ -72,15 +71,18 @@ def write_together(out: Path, files: FileWriters) -> None:
     """Write every file to a hidden temp name in ``out``, then rename them all: a failure leaves
     the previous set whole (never a new table beside an old JSON). An unwritable ``out`` is a
     one-line :class:`MttError`."""
-    staged = {name: out / f".{name}.tmp" for name in files}
+    staged: list[StagedFile] = []
     try:
         out.mkdir(parents=True, exist_ok=True)
         for name, write in files.items():
-            write(staged[name])
-        for name, tmp in staged.items():
-            os.replace(tmp, out / name)
+            staged.append(StagedFile(out / name, "--out"))
+            write(staged[-1].tmp)
+        commit_all(staged)
     except OSError as exc:
-        for tmp in staged.values():
-            with contextlib.suppress(OSError):  # absent, or out is no folder at all
-                tmp.unlink()
+        for file in staged:
+            file.discard()
         raise MttError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+    except MttError:
+        for file in staged:
+            file.discard()
+        raise

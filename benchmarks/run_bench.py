@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import tempfile
 import time
@@ -59,6 +58,7 @@ from mtt_export.config import ModelConfig  # noqa: E402
 from mtt_export.export import export_model  # noqa: E402
 from mtt_export.random_init import seeded_random_model  # noqa: E402
 from mtt_export.reference import reference_tracker  # noqa: E402
+from mtt_runtime.atomic_output import write_text  # noqa: E402
 from mtt_runtime.engine import OnnxEngine, SessionConfig  # noqa: E402
 from mtt_runtime.manifest import Manifest, load_manifest  # noqa: E402
 from mtt_runtime.profiler.bench import (  # noqa: E402
@@ -584,19 +584,13 @@ def full_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> st
 # ---- the run ----------------------------------------------------------------------------------
 
 
-def write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def update_readme(path: Path, summary: str) -> None:
     text = path.read_text()
     begin, end = text.find(README_BEGIN), text.find(README_END)
     if begin < 0 or end < begin:
         raise ValueError(f"{path} has no {README_BEGIN} ... {README_END} section to replace")
     new = text[: begin + len(README_BEGIN)] + "\n" + summary + "\n" + text[end:]
-    write_atomic(path, new)
+    write_text(path, new)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -697,8 +691,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     report["targets"] = check_targets(results, comp, args.threads, profile)
     markdown = full_markdown(report, results)
-    write_atomic(args.out / "bench.json", json.dumps(report, indent=2) + "\n")
-    write_atomic(args.out / "bench.md", markdown)
+    write_text(args.out / "bench.json", json.dumps(report, indent=2) + "\n")
+    write_text(args.out / "bench.md", markdown)
     print(markdown)
     if args.readme is not None:
         update_readme(args.readme, summary_markdown(report, results))

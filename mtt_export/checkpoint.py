@@ -5,13 +5,13 @@ from __future__ import annotations
 import math
 import os
 import pickle
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
+from mtt_runtime.atomic_output import atomic_open
 from mtt_runtime.errors import MttError
 
 from .config import ModelConfig
@@ -55,18 +55,12 @@ def save_checkpoint(model: MTTrack, path: str | os.PathLike) -> Path:
         "config": model.config.to_dict(),
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a checkpoint is an ordinary file
     try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CheckpointError(f"{path}: cannot create its folder ({exc.strerror or exc})") from None
+    with atomic_open(path, mode="wb") as handle:
+        torch.save(payload, handle)
     return path
 
 

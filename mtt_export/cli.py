@@ -8,18 +8,17 @@ from pathlib import Path
 
 import click
 
+from mtt_runtime.constants import TUNABLE_CONSTANTS
 from mtt_runtime.errors import InputError, finite_number
 from mtt_runtime.frontends.cli_support import parse_box_option, user_errors
 
 from .checkpoint import CheckpointError, LoadReport, load_checkpoint, save_checkpoint
 from .config import ModelConfig
-from .reference import tracking_constants
+from .model import tracking_constants
 
 
 def parse_constants(items: tuple[str, ...]) -> dict[str, float]:
     """``("window_influence=0.2", ...)`` -> ``{"window_influence": 0.2}``; one-line errors."""
-    from .export import TUNABLE_CONSTANTS
-
     out: dict[str, float] = {}
     for item in items:
         name, sep, text = item.partition("=")

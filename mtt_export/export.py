@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import shutil
-import tempfile
 import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -27,6 +25,7 @@ import onnx
 import torch
 from torch import nn
 
+from mtt_runtime.atomic_output import staged_folder
 from mtt_runtime.errors import MttError
 from mtt_runtime.manifest import (
     MANIFEST_NAME,
@@ -38,8 +37,7 @@ from mtt_runtime.manifest import (
 )
 
 from .graph_stats import count_graph
-from .model import SEARCH_SIZE, TEMPLATE_SIZE, MTTrack
-from .reference import tracking_constants
+from .model import SEARCH_SIZE, TEMPLATE_SIZE, MTTrack, tracking_constants
 
 OPSET = 17
 BATCH = "N"
@@ -196,15 +194,6 @@ def _package_version() -> str:
         return "unknown"
 
 
-# Tracking constants that are choices of the tracker, not consequences of the network: a user
-# may tune them per model or dataset (pysot keeps them in per-dataset configs). The others
-# (crop sizes, strides, offsets, decoding scale, memory length) follow from the network.
-TUNABLE_CONSTANTS = (
-    "penalty_k", "window_influence", "lr", "tau", "min_size", "motion_lead", "search_per_step",
-    "max_search_widening",
-)
-
-
 def build_manifest(model: MTTrack, folder: Path, **constant_overrides: float) -> Manifest:
     graphs: dict[str, GraphSpec] = {}
     for plan in PLANS:
@@ -284,16 +273,6 @@ def prepare_destination(out: Path, force: bool) -> None:
         raise ExportError(f"cannot write to {parent}")
 
 
-def _move_into_place(tmp: Path, out: Path) -> None:
-    if out.is_dir():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-        os.replace(tmp, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
-
-
 def export_model(
     model: MTTrack,
     out: str | Path,
@@ -304,29 +283,29 @@ def export_model(
 ) -> Manifest:
     """Write the three graphs and the manifest into ``out``; ``verify`` runs before the rename.
 
-    ``constants`` overrides tracking constants in the manifest (see ``TUNABLE_CONSTANTS``)."""
+    ``constants`` overrides tracking constants in the manifest (the names in
+    ``mtt_runtime.constants.TUNABLE_CONSTANTS``)."""
     out = Path(out)
     prepare_destination(out, force)
     model = model.eval()
-    tmp = Path(tempfile.mkdtemp(dir=out.parent if str(out.parent) else ".",
-                                prefix=f".{out.name}.partial-"))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the export is an ordinary folder
     try:
-        inputs = example_inputs(model, n=1)
-        for plan in PLANS:
-            progress(f"tracing {plan.name}")
-            path = tmp / f"{plan.name}.onnx"
-            export_graph(model, plan, inputs[plan.name], path)
-            check_graph(path)
-        manifest = build_manifest(model, tmp, **(constants or {}))
-        (tmp / MANIFEST_NAME).write_text(manifest.to_json())
-        if verify is not None:
-            progress("verifying against PyTorch")
-            verify(model, tmp)
-        _move_into_place(tmp, out)
-        return manifest
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        with staged_folder(out) as tmp:
+            return _write_model(model, tmp, verify, progress, constants)
+    except OSError as exc:
+        raise ExportError(f"{out}: cannot write ({exc.strerror or exc})") from None
+
+
+def _write_model(model: MTTrack, tmp: Path, verify: Callable[[MTTrack, Path], object] | None,
+                 progress: Callable[[str], None], constants: dict[str, float] | None) -> Manifest:
+    inputs = example_inputs(model, n=1)
+    for plan in PLANS:
+        progress(f"tracing {plan.name}")
+        path = tmp / f"{plan.name}.onnx"
+        export_graph(model, plan, inputs[plan.name], path)
+        check_graph(path)
+    manifest = build_manifest(model, tmp, **(constants or {}))
+    (tmp / MANIFEST_NAME).write_text(manifest.to_json())
+    if verify is not None:
+        progress("verifying against PyTorch")
+        verify(model, tmp)
+    return manifest

@@ -13,6 +13,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from mtt_runtime.constants import TrackingConstants
+
 from .backbone import TemporalAlexNet
 from .config import ModelConfig
 from .correlation import (
@@ -217,3 +219,17 @@ def _feature_size(crop: int) -> int:
     s = s - 4
     s = (s - 3) // 2 + 1
     return s - 2 - 2 - 2
+
+
+def tracking_constants(model: MTTrack, **overrides: float) -> TrackingConstants:
+    """The runtime constants that follow from the network's geometry; the tracker's choices
+    keep their defaults unless ``overrides`` sets them."""
+    return TrackingConstants(
+        template_size=TEMPLATE_SIZE,
+        search_size=SEARCH_SIZE,
+        feature_stride=FEATURE_STRIDE,
+        feature_offset=int(model.feature_offset),
+        feature_size=model.feature_size,
+        roi_size=model.template_feature_size,
+        memory_length=model.config.memory_length,
+    ).replace(**overrides)

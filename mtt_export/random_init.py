@@ -17,8 +17,7 @@ from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
 from .checkpoint import build_model, exercise_weights
 from .config import ModelConfig
-from .model import MTTrack
-from .reference import tracking_constants
+from .model import MTTrack, tracking_constants
 
 HEAD_DAMPING = 3e-4
 

@@ -15,20 +15,7 @@ from mtt_runtime.constants import TrackingConstants
 from mtt_runtime.engine import Correlation, Heads, StateBatch
 from mtt_runtime.tracker import Tracker
 
-from .model import FEATURE_STRIDE, SEARCH_SIZE, TEMPLATE_SIZE, MTTrack
-
-
-def tracking_constants(model: MTTrack, **overrides: float) -> TrackingConstants:
-    """The runtime constants that follow from the network's geometry (the rest are defaults)."""
-    return TrackingConstants(
-        template_size=TEMPLATE_SIZE,
-        search_size=SEARCH_SIZE,
-        feature_stride=FEATURE_STRIDE,
-        feature_offset=int(model.feature_offset),
-        feature_size=model.feature_size,
-        roi_size=model.template_feature_size,
-        memory_length=model.config.memory_length,
-    ).replace(**overrides)
+from .model import MTTrack, tracking_constants
 
 
 def _np(t: torch.Tensor) -> np.ndarray:

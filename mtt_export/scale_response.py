@@ -22,8 +22,7 @@ from mtt_runtime.crop import box_to_center, channel_mean, crop, crop_sides
 from mtt_runtime.errors import InputError
 from mtt_runtime.heads import SIZE_EPS, decode_heads
 
-from .model import MTTrack
-from .reference import tracking_constants
+from .model import MTTrack, tracking_constants
 from .train import SequencePool, TrainConfig, _pick_frames, template_crop
 
 

@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 from torch.nn import functional as F
 
+from mtt_runtime.atomic_output import atomic_open
 from mtt_runtime.constants import TrackingConstants
 from mtt_runtime.crop import box_to_center, channel_mean, crop, crop_sides
 from mtt_runtime.errors import InputError, MttError
@@ -32,8 +33,7 @@ from mtt_runtime.synthetic.clips import Clip, ClipSpec, generate_clip
 
 from .checkpoint import build_model, save_checkpoint
 from .config import ModelConfig
-from .model import MTTrack
-from .reference import tracking_constants
+from .model import MTTrack, tracking_constants
 
 # Seeds of generated training sequences; evaluation suites must use seeds outside this range.
 TRAIN_SEEDS = range(100_000, 200_000)
@@ -324,9 +324,9 @@ class TrainState:
 def _save(model: MTTrack, opt: torch.optim.Optimizer, state: TrainState, cfg: TrainConfig,
           folder: Path) -> None:
     save_checkpoint(model, folder / "model.pt")
-    torch.save({"optimizer": opt.state_dict(), "step": state.step, "config": asdict(cfg),
-                "history": state.history}, folder / "resume.pt.tmp")
-    (folder / "resume.pt.tmp").replace(folder / "resume.pt")
+    with atomic_open(folder / "resume.pt", mode="wb") as handle:
+        torch.save({"optimizer": opt.state_dict(), "step": state.step, "config": asdict(cfg),
+                    "history": state.history}, handle)
 
 
 def train(cfg: TrainConfig, folder: Path, resume: bool = True,

@@ -9,48 +9,102 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
 
-# Fields newer than manifest format 1: written only when they differ from their default.
-OPTIONAL_FIELDS = frozenset({"motion_lead", "search_per_step", "max_search_widening"})
+
+@dataclass(frozen=True)
+class ConstantSpec:
+    """What one tracking constant is: its meaning, its bounds (inclusive unless ``open_low``),
+    whether a user may set it (``mtt-export --constant``), and whether a manifest may omit it
+    (a field newer than manifest format 1, written only when it differs from its default, so
+    a manifest that does not use it still loads in an older runtime)."""
+
+    doc: str
+    low: float | None = None
+    high: float | None = None
+    open_low: bool = False
+    open_high: bool = False
+    tunable: bool = False
+    optional: bool = False
+
+    def check(self, name: str, value: float) -> None:
+        """ValueError naming ``name`` and its bounds unless ``value`` lies within them."""
+        below = self.low is not None and (value <= self.low if self.open_low else value < self.low)
+        above = self.high is not None and (value >= self.high if self.open_high
+                                           else value > self.high)
+        if below or above:
+            raise ValueError(f"{name} must {self.bounds()}, got {value:g}")
+
+    def bounds(self) -> str:
+        """The bounds in words: "lie in [0, 1]", "be non-negative", "be at least 1"."""
+        if self.low is not None and self.high is not None:
+            return (f"lie in {'(' if self.open_low else '['}{self.low:g}, "
+                    f"{self.high:g}{')' if self.open_high else ']'}")
+        if self.low is not None:
+            if self.low == 0:
+                return "be positive" if self.open_low else "be non-negative"
+            return f"be {'greater than' if self.open_low else 'at least'} {self.low:g}"
+        if self.high is not None:
+            return f"be {'below' if self.open_high else 'at most'} {self.high:g}"
+        return "be finite"
+
+
+def _const(default: float, doc: str, **spec: Any) -> Any:
+    return field(default=default, metadata={"spec": ConstantSpec(doc, **spec)})
+
+
+_POSITIVE = {"low": 1}  # sizes, strides and lengths (integers)
 
 
 @dataclass(frozen=True)
 class TrackingConstants:
     """Every number the runtime needs between graphs; nothing else hard-codes them."""
 
-    template_size: int = 127  # template crop side (pixels)
-    search_size: int = 287  # search crop side (pixels); its centre pixel is (287-1)/2 = 143
-    context_amount: float = 0.5  # s_z = sqrt((w + c(w+h)) (h + c(w+h)))
-    feature_stride: int = 8  # search feature cell j is centred on crop pixel offset + stride*j
-    feature_offset: int = 43
-    feature_size: int = 26  # search feature map side
-    roi_size: int = 6  # region-of-interest window side (template feature side)
-    score_size: int = 11  # head map side
-    head_stride: int = 16  # head cell i is centred on crop pixel head_offset + head_stride*i
-    head_offset: int = 63
-    loc_scale: float = 143.0  # (l, r, t, b) = atanh(clip(loc)) * loc_scale
-    penalty_k: float = 0.0595  # scale/ratio change penalty
-    window_influence: float = 0.43985  # cosine (Hanning) window weight
-    lr: float = 0.3148  # size learning rate lr0
-    tau: float = 3.0  # template-memory update threshold (strictly greater)
-    memory_length: int = 3  # MTF descriptor memory length n
-    min_size: float = 10.0  # smallest target side in frame pixels
-    loc_clip: float = 0.99  # loc is clipped to [-loc_clip, loc_clip] before atanh
-    # The search crop is cut at centre + motion_lead * (the centre's last displacement): 0 is
-    # the spec's crop at the last centre; 1 expects the target to repeat its last step.
-    motion_lead: float = 0.0
-    # The search side in frame pixels is at least search_per_step times the length of the
-    # target's last step, so a small target that moves far in a frame stays inside its search
-    # region; 0 is the spec's side, s_z * search_size / template_size, whatever the motion.
-    search_per_step: float = 0.0
-    # ... and at most max_search_widening times the spec's side. A step can be longer than the
-    # last one, since the head reaches far into a widened crop: without a bound, one wrong jump
-    # would widen the next crop, allow a longer jump, and so on up to the frame's size.
-    max_search_widening: float = 2.0
+    template_size: int = _const(127, "template crop side (pixels)", **_POSITIVE)
+    search_size: int = _const(287, "search crop side (pixels); its centre pixel is 143",
+                              **_POSITIVE)
+    context_amount: float = _const(0.5, "s_z = sqrt((w + c(w+h)) (h + c(w+h)))", low=0)
+    feature_stride: int = _const(8, "search feature cell j is centred on crop pixel "
+                                    "offset + stride*j", **_POSITIVE)
+    feature_offset: int = _const(43, "crop pixel of search feature cell 0", low=0)
+    feature_size: int = _const(26, "search feature map side", **_POSITIVE)
+    roi_size: int = _const(6, "region-of-interest window side (template feature side)",
+                           **_POSITIVE)
+    score_size: int = _const(11, "head map side", **_POSITIVE)
+    head_stride: int = _const(16, "head cell i is centred on crop pixel "
+                                  "head_offset + head_stride*i", **_POSITIVE)
+    head_offset: int = _const(63, "crop pixel of head cell 0", low=0)
+    loc_scale: float = _const(143.0, "(l, r, t, b) = atanh(clip(loc)) * loc_scale", low=0)
+    penalty_k: float = _const(0.0595, "scale/ratio change penalty", low=0, tunable=True)
+    window_influence: float = _const(0.43985, "cosine (Hanning) window weight", low=0, high=1,
+                                     tunable=True)
+    # A smoothing weight: above 1 it would extrapolate the size.
+    lr: float = _const(0.3148, "size learning rate lr0", low=0, high=1, tunable=True)
+    tau: float = _const(3.0, "template-memory update threshold (strictly greater)",
+                        tunable=True)
+    memory_length: int = _const(3, "MTF descriptor memory length n", **_POSITIVE)
+    min_size: float = _const(10.0, "smallest target side in frame pixels", low=0, tunable=True)
+    loc_clip: float = _const(0.99, "loc is clipped to [-loc_clip, loc_clip] before atanh",
+                             low=0, high=1, open_low=True, open_high=True)
+    # 0 is the spec's crop at the last centre; 1 expects the target to repeat its last step
+    # (a damping factor: above 1 it overshoots).
+    motion_lead: float = _const(0.0, "the search crop is cut at centre + motion_lead * the "
+                                     "centre's last displacement", low=0, high=1, tunable=True,
+                                optional=True)
+    # So a small target that moves far in a frame stays inside its search region; 0 keeps the
+    # spec's side, s_z * search_size / template_size, whatever the motion.
+    search_per_step: float = _const(0.0, "the search side is at least this many times the "
+                                         "length of the target's last step", low=0,
+                                    tunable=True, optional=True)
+    # A step can be longer than the last one, since the head reaches far into a widened crop:
+    # without a bound, one wrong jump would widen the next crop, allow a longer jump, and so on
+    # up to the frame's size. Below 1 it would shrink the crop.
+    max_search_widening: float = _const(2.0, "the widened search side is at most this many "
+                                             "times the spec's side", low=1, tunable=True,
+                                        optional=True)
 
     def __post_init__(self) -> None:
         # Coerce to plain Python numbers so to_dict() is always JSON-serialisable, even when the
@@ -59,40 +113,22 @@ class TrackingConstants:
             value = getattr(self, f.name)
             if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
                 raise TypeError(f"TrackingConstants.{f.name} must be a number, got {value!r}")
+            as_float = float(value)
+            if not math.isfinite(as_float):
+                raise ValueError(f"TrackingConstants.{f.name} must be finite, got {value!r}")
             if f.type in ("int", int):
-                as_float = float(value)
                 if not as_float.is_integer():
                     raise ValueError(
                         f"TrackingConstants.{f.name} must be an integer, got {value!r}"
                     )
                 coerced: int | float = int(as_float)
-                # Offsets may be 0; sizes, strides and lengths must be positive.
-                if coerced < 0 or (coerced == 0 and not f.name.endswith("_offset")):
-                    raise ValueError(f"TrackingConstants.{f.name} must be positive, got {value!r}")
             else:
-                coerced = float(value)
-                if not math.isfinite(coerced):
-                    raise ValueError(f"TrackingConstants.{f.name} must be finite, got {value!r}")
+                coerced = as_float
+            constant_spec(f.name).check(f.name, coerced)
             object.__setattr__(self, f.name, coerced)
-        if not 0.0 < self.loc_clip < 1.0:
-            raise ValueError(f"loc_clip must lie in (0, 1), got {self.loc_clip}")
-        if not 0.0 <= self.window_influence <= 1.0:
-            raise ValueError(f"window_influence must lie in [0, 1], got {self.window_influence}")
-        for name in ("context_amount", "loc_scale", "lr", "min_size", "penalty_k",
-                     "search_per_step"):
-            if getattr(self, name) < 0.0:
-                raise ValueError(f"{name} must be non-negative, got {getattr(self, name)}")
-        if self.lr > 1.0:  # a smoothing weight: above 1 it would extrapolate the size
-            raise ValueError(f"lr must lie in [0, 1], got {self.lr}")
-        if not 0.0 <= self.motion_lead <= 1.0:  # a damping factor: above 1 it overshoots
-            raise ValueError(f"motion_lead must lie in [0, 1], got {self.motion_lead}")
-        if self.max_search_widening < 1.0:  # a bound on widening: below 1 it would shrink
-            raise ValueError(
-                f"max_search_widening must be at least 1, got {self.max_search_widening}"
-            )
 
     def to_dict(self) -> dict[str, int | float]:
-        """Plain dict of every field, in declaration order; a field added after format 1
+        """Plain dict of every field, in declaration order; an optional field
         (``OPTIONAL_FIELDS``) is left out at its default, so a manifest that does not use it
         still loads in a runtime that predates it (which would track identically)."""
         return {
@@ -118,3 +154,18 @@ class TrackingConstants:
     def search_center(self) -> float:
         """Centre pixel of the search crop, (search_size - 1) / 2 (143 for 287)."""
         return (self.search_size - 1) / 2.0
+
+
+def constant_spec(name: str) -> ConstantSpec:
+    """The description of tracking constant ``name`` (KeyError if there is none)."""
+    return _SPECS[name]
+
+
+_SPECS: dict[str, ConstantSpec] = {
+    f.name: f.metadata["spec"] for f in fields(TrackingConstants)
+}
+# The constants a user may set: choices of the tracker, not consequences of the network (pysot
+# keeps them in per-dataset configs); crop sizes, strides, offsets and the memory length follow
+# from the network.
+TUNABLE_CONSTANTS: tuple[str, ...] = tuple(n for n, s in _SPECS.items() if s.tunable)
+OPTIONAL_FIELDS: frozenset[str] = frozenset(n for n, s in _SPECS.items() if s.optional)

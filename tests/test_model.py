@@ -174,7 +174,7 @@ def test_region_of_interest_at_the_crop_centre_is_the_centre_slice(random_model)
 def test_region_of_interest_matches_the_runtime(random_model) -> None:
     import numpy as np
 
-    from mtt_export.reference import tracking_constants
+    from mtt_export.model import tracking_constants
     from mtt_runtime.memory import roi_windows
 
     gen = np.random.default_rng(8)

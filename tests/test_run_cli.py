@@ -376,10 +376,10 @@ def test_sigint_keeps_results(model_dir: Path, tmp_path: Path) -> None:
         command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
-    tmp = out.with_name(out.name + ".tmp")
     deadline = time.monotonic() + 90
     while time.monotonic() < deadline and proc.poll() is None:
-        if tmp.exists() and tmp.read_text().count("\n") >= 3:
+        staged = list(tmp_path.glob(f".{out.name}.*.tmp"))
+        if staged and staged[0].read_text().count("\n") >= 3:
             break
         time.sleep(0.05)
     assert proc.poll() is None, "finished before it could be interrupted"
@@ -394,7 +394,7 @@ def test_sigint_keeps_results(model_dir: Path, tmp_path: Path) -> None:
     assert _video_frames(saved) == len(kept)
     assert f"frames: {len(kept)} (interrupted)" in stdout
     assert "interrupted after" in stderr
-    assert not tmp.exists()
+    assert not list(tmp_path.glob(".*.tmp*"))
 
 
 def test_interrupt_after_k_frames_in_process(

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from mtt_export.reference import tracking_constants
+from mtt_export.model import tracking_constants
 from mtt_export.train import (
     TRAIN_SEEDS,
     SequencePool,

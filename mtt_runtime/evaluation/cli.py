@@ -22,6 +22,7 @@ from typing import Any
 
 import click
 
+from mtt_runtime.atomic_output import write_text
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import InputError
 from mtt_runtime.frontends.cli_support import user_errors
@@ -56,9 +57,7 @@ def run_fps(runs: dict[str, SequenceRun]) -> float | None:
 
 
 def write_json(path: Path, document: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(document, indent=1, allow_nan=False) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    write_text(path, json.dumps(document, indent=1, allow_nan=False) + "\n")
 
 
 def write_outputs(

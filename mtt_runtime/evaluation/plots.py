@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from mtt_runtime.atomic_output import atomic_open
 from mtt_runtime.evaluation.scoring import (
     NORM_PRECISION_AT,
     NORM_PRECISION_THRESHOLDS,
@@ -143,9 +144,8 @@ def save_figure(figure: Any, path: str | os.PathLike[str]) -> Path:
 
     target = Path(path)
     FigureCanvasAgg(figure)
-    tmp = target.with_name(f".{target.name}.tmp")
-    figure.savefig(tmp, format="png")
-    os.replace(tmp, target)
+    with atomic_open(target, mode="wb") as handle:
+        figure.savefig(handle, format="png")
     return target
 
 

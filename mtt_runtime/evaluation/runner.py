@@ -32,6 +32,7 @@ from typing import Any, Protocol, TextIO
 import cv2
 import numpy as np
 
+from mtt_runtime.atomic_output import write_text
 from mtt_runtime.errors import InputError, MttError
 from mtt_runtime.frontends.video import open_source
 
@@ -200,12 +201,7 @@ def format_result_line(box: np.ndarray) -> str:
 
 
 def write_result(path: Path, boxes: np.ndarray) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_text("".join(format_result_line(b) + "\n" for b in boxes), encoding="utf-8")
-        os.replace(tmp, path)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write result ({exc.strerror or exc})") from None
+    write_text(path, "".join(format_result_line(b) + "\n" for b in boxes), "result")
 
 
 # -- progress --------------------------------------------------------------------------------

@@ -39,6 +39,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+from mtt_runtime.atomic_output import staged_folder
 from mtt_runtime.defaults import mtt_home
 from mtt_runtime.errors import InputError
 from mtt_runtime.synthetic import clips as synthetic
@@ -159,19 +160,13 @@ def ensure_suite(name: str, cache_dir: str | os.PathLike[str] | None = None) -> 
         return target
     try:
         base.mkdir(parents=True, exist_ok=True)
-        work = base / f".{target.name}.{os.getpid()}.tmp"
-        shutil.rmtree(work, ignore_errors=True)
-        for entry in entries:
-            write_sequence(entry, work / entry.name)
-        (work / _COMPLETE).write_text(f"{len(entries)} sequences\n", "utf-8")
         if target.exists() and not (target / _COMPLETE).is_file():
-            shutil.rmtree(target)  # left by a run from before renames were atomic, or by hand
-        try:
-            os.replace(work, target)
-        except OSError:
-            if not (target / _COMPLETE).is_file():  # not just another run finishing first
-                raise
-            shutil.rmtree(work, ignore_errors=True)
+            shutil.rmtree(target)  # incomplete: made by hand, or by a copy interrupted midway
+        # A second run that finishes first wins: its suite is the same, and may be in use.
+        with staged_folder(target, replace_existing=False) as work:
+            for entry in entries:
+                write_sequence(entry, work / entry.name)
+            (work / _COMPLETE).write_text(f"{len(entries)} sequences\n", "utf-8")
     except OSError as exc:
         raise InputError(f"{base}: cannot write suite ({exc.strerror or exc})") from None
     return target

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import sys
 import time
@@ -24,6 +23,7 @@ import click
 import cv2
 import numpy as np
 
+from mtt_runtime.atomic_output import StagedFile, check_writable, commit_all
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import InputError
 from mtt_runtime.evaluation.scoring import PRECISION_PX, score_sequence
@@ -98,28 +98,6 @@ def format_box(box: Box) -> str:
 # -- output paths ------------------------------------------------------------------------------
 
 
-def _tmp_path(path: Path) -> Path:
-    # A video keeps its extension last: open_writer picks the codec from it.
-    if path.suffix.lower() in VIDEO_FOURCC:
-        return path.with_name(f"{path.stem}.tmp{path.suffix}")
-    return path.with_name(f"{path.name}.tmp")
-
-
-def _check_writable(option: str, path: Path) -> None:
-    """One-line InputError unless ``path`` can be created or replaced (nothing is written)."""
-    if path.is_dir():
-        raise InputError(f"{option} {path}: is a folder, not a file name")
-    parent = path.parent
-    if not parent.is_dir():
-        raise InputError(f"{option} {path}: folder {parent} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError(f"{option} {path}: cannot write in folder {parent} (permission denied)")
-    if path.exists() and not os.access(path, os.W_OK):
-        raise InputError(f"{option} {path}: file is read-only")
-    if _tmp_path(path).is_dir():
-        raise InputError(f"{option} {path}: {_tmp_path(path)} is a folder, in the way")
-
-
 def _check_outputs(outputs: dict[str, Path | None], inputs: dict[str, Path | None]) -> None:
     seen: dict[Path, str] = {}
     for option, path in inputs.items():
@@ -128,7 +106,7 @@ def _check_outputs(outputs: dict[str, Path | None], inputs: dict[str, Path | Non
     for option, path in outputs.items():
         if path is None:
             continue
-        _check_writable(option, path)
+        check_writable(path, option)
         if option == "--save-video" and path.suffix.lower() not in VIDEO_FOURCC:
             raise InputError(
                 f"--save-video {path}: unsupported extension {path.suffix or '(none)'!r}; "
@@ -141,59 +119,62 @@ def _check_outputs(outputs: dict[str, Path | None], inputs: dict[str, Path | Non
 
 
 class _TextOutput:
-    """A text file written under FILE.tmp and renamed to FILE by :meth:`commit`."""
+    """A text file staged under a unique temporary name until the run's outputs commit."""
 
     def __init__(self, option: str, path: Path) -> None:
-        self.option, self.path, self.tmp = option, path, _tmp_path(path)
+        self.option, self.path = option, path
+        self.staged: StagedFile | None = None
         self._file: IO[str] | None = None
 
     def open(self) -> None:
-        try:
-            self._file = open(self.tmp, "w", encoding="utf-8")
-        except OSError as exc:
-            raise InputError(f"{self.option} {self.path}: {exc.strerror or exc}") from None
+        self.staged = StagedFile(self.path, self.option)
+        self._file = self.staged.open("w")
 
     def write(self, text: str) -> None:
-        assert self._file is not None
+        assert self._file is not None and self.staged is not None
         try:
             self._file.write(text)
-            # Flushed per write: what was tracked survives a hard kill, under the .tmp name.
+            # Flushed per write: what was tracked survives a hard kill, under the temporary name.
             self._file.flush()
         except OSError as exc:
-            raise InputError(f"{self.option} {self.path}: {exc.strerror or exc}") from None
+            raise self.staged.error(exc) from None
 
-    def commit(self) -> None:
+    def close(self) -> StagedFile:
         if self._file is None:
             self.open()
-        assert self._file is not None
+        assert self._file is not None and self.staged is not None
         try:
             self._file.close()
-            os.replace(self.tmp, self.path)
         except OSError as exc:
-            raise InputError(f"{self.option} {self.path}: {exc.strerror or exc}") from None
+            raise self.staged.error(exc) from None
         self._file = None
+        return self.staged
 
     def discard(self) -> None:
         if self._file is not None:
             self._file.close()
             self._file = None
-        self.tmp.unlink(missing_ok=True)
+        if self.staged is not None:
+            self.staged.discard()
 
 
 class _Outputs:
-    """Every output of a run: opened before the first frame, committed or discarded at the end."""
+    """Every output of a run: opened before the first frame; at the end all of them are
+    complete on disk before any replaces its target, or none does."""
 
     def __init__(self, output: Path | None, json_path: Path | None, video: Path | None) -> None:
         self.boxes = _TextOutput("--output", output) if output else None
         self.json = _TextOutput("--json", json_path) if json_path else None
         self.video_path = video
+        self.video_file: StagedFile | None = None
         self.video: VideoWriter | None = None
 
     def open(self, fps: float, frame_size: tuple[int, int]) -> None:
         if self.boxes:
             self.boxes.open()
         if self.video_path:
-            self.video = open_writer(_tmp_path(self.video_path), fps, frame_size)
+            self.video_file = StagedFile(self.video_path, "--save-video", keep_suffix=True)
+            self.video = open_writer(self.video_file.tmp, fps, frame_size)
 
     def add(self, entry: _Entry, image: np.ndarray | None) -> None:
         if self.boxes:
@@ -202,22 +183,21 @@ class _Outputs:
             self.video.write(_draw(image, entry))
 
     def commit(self, document: dict[str, Any]) -> list[tuple[str, Path]]:
-        written = []
+        staged: list[StagedFile] = []
+        written: list[tuple[str, Path]] = []
         if self.boxes:
-            self.boxes.commit()
+            staged.append(self.boxes.close())
             written.append(("boxes", self.boxes.path))
         if self.json:
             self.json.open()
             self.json.write(_json_text(document))
-            self.json.commit()
+            staged.append(self.json.close())
             written.append(("json", self.json.path))
-        if self.video is not None and self.video_path is not None:
+        if self.video is not None and self.video_file is not None:
             self.video.close()
-            try:
-                os.replace(_tmp_path(self.video_path), self.video_path)
-            except OSError as exc:
-                raise InputError(f"--save-video {self.video_path}: {exc.strerror or exc}") from None
-            written.append(("video", self.video_path))
+            staged.append(self.video_file)
+            written.append(("video", self.video_file.path))
+        commit_all(staged)
         return written
 
     def discard(self) -> None:
@@ -226,8 +206,8 @@ class _Outputs:
                 out.discard()
         if self.video is not None:
             self.video.close()
-        if self.video_path is not None:
-            _tmp_path(self.video_path).unlink(missing_ok=True)
+        if self.video_file is not None:
+            self.video_file.discard()
 
 
 def _draw(image: np.ndarray, entry: _Entry) -> np.ndarray:
@@ -487,9 +467,11 @@ def run_main(
     error) and success AUC (IoU); frames whose ground truth is NaN or empty are
     left out of both.
 
-    Outputs are written as NAME.tmp (NAME.tmp.mp4 for videos) and renamed when the run
-    ends. Ctrl-C stops the run but keeps the frames tracked so far: outputs and summary
-    are written, and the exit code is 130. Errors exit with code 2.
+    Outputs are written under hidden temporary names beside them and renamed onto
+    them only when all are complete, so a failed run leaves earlier files as they were;
+    a symlink is written through, a device or FIFO is refused. Ctrl-C stops the run
+    but keeps the frames tracked so far: outputs and summary are written, and the exit
+    code is 130. Errors exit with code 2.
 
     \b
     Example:

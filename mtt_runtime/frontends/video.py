@@ -23,6 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from mtt_runtime.atomic_output import check_writable
 from mtt_runtime.errors import InputError, finite_number
 
 # FFmpeg writes its own diagnostics (e.g. "moov atom not found" for a text file named .mp4)
@@ -637,6 +638,19 @@ class VideoWriter:
         self.close()
 
 
+def count_video_frames(path: str | os.PathLike[str]) -> int:
+    """How many frames of the video at ``path`` decode (0 when it does not open)."""
+    with _quiet_opencv():
+        capture = cv2.VideoCapture(str(path))
+    count = 0
+    try:
+        while capture.grab():
+            count += 1
+    finally:
+        capture.release()
+    return count
+
+
 def open_writer(
     path: str | os.PathLike[str], fps: float, frame_size: tuple[int, int]
 ) -> VideoWriter:
@@ -653,13 +667,7 @@ def open_writer(
             f"{file}: unsupported video extension {suffix or '(none)'!r}; use "
             + " or ".join(VIDEO_FOURCC)
         )
-    if file.is_dir():
-        raise InputError(f"{file}: is a folder, not a video file name")
-    parent = file.parent
-    if not parent.is_dir():
-        raise InputError(f"{file}: folder {parent} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK) or (file.exists() and not os.access(file, os.W_OK)):
-        raise InputError(f"{file}: permission denied, cannot write here")
+    file = check_writable(file)
     try:
         rate = float(fps)
     except (TypeError, ValueError):

@@ -1,18 +1,18 @@
 """``mtt-bench``: how fast the runtime tracks on this machine (the command to run on the device).
 
 Every option is checked, and the model loaded, before the first frame is timed, so a mistake
-costs no benchmark time. The JSON file is written as NAME.tmp and renamed when complete.
+costs no benchmark time. The JSON file replaces its target only when complete.
 """
 
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import click
 import onnxruntime as ort
 
+from mtt_runtime.atomic_output import check_writable, write_text
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import InputError
 from mtt_runtime.frontends.cli_support import user_errors
@@ -44,25 +44,6 @@ def resolve_provider(name: str) -> str:
     return full
 
 
-def _check_output(path: Path) -> None:
-    """One-line InputError unless ``path`` can be written (checked before any timing)."""
-    if path.is_dir():
-        raise InputError(f"--json {path}: is a folder, not a file name")
-    parent = path.parent
-    if not parent.is_dir():
-        raise InputError(f"--json {path}: folder {parent} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError(f"--json {path}: cannot write in folder {parent} (permission denied)")
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise InputError(f"--json {path}: cannot write: {exc.strerror or exc}") from None
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
@@ -129,7 +110,7 @@ def bench_main(
         raise InputError(f"--seed must be 0 or more, got {seed}")
     provider = resolve_provider(provider)
     if json_path is not None:
-        _check_output(json_path)
+        check_writable(json_path, "--json")
     model_dir = resolve_model_dir(model_dir)
     load_manifest(model_dir)  # a one-line ModelError now rather than after the clip is made
 
@@ -142,5 +123,5 @@ def bench_main(
         figures = [result.fps, result.targets_per_s, result.overhead]
         if not all(math.isfinite(v) for v in figures):  # pragma: no cover - a bug if it happens
             raise RuntimeError(f"non-finite figures: {figures}")
-        _write_atomic(json_path, result.to_json())
+        write_text(json_path, result.to_json(), "--json")
         click.echo(f"wrote {json_path}")

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from mtt_runtime.atomic_output import write_text
 from mtt_runtime.errors import InputError
 from mtt_runtime.frontends.cli_support import user_errors
 from mtt_runtime.synthetic.clips import ClipSpec, generate_clip, write_otb_sequence, write_video
@@ -43,6 +44,6 @@ def clip_main(out: Path, frames: int, seed: int, scale_change: float, distractor
         if not out.parent.is_dir():
             raise InputError(f"folder does not exist: {out.parent}")
         write_video(clip, out)
-        gt = out.with_name(out.name + ".gt.txt")
-        gt.write_text("".join(",".join(f"{v:.3f}" for v in box) + "\n" for box in clip.boxes))
+        write_text(out.with_name(out.name + ".gt.txt"),
+                   "".join(",".join(f"{v:.3f}" for v in box) + "\n" for box in clip.boxes))
     click.echo(",".join(f"{v:.3f}" for v in clip.boxes[0]))

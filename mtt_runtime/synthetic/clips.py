@@ -35,8 +35,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from mtt_runtime.atomic_output import StagedFile
 from mtt_runtime.errors import InputError, MttError
-from mtt_runtime.frontends.video import IMAGE_EXTENSIONS, open_writer
+from mtt_runtime.frontends.video import IMAGE_EXTENSIONS, count_video_frames, open_writer
 
 MOTIONS: tuple[str, ...] = ("static", "smooth", "fast")
 
@@ -741,22 +742,18 @@ def write_video(clip: Clip, path: str | os.PathLike[str], fps: float = 30.0) -> 
     pixel values; the boxes still apply.
     """
     height, width = clip.frames[0].shape[:2]
-    with open_writer(path, fps, (width, height)) as writer:
-        for frame in clip.frames:
-            writer.write(frame)
-        file = writer.path
-    capture = cv2.VideoCapture(str(file))
-    count = 0
+    staged = StagedFile(path, keep_suffix=True)
     try:
-        while capture.grab():
-            count += 1
+        with open_writer(staged.tmp, fps, (width, height)) as writer:
+            for frame in clip.frames:
+                writer.write(frame)
+        count = count_video_frames(staged.tmp)
+        if count != len(clip.frames):
+            raise MttError(f"{staged.path}: wrote {len(clip.frames)} frames but {count} read "
+                           "back (codec problem or full disk?)")
+        return staged.commit()
     finally:
-        capture.release()
-    if count != len(clip.frames):
-        raise MttError(
-            f"{file}: wrote {len(clip.frames)} frames but {count} read back (codec problem?)"
-        )
-    return file
+        staged.discard()
 
 
 def _prepare_image_folder(folder: Path, overwrite: bool) -> None:
