@@ -80,7 +80,7 @@ def small_model_dir(small_model, tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def parity_clip():
-    """300 frames with motion, scale change and a distractor (issue: sequence parity)."""
+    """300 frames with motion, scale change and a distractor (for sequence parity)."""
     from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
     return generate_clip(

@@ -337,7 +337,7 @@ def test_format_macs(n: int, text: str):
 
 def _export(torch, module, args, path: Path, inputs: list[str]) -> None:
     with warnings.catch_warnings():
-        # The brief's TorchScript exporter is deprecated upstream, and tracing a shape into an
+        # The TorchScript exporter is deprecated upstream, and tracing a shape into an
         # int is what makes a slice static: both warnings are expected here.
         warnings.simplefilter("ignore", DeprecationWarning)
         warnings.simplefilter("ignore", torch.jit.TracerWarning)

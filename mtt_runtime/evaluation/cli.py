@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import click
+import numpy as np
 
 from mtt_runtime.atomic_output import write_text
 from mtt_runtime.defaults import resolve_model_dir
@@ -150,10 +151,37 @@ def eval_main(
         raise InputError("give either DATASET_DIR or --suite NAME (one of them)")
     if no_track and not compare:
         raise InputError("--no-track needs at least one --compare folder to score")
+    dataset = _open_dataset(dataset_dir, suite, cache, layout, sequences)
+    # Everything the user named is read before any tracking time is spent.
+    others = _read_compared(compare, dataset, set() if no_track else {tracker_name})
+    model_dir = None if no_track else _check_model(model)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot create folder ({exc.strerror or exc})") from None
+
+    evaluations: list[TrackerEvaluation] = []
+    extra: dict[str, Any] = {}
+    if model_dir is not None:
+        ours, extra = _track_dataset(dataset, model_dir, tau, tracker_name, out, workers, quiet)
+        evaluations.append(ours)
+    for name, predictions, fps in others:
+        evaluations.append(evaluate(name, dataset, predictions, fps=fps))
+
+    written = write_outputs(out, dataset, evaluations, extra, plots=not no_plots)
+    click.echo((out / "table.md").read_text(encoding="utf-8"), nl=False)
+    for path in written:
+        click.echo(f"{PROG}: wrote {path}", err=True)
+
+
+def _open_dataset(dataset_dir: Path | None, suite: str | None, cache: Path | None,
+                  layout: str | None, sequences: str | None) -> Dataset:
+    """The dataset (a folder, or a generated suite rendered into its cache), announced on
+    stderr with the sequences its layout had to skip."""
     if suite:
         root = ensure_suite(suite, cache)
     else:
-        assert dataset_dir is not None  # checked above
+        assert dataset_dir is not None  # the caller checked that one of the two is given
         root = dataset_dir.expanduser()
     names = [n.strip() for n in sequences.split(",") if n.strip()] if sequences else None
     dataset = load_dataset(root, layout, names)
@@ -167,58 +195,55 @@ def eval_main(
     )
     for name, reason in dataset.skipped.items():
         click.echo(f"{PROG}: warning: sequence {name} skipped: {reason}", err=True)
+    return dataset
 
-    # Everything the user named is read before any tracking time is spent.
+
+def _read_compared(compare: tuple[str, ...], dataset: Dataset,
+                   names_seen: set[str]) -> list[tuple[str, dict[str, np.ndarray], float | None]]:
+    """Every --compare folder's results, read and checked against the dataset."""
     others = []
-    names_seen = {tracker_name} if not no_track else set()
     for text in compare:
         name, folder = parse_compare(text)
         if name in names_seen:
             raise InputError(f"--compare {text}: tracker name {name!r} used twice (use NAME=DIR)")
         names_seen.add(name)
         others.append((name, load_results(folder, dataset), results_fps(folder)))
-    model_dir = None
-    if not no_track:
-        model_dir = resolve_model_dir(model)
-        if not (model_dir / MANIFEST_NAME).is_file():
-            raise InputError(f"--model {model_dir}: no {MANIFEST_NAME} (not an exported model)")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"--out {out}: cannot create folder ({exc.strerror or exc})") from None
+    return others
 
-    evaluations: list[TrackerEvaluation] = []
-    extra: dict[str, Any] = {}
-    if model_dir is not None:
-        count = workers or default_workers()
-        runs = run_dataset(
-            dataset,
-            MttFactory(str(model_dir), tau, tracker_name),
-            out / "results",
-            workers=count,
-            progress=not quiet,
-        )
-        # Scored from the files as written, so the summary is what anyone re-scoring the
-        # results folder gets (the files round boxes to 1e-4 px).
-        predictions = load_results(out / "results", dataset)
-        _note_other_results(out / "results", dataset)
-        ours = evaluate(tracker_name, dataset, predictions, fps=run_fps(runs))
-        evaluations.append(ours)
-        extra = {
-            "model": str(model_dir),
-            "workers": min(count, len(dataset)),
-            "onnxruntime_threads": 1,
-            "frames_tracked": sum(r.tracked for r in runs.values()),
-            "bad_frames": {n: r.bad_frames for n, r in runs.items() if r.bad_frames},
-            "memory_update_rate": memory_update_rate(runs),
-        }
-    for name, predictions, fps in others:
-        evaluations.append(evaluate(name, dataset, predictions, fps=fps))
 
-    written = write_outputs(out, dataset, evaluations, extra, plots=not no_plots)
-    click.echo((out / "table.md").read_text(encoding="utf-8"), nl=False)
-    for path in written:
-        click.echo(f"{PROG}: wrote {path}", err=True)
+def _check_model(model: Path | None) -> Path:
+    model_dir = resolve_model_dir(model)
+    if not (model_dir / MANIFEST_NAME).is_file():
+        raise InputError(f"--model {model_dir}: no {MANIFEST_NAME} (not an exported model)")
+    return model_dir
+
+
+def _track_dataset(dataset: Dataset, model_dir: Path, tau: float | None, tracker_name: str,
+                   out: Path, workers: int | None,
+                   quiet: bool) -> tuple[TrackerEvaluation, dict[str, Any]]:
+    """Track every sequence into ``out/results`` and score MT-Track from those files."""
+    count = workers or default_workers()
+    runs = run_dataset(
+        dataset,
+        MttFactory(str(model_dir), tau, tracker_name),
+        out / "results",
+        workers=count,
+        progress=not quiet,
+    )
+    # Scored from the files as written, so the summary is what anyone re-scoring the
+    # results folder gets (the files round boxes to 1e-4 px).
+    predictions = load_results(out / "results", dataset)
+    _note_other_results(out / "results", dataset)
+    ours = evaluate(tracker_name, dataset, predictions, fps=run_fps(runs))
+    extra = {
+        "model": str(model_dir),
+        "workers": min(count, len(dataset)),
+        "onnxruntime_threads": 1,
+        "frames_tracked": sum(r.tracked for r in runs.values()),
+        "bad_frames": {n: r.bad_frames for n, r in runs.items() if r.bad_frames},
+        "memory_update_rate": memory_update_rate(runs),
+    }
+    return ours, extra
 
 
 def _note_other_results(folder: Path, dataset: Dataset) -> None:

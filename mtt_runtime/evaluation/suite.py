@@ -21,9 +21,8 @@ Suites:
     The same 12 conditions three more times (400101-400112, 410101-410112, 420101-420112),
     held out from training, from ``uav`` and from ``uav-val``: a second benchmark, three times
     the size of ``uav``, where one sequence kept or lost moves the AUC by about 0.017 instead
-    of 0.05. ``make eval`` runs both benchmarks. Its first seeds (300101-320112) were retired
-    after one of their sequences prompted a change to the tracker (``weights/README.md``);
-    these were first run after that change was final.
+    of 0.05. ``make eval`` runs both benchmarks. Seeds 300101-320112 are not used: a
+    benchmark's seeds must never have informed a choice of the tracker's.
 ``tiny``
     Two sequences of 5 frames at 160x120, for tests and smoke runs (one leaves the view, so its
     ground truth has NaN rows).
@@ -109,8 +108,8 @@ def _reseeded(offsets: dict[str, int]) -> tuple[SuiteSequence, ...]:
 # Validation, for choosing checkpoints and constants:
 VALIDATION_SEED_OFFSETS = {"a": 200_000, "b": 210_000, "c": 220_000}
 SUITES["uav-val"] = _reseeded(VALIDATION_SEED_OFFSETS)
-# A larger held-out benchmark, never used for choosing anything (300_000-320_000 are retired:
-# they were looked at before the motion lead was added; see weights/README.md):
+# A larger held-out benchmark, never used for choosing anything (300_000-320_000 informed a
+# choice of the tracker's, so they are no benchmark):
 TEST_SEED_OFFSETS = {"t1": 400_000, "t2": 410_000, "t3": 420_000}
 SUITES["uav-test"] = _reseeded(TEST_SEED_OFFSETS)
 

@@ -415,6 +415,55 @@ def _print_summary(
         click.echo(f"wrote {what}: {path}")
 
 
+def _check_numbers(tau: float | None, threads: int, max_frames: int | None) -> None:
+    if tau is not None and not math.isfinite(tau):
+        raise InputError(f"--tau must be a finite number, got {tau}")
+    if threads < 0:
+        raise InputError(f"--threads must be 0 (onnxruntime chooses) or more, got {threads}")
+    if max_frames is not None and max_frames < 1:
+        raise InputError(f"--frames must be at least 1, got {max_frames}")
+
+
+def _read_gt(gt: Path | None) -> np.ndarray | None:
+    if gt is None:
+        return None
+    try:
+        return read_boxes(gt)
+    except InputError as exc:
+        raise InputError(f"--gt: {exc}") from None
+
+
+def _track_and_write(
+    source: FrameSource, tracker: Tracker, init_box: Box, outputs: _Outputs,
+    max_frames: int | None, quiet: bool, gt_boxes: np.ndarray | None, about: dict[str, Any],
+) -> tuple[_Run, dict[str, Any], dict[str, Any] | None, list[tuple[str, Path]]]:
+    """Track into the temporary outputs, then write the JSON and commit them all."""
+    height, width = source.first_frame().image.shape[:2]
+    total = source.frame_count
+    if max_frames is not None:
+        total = max_frames if total is None else min(total, max_frames)
+    outputs.open(source.fps, (width, height))
+    with _progress(quiet, total, source.name) as tick:
+        run = _track(source, tracker, init_box, outputs, max_frames, tick)
+    if not run.entries:
+        outputs.discard()
+        click.echo(f"{PROG}: interrupted before the first frame; nothing written", err=True)
+        sys.exit(130)
+    stats = _stats(run)
+    scores = None if gt_boxes is None else _scores(run, gt_boxes)
+    document = {
+        **about,
+        "tau": tracker.constants.tau,
+        "init": list(init_box),
+        "summary": _json_summary(stats),
+        "scores": None if scores is None else {
+            k: _json_number(v) if isinstance(v, float) else v for k, v in scores.items()
+        },
+        "frames": [e.to_json() for e in run.entries],
+    }
+    return run, stats, scores, outputs.commit(document)
+
+
 def _on_bad_frame(index: int, reason: str) -> None:
     click.echo(f"{PROG}: warning: frame {index} skipped: {reason}", err=True)
 
@@ -479,14 +528,10 @@ def run_main(
       mtt-run Car1/ --init 70,51,107,87 --gt Car1/groundtruth_rect.txt --json car1.json
       mtt-run 0 --init 280,200,80,60 --save-video cam.mp4    # camera 0, Ctrl-C to stop
     """
-    # 1. Options and paths: cheap checks first, nothing opened yet.
+    # Cheap checks first, nothing opened yet; then the video and its first frame; then the
+    # model (the slowest check); then track into temporary outputs.
     init_box = parse_box_option(init_text)
-    if tau is not None and not math.isfinite(tau):
-        raise InputError(f"--tau must be a finite number, got {tau}")
-    if threads < 0:
-        raise InputError(f"--threads must be 0 (onnxruntime chooses) or more, got {threads}")
-    if max_frames is not None and max_frames < 1:
-        raise InputError(f"--frames must be at least 1, got {max_frames}")
+    _check_numbers(tau, threads, max_frames)
     # The same rule as open_source: ASCII digits name a camera, not a file.
     video_path = None if re.fullmatch(r"[0-9]+", video) else Path(video).expanduser()
     _check_outputs(
@@ -494,14 +539,7 @@ def run_main(
         {"VIDEO": video_path, "--gt": gt},
     )
     model_dir = resolve_model_dir(model)
-    gt_boxes = None
-    if gt is not None:
-        try:
-            gt_boxes = read_boxes(gt)
-        except InputError as exc:
-            raise InputError(f"--gt: {exc}") from None
-
-    # 2. The video and the box in its first frame, then the model (the slowest check).
+    gt_boxes = _read_gt(gt)
     with open_source(video, on_bad_frame=_on_bad_frame) as source:
         first = source.first_frame()
         try:
@@ -509,38 +547,12 @@ def run_main(
         except InputError as exc:
             raise InputError(f"--init: {exc}") from None
         tracker = Tracker(model_dir, tau=tau, threads=threads)
-
-        # 3. Track, streaming into the temporary outputs.
-        height, width = first.image.shape[:2]
         outputs = _Outputs(output, json_path, save_video)
-        total = source.frame_count
-        if max_frames is not None:
-            total = max_frames if total is None else min(total, max_frames)
         try:
-            outputs.open(source.fps, (width, height))
-            with _progress(quiet, total, source.name) as tick:
-                run = _track(source, tracker, init_box, outputs, max_frames, tick)
-            if not run.entries:
-                outputs.discard()
-                click.echo(f"{PROG}: interrupted before the first frame; nothing written",
-                           err=True)
-                sys.exit(130)
-            stats = _stats(run)
-            scores = None
-            if gt_boxes is not None:
-                scores = _scores(run, gt_boxes)
-            document = {
-                "video": video,
-                "model": str(model_dir),
-                "tau": tracker.constants.tau,
-                "init": list(init_box),
-                "summary": _json_summary(stats),
-                "scores": None if scores is None else {
-                    k: _json_number(v) if isinstance(v, float) else v for k, v in scores.items()
-                },
-                "frames": [e.to_json() for e in run.entries],
-            }
-            written = outputs.commit(document)
+            run, stats, scores, written = _track_and_write(
+                source, tracker, init_box, outputs, max_frames, quiet, gt_boxes,
+                {"video": video, "model": str(model_dir)},
+            )
         except BaseException:
             outputs.discard()
             raise

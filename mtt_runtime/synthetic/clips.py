@@ -592,99 +592,84 @@ def _overlap(a: np.ndarray, b: np.ndarray, inflate: float) -> bool:
     return bool(np.all(np.abs(ca - cb) < reach))
 
 
-def generate_clip(spec: ClipSpec) -> Clip:
-    """Render the clip ``spec`` describes (deterministic; see the module docstring)."""
-    children = np.random.SeedSequence(int(spec.seed)).spawn(len(_STREAMS))
-    rngs = {
-        name: np.random.default_rng(child) for name, child in zip(_STREAMS, children, strict=True)
-    }
-    frames_n, width, height = spec.frames, spec.width, spec.height
+@dataclass
+class _Layer:
+    """One pasted object: its texture and its box per frame (frames it is absent from: none)."""
+
+    texture: np.ndarray
+    boxes: dict[int, np.ndarray] | np.ndarray
+
+
+def _target_path(spec: ClipSpec, rngs: dict[str, np.random.Generator]
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
+    """(sizes, boxes, pan, shake, margin, excursion): the target's size and drawn box per
+    frame, the camera's pan and shake, the path's margin, and the frames it is led out."""
+    frames_n = spec.frames
     scale = 1.0 + spec.scale_change * _ramp(frames_n)
-    base_size = np.asarray(spec.target_size, np.float64)
-    sizes = scale[:, None] * base_size
+    sizes = scale[:, None] * np.asarray(spec.target_size, np.float64)
     if spec.aspect_change:
         stretch = np.sqrt(1.0 + spec.aspect_change * _ramp(frames_n))
         sizes[:, 0] *= stretch
         sizes[:, 1] /= stretch
     pan, shake = _camera_offsets(rngs["camera"], spec)
-    shake_bound = 3.0 * spec.camera_jitter
     # The target's own path leaves room for the shake added on top; +1 px keeps edge pixels
     # that are only partly covered inside the frame as well.
-    margin = shake_bound + 1.0
+    margin = 3.0 * spec.camera_jitter + 1.0
     boxes = _boxes(_object_path(rngs["path"], spec, sizes, margin) + shake, sizes)
     excursion = np.zeros(frames_n, dtype=bool)
     if spec.out_of_view:
         offsets = _exit_offsets(rngs["exit"], spec, boxes)
         boxes[:, :2] += offsets
         excursion = np.any(offsets != 0, axis=1)
+    return sizes, boxes, pan, shake, margin, excursion
 
-    target_hue = float(rngs["target"].uniform(0, 180))
-    target_tex = _object_texture(
-        rngs["target"],
-        math.ceil(sizes[:, 0].max()),
-        math.ceil(sizes[:, 1].max()),
-        target_hue,
+
+def _distractor_layer(spec: ClipSpec, rng: np.random.Generator, sizes: np.ndarray,
+                      boxes: np.ndarray, shake: np.ndarray, margin: float,
+                      target_hue: float) -> _Layer:
+    d_sizes = sizes * rng.uniform(0.85, 1.15)
+    # A few tries for a start well clear of the target, so the first frame (where the
+    # tracker is initialised) is unambiguous; afterwards the paths may cross.
+    for _ in range(20):
+        d_boxes = _boxes(_object_path(rng, spec, d_sizes, margin) + shake, d_sizes)
+        if not _overlap(boxes[0], d_boxes[0], inflate=1.5):
+            break
+    hue = (target_hue + rng.uniform(-8, 8)) % 180
+    texture = _object_texture(
+        rng, math.ceil(d_sizes[:, 0].max()), math.ceil(d_sizes[:, 1].max()), hue,
         spec.target_color,
     )
+    return _Layer(texture, d_boxes)
 
-    distractor_boxes = None
-    distractor_tex = None
-    if spec.distractor:
-        drng = rngs["distractor"]
-        d_sizes = sizes * drng.uniform(0.85, 1.15)
-        # A few tries for a start well clear of the target, so the first frame (where the
-        # tracker is initialised) is unambiguous; afterwards the paths may cross.
-        for _ in range(20):
-            d_boxes = _boxes(_object_path(drng, spec, d_sizes, margin) + shake, d_sizes)
-            if not _overlap(boxes[0], d_boxes[0], inflate=1.5):
-                break
-        distractor_boxes = d_boxes
-        hue = (target_hue + drng.uniform(-8, 8)) % 180
-        distractor_tex = _object_texture(
-            drng,
-            math.ceil(d_sizes[:, 0].max()),
-            math.ceil(d_sizes[:, 1].max()),
-            hue,
-            spec.target_color,
-        )
 
-    occluder_boxes: dict[int, np.ndarray] = {}
-    occluder_tex = None
-    if spec.occlusion:
-        orng = rngs["occluder"]
-        o_w, o_h = 0.6 * base_size[0], 1.5 * base_size[1]
-        occluder_tex = _occluder_texture(orng, math.ceil(o_w), math.ceil(o_h))
-        start, stop = int(0.35 * frames_n), max(int(0.65 * frames_n), int(0.35 * frames_n) + 1)
-        side = 1.0 if orng.uniform() < 0.5 else -1.0  # crossing left-to-right or back
-        for t in range(start, stop):
-            u = (t - start) / max(stop - start - 1, 1)
-            cx, cy = boxes[t, :2] + boxes[t, 2:] / 2
-            reach = (boxes[t, 2] + o_w) / 2
-            ox = cx + side * reach * (2 * u - 1)
-            occluder_boxes[t] = np.array([ox - o_w / 2, cy - o_h / 2, o_w, o_h])
+def _occluder_layer(spec: ClipSpec, rng: np.random.Generator, boxes: np.ndarray) -> _Layer:
+    """A bar that crosses the target in the middle third of the clip."""
+    frames_n = spec.frames
+    o_w, o_h = 0.6 * spec.target_size[0], 1.5 * spec.target_size[1]
+    texture = _occluder_texture(rng, math.ceil(o_w), math.ceil(o_h))
+    start, stop = int(0.35 * frames_n), max(int(0.65 * frames_n), int(0.35 * frames_n) + 1)
+    side = 1.0 if rng.uniform() < 0.5 else -1.0  # crossing left-to-right or back
+    crossing: dict[int, np.ndarray] = {}
+    for t in range(start, stop):
+        u = (t - start) / max(stop - start - 1, 1)
+        cx, cy = boxes[t, :2] + boxes[t, 2:] / 2
+        reach = (boxes[t, 2] + o_w) / 2
+        ox = cx + side * reach * (2 * u - 1)
+        crossing[t] = np.array([ox - o_w / 2, cy - o_h / 2, o_w, o_h])
+    return _Layer(texture, crossing)
 
-    cover_boxes: dict[int, np.ndarray] = {}
-    cover_tex = None
-    if spec.full_occlusion:
-        cover_boxes, (c_w, c_h) = _cover_boxes(rngs["cover"], spec, boxes)
-        cover_tex = _cover_texture(rngs["cover"], c_w, c_h)
-    hidden = np.array([t in cover_boxes and _hidden_by(boxes[t], cover_boxes[t])
-                       for t in range(frames_n)], dtype=bool)
-    outside = (
-        (boxes[:, 0] < 0)
-        | (boxes[:, 1] < 0)
-        | (boxes[:, 0] + boxes[:, 2] > width)
-        | (boxes[:, 1] + boxes[:, 3] > height)
-    )
-    blur_directions = _motion_directions(boxes) if spec.motion_blur > 0 else None
 
+def _render_frames(spec: ClipSpec, rng: np.random.Generator, camera: np.ndarray,
+                   layers: list[_Layer], blur_directions: np.ndarray | None) -> list[np.ndarray]:
+    """Each frame: a translated view of one background canvas, the layers pasted bottom to
+    top, then blur, low resolution and the illumination ramp."""
+    frames_n, width, height = spec.frames, spec.width, spec.height
     # Background canvas covering every camera position, so each frame is a translated view.
-    camera = pan + shake
     left = math.floor(camera[:, 0].min()) - 1
     top = math.floor(camera[:, 1].min()) - 1
     canvas_w = math.ceil(camera[:, 0].max()) - left + width + 2
     canvas_h = math.ceil(camera[:, 1].max()) - top + height + 2
-    canvas = _background(rngs["background"], canvas_w, canvas_h)
+    canvas = _background(rng, canvas_w, canvas_h)
     gains = 1.0 - spec.illumination_change * _ramp(frames_n)
 
     frames: list[np.ndarray] = []
@@ -698,14 +683,9 @@ def generate_clip(spec: ClipSpec) -> Clip:
             frame = cv2.warpAffine(
                 canvas, view, (width, height), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
             )
-        if distractor_tex is not None and distractor_boxes is not None:
-            _paste(frame, distractor_tex, distractor_boxes[t])
-        # The target goes on top of the distractor: its rectangle is always fully visible.
-        _paste(frame, target_tex, boxes[t])
-        if occluder_tex is not None and t in occluder_boxes:
-            _paste(frame, occluder_tex, occluder_boxes[t])
-        if cover_tex is not None and t in cover_boxes:
-            _paste(frame, cover_tex, cover_boxes[t])
+        for layer in layers:
+            if isinstance(layer.boxes, np.ndarray) or t in layer.boxes:
+                _paste(frame, layer.texture, layer.boxes[t])
         if blur_directions is not None and t > 0:
             kernel = _blur_kernel(spec.motion_blur, blur_directions[t])
             frame = cv2.filter2D(frame, -1, kernel, borderType=cv2.BORDER_REFLECT)
@@ -716,6 +696,41 @@ def generate_clip(spec: ClipSpec) -> Clip:
         if gains[t] != 1.0:
             frame = cv2.convertScaleAbs(frame, alpha=float(gains[t]))
         frames.append(frame)
+    return frames
+
+
+def generate_clip(spec: ClipSpec) -> Clip:
+    """Render the clip ``spec`` describes (deterministic; see the module docstring)."""
+    children = np.random.SeedSequence(int(spec.seed)).spawn(len(_STREAMS))
+    rngs = {
+        name: np.random.default_rng(child) for name, child in zip(_STREAMS, children, strict=True)
+    }
+    width, height = spec.width, spec.height
+    sizes, boxes, pan, shake, margin, excursion = _target_path(spec, rngs)
+    target_hue = float(rngs["target"].uniform(0, 180))
+    target = _Layer(_object_texture(rngs["target"], math.ceil(sizes[:, 0].max()),
+                                    math.ceil(sizes[:, 1].max()), target_hue,
+                                    spec.target_color), boxes)
+    distractor = (_distractor_layer(spec, rngs["distractor"], sizes, boxes, shake, margin,
+                                    target_hue) if spec.distractor else None)
+    occluder = _occluder_layer(spec, rngs["occluder"], boxes) if spec.occlusion else None
+    cover_boxes: dict[int, np.ndarray] = {}
+    cover = None
+    if spec.full_occlusion:
+        cover_boxes, (c_w, c_h) = _cover_boxes(rngs["cover"], spec, boxes)
+        cover = _Layer(_cover_texture(rngs["cover"], c_w, c_h), cover_boxes)
+    hidden = np.array([t in cover_boxes and _hidden_by(boxes[t], cover_boxes[t])
+                       for t in range(spec.frames)], dtype=bool)
+    outside = (
+        (boxes[:, 0] < 0)
+        | (boxes[:, 1] < 0)
+        | (boxes[:, 0] + boxes[:, 2] > width)
+        | (boxes[:, 1] + boxes[:, 3] > height)
+    )
+    blur_directions = _motion_directions(boxes) if spec.motion_blur > 0 else None
+    # The target goes on top of the distractor: its rectangle is always fully visible.
+    layers = [layer for layer in (distractor, target, occluder, cover) if layer is not None]
+    frames = _render_frames(spec, rngs["background"], pan + shake, layers, blur_directions)
 
     truth = boxes
     if hidden.any() or outside.any():
@@ -726,7 +741,7 @@ def generate_clip(spec: ClipSpec) -> Clip:
         boxes=truth,
         attributes=_attributes(spec, boxes, hidden, outside, excursion),
         spec=spec,
-        distractor_boxes=distractor_boxes,
+        distractor_boxes=None if distractor is None else distractor.boxes,
         drawn_boxes=boxes,
     )
 
