@@ -18,7 +18,7 @@ from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, TypeVar
 
 import cv2
 import numpy as np
@@ -147,7 +147,28 @@ def _default_bad_frame_callback(name: str) -> BadFrameCallback:
     return warn
 
 
-class FrameSource:
+_Closable = TypeVar("_Closable", bound="_ClosedOnExit")
+
+
+class _ClosedOnExit:
+    """``with thing:`` calls ``thing.close()`` on the way out, whatever happened inside."""
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self: _Closable) -> _Closable:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class FrameSource(_ClosedOnExit):
     """An iterable of :class:`Frame` from a video file, a folder of frames or a camera.
 
     Attributes: ``name`` (file stem, sequence folder name or ``camera<N>``), ``kind``
@@ -225,17 +246,6 @@ class FrameSource:
         self._release()
         self._buffer.clear()
         self._closed = True
-
-    def __enter__(self) -> FrameSource:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         return (
@@ -592,7 +602,7 @@ def read_boxes(path: str | os.PathLike[str]) -> np.ndarray:
 # -- writing ---------------------------------------------------------------------------------
 
 
-class VideoWriter:
+class VideoWriter(_ClosedOnExit):
     """A cv2.VideoWriter that refuses frames it would silently drop (wrong size or type)."""
 
     def __init__(
@@ -625,17 +635,6 @@ class VideoWriter:
         if self._writer is not None:
             self._writer.release()
             self._writer = None
-
-    def __enter__(self) -> VideoWriter:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def count_video_frames(path: str | os.PathLike[str]) -> int:
