@@ -277,10 +277,18 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
               help="Search crop scale error: each crop side is multiplied by exp(U(-J, J)). "
                    "Wide jitter (0.4) makes the network measure the target's size instead of "
                    "taking the crop's.")
+@click.option("--precision", type=click.Choice(["auto", "fp32", "bf16"]), default="auto",
+              show_default=True,
+              help="auto: bf16 autocast where the CPU has native bf16 (AVX512-BF16 or AMX; "
+                   "about half the step time), else fp32. The log says which ran.")
+@click.option("--data-worker/--no-data-worker", default=True, show_default=True,
+              help="Cut the batches in a worker process while the network steps (the same "
+                   "batches as in-process).")
 @user_errors("mtt-train")
 def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_start: float,
                lr_end: float, stop_after: int | None, resume: bool, init_from: Path | None,
-               mix: str, crops: str, scale_jitter: float) -> None:
+               mix: str, crops: str, scale_jitter: float, precision: str,
+               data_worker: bool) -> None:
     """Train MT-Track on generated sequences into OUT (model.pt, resume.pt, log.jsonl).
 
     Runs on the CPU; OUT/model.pt is a checkpoint mtt-export takes. Interrupt and rerun to
@@ -298,9 +306,10 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
     if not (0.05 <= width <= 4.0):
         raise InputError(f"--width {width}: must lie in 0.05..4")
     cfg = TrainConfig(width=width, steps=steps, batch=batch, seed=seed, lr_start=lr_start,
-                      lr_end=lr_end, mix=mix, crops=crops, scale_jitter=scale_jitter)
+                      lr_end=lr_end, mix=mix, crops=crops, scale_jitter=scale_jitter,
+                      precision=precision)
     start = _load(init_from, False) if init_from is not None else None
     train(cfg, out, resume=resume, log=lambda line: click.echo(line, err=True),
-          stop_after=stop_after, init_from=start)
+          stop_after=stop_after, init_from=start, data_worker=data_worker)
     click.echo(f"wrote {out / 'model.pt'}")
 __all__ = ["checkpoint_main", "export_main", "train_main", "verify_main", "CheckpointError"]

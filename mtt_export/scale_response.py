@@ -23,7 +23,7 @@ from mtt_runtime.errors import InputError
 from mtt_runtime.heads import SIZE_EPS, decode_heads
 
 from .model import MTTrack, tracking_constants
-from .train import SequencePool, TrainConfig, _pick_frames, template_crop
+from .train_data import SequencePool, TrainConfig, _pick_frames, template_crop
 
 
 @dataclass(frozen=True)

@@ -9,14 +9,8 @@ import pytest
 import torch
 
 from mtt_export.model import tracking_constants
-from mtt_export.train import (
-    TRAIN_SEEDS,
-    SequencePool,
-    TrainConfig,
-    learning_rate,
-    sample_batch,
-    tracking_losses,
-)
+from mtt_export.train import learning_rate, tracking_losses
+from mtt_export.train_data import TRAIN_SEEDS, SequencePool, TrainConfig, sample_batch
 from mtt_runtime.errors import InputError
 from mtt_runtime.evaluation.suite import SUITES
 
@@ -79,7 +73,7 @@ def test_the_full_size_network_trains_one_step(fresh_model) -> None:
 
 
 def test_frames_are_picked_only_where_the_target_shows() -> None:
-    from mtt_export.train import _pick_frames
+    from mtt_export.train_data import _pick_frames
     from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
     clip = generate_clip(ClipSpec(frames=60, width=320, height=240, target_size=(30, 20),
@@ -285,3 +279,50 @@ def test_held_out_suites_share_no_seed_with_training_or_each_other() -> None:
         for e in SUITES[name]:
             base = benchmark[e.name.rsplit("_", 1)[0]]
             assert dataclasses.replace(e.spec, seed=base.seed) == base
+
+
+def test_the_worker_process_cuts_the_same_batches_as_this_process(fresh_model) -> None:
+    from mtt_export.batches import InProcessBatches, WorkerBatches
+
+    cfg = TrainConfig(batch=2, pool=2, clip_frames=12, refresh=1, seed=7)
+    c = tracking_constants(fresh_model)
+    here = InProcessBatches(cfg, c, seed=11)
+    there = WorkerBatches(cfg, c, seed=11)
+    try:
+        for _ in range(3):  # the pool's refresh between batches must match too
+            a, b = here.next(), there.next()
+            for field in ("template", "search", "roi_centers", "target"):
+                assert torch.equal(getattr(a, field), getattr(b, field)), field
+    finally:
+        there.close()
+    other = InProcessBatches(cfg, c, seed=12).next()
+    assert not torch.equal(other.target, a.target)  # the seed decides the batches
+
+
+def test_a_failing_data_worker_stops_training_with_one_line() -> None:
+    from mtt_export.batches import WorkerBatches
+    from mtt_runtime.constants import TrackingConstants
+    from mtt_runtime.errors import MttError
+
+    # The head cannot reach any target in a 1-cell map: every sample is refused, so the worker
+    # raises; the trainer sees one MttError naming it.
+    cfg = TrainConfig(batch=1, pool=1, clip_frames=12)
+    impossible = TrackingConstants(score_size=1, head_offset=0)
+    source = WorkerBatches(cfg, impossible, seed=0)
+    try:
+        with pytest.raises(MttError, match="training data worker failed: RuntimeError"):
+            source.next()
+    finally:
+        source.close()
+
+
+def test_bf16_is_chosen_only_where_the_cpu_has_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    from mtt_export import train
+
+    monkeypatch.setattr(train, "native_bf16", lambda: False)
+    assert train.resolve_precision("auto") == "fp32"
+    monkeypatch.setattr(train, "native_bf16", lambda: True)
+    assert train.resolve_precision("auto") == "bf16"
+    assert train.resolve_precision("fp32") == "fp32"
+    with pytest.raises(InputError, match="unknown precision"):
+        TrainConfig(precision="fp16")

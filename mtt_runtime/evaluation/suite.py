@@ -104,7 +104,7 @@ def _reseeded(offsets: dict[str, int]) -> tuple[SuiteSequence, ...]:
     )
 
 
-# Both on seeds outside TRAIN_SEEDS (mtt_export.train), outside uav's and outside each other.
+# Both on seeds outside TRAIN_SEEDS (mtt_export.train_data), outside uav's and outside each other.
 # Validation, for choosing checkpoints and constants:
 VALIDATION_SEED_OFFSETS = {"a": 200_000, "b": 210_000, "c": 220_000}
 SUITES["uav-val"] = _reseeded(VALIDATION_SEED_OFFSETS)

@@ -1,0 +1,35 @@
+"""What this CPU can do fast: the instruction-set flags that decide which precision wins."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+# The flags that decide between fp32, bf16 and int8 on x86: wide vectors, int8 dot products,
+# native bf16 (AVX512-BF16, or AMX tiles), AMX int8.
+SPEED_FLAGS = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16", "amx_int8")
+
+
+@functools.cache
+def cpu_flags() -> frozenset[str]:
+    """The CPU's feature flags as Linux reports them (empty where /proc/cpuinfo has none)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return frozenset()
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() in ("flags", "Features"):
+            return frozenset(value.split())
+    return frozenset()
+
+
+def native_bf16() -> bool:
+    """Whether the CPU computes in bf16 natively (else bf16 is emulated, slower than fp32)."""
+    return bool({"avx512_bf16", "amx_bf16"} & cpu_flags())
+
+
+def speed_flags() -> list[str]:
+    """Which of :data:`SPEED_FLAGS` this CPU has, in that order."""
+    flags = cpu_flags()
+    return [flag for flag in SPEED_FLAGS if flag in flags]
