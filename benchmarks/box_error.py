@@ -12,12 +12,12 @@ result folder) are scored as they are, for reference.
    previous frame's true box, with no motion lead, so the error of the new centre is the
    answer of the network, as the runtime selects it (cosine window and penalties included), and
    not an error carried over from earlier frames. Its mean (dx, dy) over the frames within 20 px
-   of the truth, per sequence and overall, in frame pixels, in the init convention
-   ``cx = x + (w-1)/2`` (the reported box adds the spec's -0.5 px on top; see oracles).
+   of the truth, per sequence and overall, in frame pixels, in the convention
+   ``cx = x + (w-1)/2`` that the init and the reported box share.
 2. Oracles: the analysed boxes, on the frames they track (centre within 20 px of the truth),
    with each frame's true size; with the recentred bias taken off each centre; both; with the
-   true centre, reported as the spec reports a centre (x = cx - w/2, so half a pixel up and left
-   of the truth); and with the true centre and size. Frames not tracked are left as they are.
+   true centre; and with the true centre and size (the truth itself on those frames). Frames
+   not tracked are left as they are.
    These bound what a better size or centre answer could give; no tracker produces them (and
    the bias row takes off a bias measured on the same sequences).
 
@@ -83,8 +83,8 @@ def oracle_boxes(
 ) -> np.ndarray:
     """``pred`` with, on the ``tracked`` frames, the true size and/or centre put in.
 
-    ``true_center``: the box the spec reports for the true centre (x = cx - w/2 from the init's
-    cx = x + (w-1)/2). Otherwise the predicted centre is kept, moved by ``center_shift``.
+    ``true_center``: the box the runtime reports for the true centre. Otherwise the predicted
+    centre is kept, moved by ``center_shift``.
     Centres are in the scored convention (:func:`mtt_runtime.evaluation.scoring.box_centers`),
     so a box whose size alone is replaced keeps its scored centre.
     """
@@ -202,9 +202,8 @@ def analyse(
         ("true size", {"true_size": True}),
         (off, {"center_shift": unbiased}),
         (f"true size, {off}", {"true_size": True, "center_shift": unbiased}),
-        ("true centre, as the spec reports it", {"true_center": True}),
-        ("true centre, as the spec reports it, and true size",
-         {"true_center": True, "true_size": True}),
+        ("true centre", {"true_center": True}),
+        ("true centre and true size", {"true_center": True, "true_size": True}),
     ]
     oracles = []
     for label, options in variants:
@@ -262,8 +261,7 @@ def markdown(title: str, analysed: str, model: str, rows: list[SequenceRow],
         "- Tracked frames: centre within 20 px of the truth; only they get a true size or centre.",
         "- Size ratio: geometric mean of predicted / true width and height on tracked frames.",
         "- Recentred bias: the mean centre error when every search crop is cut on the previous "
-        "frame's true box (init convention cx = x + (w-1)/2; the spec's reported box is half a "
-        "pixel further up and left).",
+        "frame's true box (centre cx = x + (w-1)/2, the init's and the report's convention).",
         "- Produced by `python -m benchmarks.box_error` (`--help` says what each row is).",
     ]
     return "\n".join(lines) + "\n"

@@ -24,6 +24,7 @@ __all__ = [
     "crop",
     "crop_into",
     "crop_sides",
+    "pysot_center_to_box",
     "search_side",
 ]
 
@@ -80,12 +81,18 @@ def box_to_center(box: tuple[float, float, float, float]) -> tuple[float, float,
 
 
 def center_to_box(cx: float, cy: float, w: float, h: float) -> tuple[float, float, float, float]:
-    """(cx, cy, w, h) -> reported box (cx - w/2, cy - h/2, w, h).
+    """(cx, cy, w, h) -> reported box (cx - (w-1)/2, cy - (h-1)/2, w, h).
 
-    Deliberately NOT the inverse of :func:`box_to_center`: pysot initialises with
-    cx = x + (w-1)/2 but reports x = cx - w/2, so a round trip moves the box by -0.5 px.
-    The spec keeps this asymmetry so results stay comparable with the pysot/TCTrack lineage.
+    The inverse of :func:`box_to_center`, so a tracker that stands still reports its init box
+    exactly. (pysot and TCTrack report x = cx - w/2, half a pixel up and left of their own
+    init; :func:`pysot_center_to_box` is that rule, for the exports that must match them.)
     """
+    return cx - (w - 1.0) / 2.0, cy - (h - 1.0) / 2.0, w, h
+
+
+def pysot_center_to_box(cx: float, cy: float, w: float,
+                        h: float) -> tuple[float, float, float, float]:
+    """(cx, cy, w, h) -> (cx - w/2, cy - h/2, w, h), the box pysot and TCTrack report."""
     return cx - w / 2.0, cy - h / 2.0, w, h
 
 

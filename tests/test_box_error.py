@@ -36,10 +36,10 @@ def test_only_frames_near_the_truth_after_the_first_are_tracked() -> None:
         # The predicted centre (17.5, 24.5) kept, the true 8x6 size around it.
         ({"true_size": True}, [14.0, 22.0, 8.0, 6.0]),
         ({"center_shift": (1.0, -2.0)}, [14.0, 19.0, 10.0, 8.0]),
-        # True centre (15.5, 22.5), reported as x = cx - w/2 with the predicted 10x8 size.
-        ({"true_center": True}, [10.5, 18.5, 10.0, 8.0]),
-        # Both: the truth, half a pixel up and left (the spec's report of a perfect answer).
-        ({"true_center": True, "true_size": True}, [11.5, 19.5, 8.0, 6.0]),
+        # True centre (15.5, 22.5), reported as x = cx - (w-1)/2 with the predicted 10x8 size.
+        ({"true_center": True}, [11.0, 19.0, 10.0, 8.0]),
+        # Both: the truth itself.
+        ({"true_center": True, "true_size": True}, [12.0, 20.0, 8.0, 6.0]),
     ],
 )
 def test_oracle_boxes_replace_only_the_tracked_frames(options: dict, frame_1: list) -> None:
@@ -123,11 +123,11 @@ def test_box_error_command_writes_both_files(small_model_dir: Path, tmp_path: Pa
     assert code == 0
     document = json.loads((out / "box_error.json").read_text())
     oracles = {o["label"]: o for o in document["oracles"]}
-    # A perfect tracker's AUC is 20/21 (no IoU is above 1); its true size changes nothing,
-    # and the spec's half pixel costs it on these small boxes.
+    # A perfect tracker's AUC is 20/21 (no IoU is above 1); its true size or centre changes
+    # nothing, since the reported box is the inverse of the init convention.
     assert oracles["as tracked"]["auc"] == pytest.approx(20 / 21, abs=1e-6)
     assert oracles["true size"]["auc"] == oracles["as tracked"]["auc"]
-    assert oracles["true centre, as the spec reports it"]["auc"] < 20 / 21
+    assert oracles["true centre and true size"]["auc"] == pytest.approx(20 / 21, abs=1e-6)
     assert document["references"]["Again"]["auc"] == oracles["as tracked"]["auc"]
     assert [s["name"] for s in document["sequences"]] == ["tiny_a", "tiny_b"]
     assert "| as tracked |" in (out / "box_error.md").read_text()

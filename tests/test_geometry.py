@@ -19,6 +19,7 @@ from mtt_runtime.crop import (
     crop,
     crop_into,
     crop_sides,
+    pysot_center_to_box,
 )
 from mtt_runtime.heads import (
     SIZE_EPS,
@@ -82,9 +83,12 @@ def test_context_size_worked_examples():
     assert scale_z == pytest.approx(127 / 200)
 
 
-def test_box_center_conventions_are_pysot_asymmetric():
+def test_the_reported_box_is_the_inverse_of_the_init_convention():
     assert box_to_center((10, 20, 30, 40)) == (24.5, 39.5, 30, 40)  # x + (w-1)/2
-    assert center_to_box(24.5, 39.5, 30, 40) == (9.5, 19.5, 30, 40)  # cx - w/2
+    assert center_to_box(24.5, 39.5, 30, 40) == (10, 20, 30, 40)  # cx - (w-1)/2
+    for box in ((0.0, 0.0, 1.0, 1.0), (3.25, 7.5, 17.0, 9.5)):
+        assert center_to_box(*box_to_center(box)) == box
+    assert pysot_center_to_box(24.5, 39.5, 30, 40) == (9.5, 19.5, 30, 40)  # cx - w/2
 
 
 # -------------------------------------------------------------------------------------- crops
