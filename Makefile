@@ -32,7 +32,7 @@ BENCH_VENV := .venv-bench
 BENCH_STAMP := $(BENCH_VENV)/.installed
 EVAL_DIR := eval_out
 
-.PHONY: install test lint demo eval bench bench-env train-demo tau-ablation clean
+.PHONY: install test lint demo eval bench bench-env train-demo tau-ablation data clean
 
 install: $(STAMP)
 
@@ -50,6 +50,12 @@ test: install
 
 lint: install
 	$(BIN)/ruff check mtt_export mtt_runtime benchmarks tests
+
+# Real imagery (photographs, videos, photographed cutouts) from Debian packages into
+# $(MTT_HOME)/data, with its manifest (docs/real-data.md); a second run downloads nothing.
+# The real-val and real suites of mtt-eval need it.
+data: install
+	$(BIN)/mtt-data fetch
 
 # The committed demo weights, exported, and run on a held-out generated clip (its seed is
 # outside the training range), with the accuracy against the clip's ground truth.
