@@ -1,0 +1,86 @@
+"""Real-imagery samples for training: a random clip or a random still pair from the train split.
+
+``training_clip`` returns the same :class:`~mtt_runtime.synthetic.Clip` that
+``synthetic.generate_clip`` does (frames, boxes, visibility through ``drawn_boxes``), so a
+sampler of generated clips takes it as it is. Libraries are opened once per data folder and
+split and kept, so that decoded photographs are reused from clip to clip.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from mtt_runtime.errors import InputError, MttError
+from mtt_runtime.synthetic import Clip
+
+from .compose import RealClipSpec, compose
+from .library import SourceLibrary, open_library
+from .manifest import default_data_dir
+from .split import TRAIN
+from .stills import StillPair, still_pair_from_photo
+
+_LIBRARIES: dict[tuple[Path, str], SourceLibrary] = {}
+# Seeds of training clips; the real suites use seeds below this, so that no training clip
+# repeats a suite's random draws (their source files differ too: other splits).
+REAL_TRAIN_SEEDS = range(1_000_000, 2**31)
+
+
+def training_library(data_dir: str | os.PathLike[str] | None = None,
+                     split: str = TRAIN) -> SourceLibrary:
+    """The split's library, opened on first use (one-line error without ``make data``)."""
+    key = (Path(data_dir) if data_dir is not None else default_data_dir(), split)
+    if key not in _LIBRARIES:
+        _LIBRARIES[key] = open_library(key[0], split)
+    return _LIBRARIES[key]
+
+
+def random_real_spec(rng: np.random.Generator, frames: int, width: int, height: int,
+                     seed: int) -> RealClipSpec:
+    """A random mix of the conditions the real suites test (sizes as a UAV sees them)."""
+    side = float(np.exp(rng.uniform(np.log(8), np.log(0.28 * min(width, height)))))
+    return RealClipSpec(
+        frames=frames, width=width, height=height, target_side=side,
+        target=str(rng.choice(["cutout", "cutout", "crop"])),
+        background="video" if rng.random() < 0.2 else "image",
+        motion=str(rng.choice(["static", "smooth", "smooth", "fast"])),
+        scale_change=float(rng.uniform(-0.3, 0.4)),
+        aspect_change=float(rng.uniform(-0.4, 0.5)) if rng.random() < 0.3 else 0.0,
+        camera_pan=float(rng.uniform(0, 150)),
+        camera_jitter=float(rng.uniform(0, 2.5)),
+        camera_zoom=float(rng.uniform(-0.3, 0.5)) if rng.random() < 0.4 else 0.0,
+        motion_blur=float(rng.uniform(1, 6)) if rng.random() < 0.3 else 0.0,
+        illumination_change=float(rng.uniform(0, 0.5)) if rng.random() < 0.3 else 0.0,
+        darkness=float(rng.uniform(0.3, 0.75)) if rng.random() < 0.15 else 0.0,
+        occlusion=bool(rng.random() < 0.2),
+        distractor=bool(rng.random() < 0.5),
+        seed=seed,
+    )
+
+
+def training_clip(rng: np.random.Generator, data_dir: str | os.PathLike[str] | None = None,
+                  split: str = TRAIN, frames: int = 80, width: int = 640,
+                  height: int = 360) -> Clip:
+    """A random real-imagery clip from ``split`` (default train) of the data folder."""
+    library = training_library(data_dir, split)
+    for _ in range(100):
+        seed = int(rng.integers(REAL_TRAIN_SEEDS.start, REAL_TRAIN_SEEDS.stop))
+        spec = random_real_spec(rng, frames, width, height, seed)
+        try:
+            return compose(spec, library).clip
+        except MttError:  # a spec that cannot be composed here: draw another
+            continue
+    raise RuntimeError(f"100 random real specs in a row could not be composed from {split}")
+
+
+def training_still_pair(rng: np.random.Generator,
+                        data_dir: str | os.PathLike[str] | None = None, split: str = TRAIN,
+                        size: tuple[int, int] = (640, 360)) -> StillPair:
+    """A random still pair from a photograph of ``split`` (default train)."""
+    library = training_library(data_dir, split)
+    if not library.images:
+        raise InputError(f"no image in the {split} split of {library.data_dir}")
+    entry = library.images[int(rng.integers(len(library.images)))]
+    return still_pair_from_photo(library.photo(entry), rng, size, source=entry.file)
