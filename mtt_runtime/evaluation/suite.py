@@ -27,6 +27,10 @@ Suites:
 ``tiny``
     Two sequences of 5 frames at 160x120, for tests and smoke runs (one leaves the view, so its
     ground truth has NaN rows).
+``real-val``, ``real``
+    Real imagery (photographs, real video, photographed cutouts) from the files ``make data``
+    fetches, each suite drawing only from its own held-out split of source files:
+    :mod:`mtt_runtime.realdata.suites`.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ import hashlib
 import json
 import os
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -115,7 +120,11 @@ SUITES["uav-test"] = _reseeded(TEST_SEED_OFFSETS)
 
 
 def suite_names() -> list[str]:
-    return sorted(SUITES)
+    """The generated suites and the real-imagery ones (``real-val``, ``real``)."""
+    # Imported here: mtt_runtime.realdata.suites imports this module.
+    from mtt_runtime.realdata.suites import REAL_SUITES
+
+    return sorted([*SUITES, *REAL_SUITES])
 
 
 def suite_sequences(name: str) -> tuple[SuiteSequence, ...]:
@@ -152,18 +161,33 @@ def ensure_suite(name: str, cache_dir: str | os.PathLike[str] | None = None) -> 
     Rendering goes to a temporary folder renamed when complete, so an interrupted run or two
     runs at once never leave a half-written suite that a later run would trust.
     """
+    from mtt_runtime.realdata.suites import REAL_SUITES, ensure_real_suite
+
+    if name in REAL_SUITES:  # real imagery: needs `make data`, says so otherwise
+        return ensure_real_suite(name, cache_dir)
     entries = suite_sequences(name)
     base = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     target = base / f"{name}-{suite_digest(entries)}"
+
+    def write_all(work: Path) -> int:
+        for entry in entries:
+            write_sequence(entry, work / entry.name)
+        return len(entries)
+
+    return render_cached(base, target, write_all)
+
+
+def render_cached(base: Path, target: Path, write_all: Callable[[Path], int]) -> Path:
+    """``target``, made by ``write_all(work)`` (which returns how many sequences it wrote)
+    unless a complete copy is there: into a temporary folder renamed when complete."""
     if (target / _COMPLETE).is_file():
         return target
     try:
         base.mkdir(parents=True, exist_ok=True)
         work = base / f".{target.name}.{os.getpid()}.tmp"
         shutil.rmtree(work, ignore_errors=True)
-        for entry in entries:
-            write_sequence(entry, work / entry.name)
-        (work / _COMPLETE).write_text(f"{len(entries)} sequences\n", "utf-8")
+        count = write_all(work)
+        (work / _COMPLETE).write_text(f"{count} sequences\n", "utf-8")
         if target.exists() and not (target / _COMPLETE).is_file():
             shutil.rmtree(target)  # left by a run from before renames were atomic, or by hand
         try:
