@@ -416,7 +416,7 @@ def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
             frame = cv2.filter2D(frame, -1, kernel, borderType=cv2.BORDER_REFLECT)
         if noise_sigma > 0:
             noisy = frame.astype(np.float32) * np.float32(gains[t])
-            noisy += srng.normal(0.0, noise_sigma, size=frame.shape).astype(np.float32)
+            noisy += np.float32(noise_sigma) * srng.standard_normal(frame.shape, np.float32)
             frame = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
         elif gains[t] != 1.0:
             frame = cv2.convertScaleAbs(frame, alpha=float(gains[t]))

@@ -24,8 +24,9 @@ from .packages import CUTOUT, IMAGE, VIDEO
 from .split import files_of_split
 
 MAX_PHOTO_SIDE = 2048
-# Decoded photographs kept at once (each at most 2048 x 1280 x 3 bytes, 7.9 MB).
-PHOTO_CACHE = 24
+# Decoded photographs kept at once (each at most 2048 x 1280 x 3 bytes, 7.9 MB): every
+# photograph of the train split (38 today), so that training decodes each once.
+PHOTO_CACHE = 64
 # Alpha below this (out of 255) is a faint halo or shadow, not the object: it is cleared, so
 # that the cutout's box (its ground truth) is the object's outline.
 ALPHA_FLOOR = 16

@@ -76,24 +76,28 @@ def _render(photo: np.ndarray, to_frame: np.ndarray, size: tuple[int, int]) -> n
     inverse = np.linalg.inv(unhalf @ to_frame @ half)  # frame index -> source index
     # Outside the photograph: its mean colour, as a tracker's crop pads (a mirrored border
     # would show a second copy of the object).
-    mean = tuple(float(v) for v in photo.reshape(-1, 3).mean(axis=0))
+    mean = tuple(float(v) for v in cv2.mean(photo)[:3])
     return cv2.warpAffine(source, inverse[:2], size,
                           flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=mean)
 
 
 def _photometric(rng: np.random.Generator, frame: np.ndarray) -> np.ndarray:
-    image = frame.astype(np.float32) / 255.0
-    image = image ** np.float32(np.exp(rng.uniform(np.log(0.7), np.log(1.4))))
-    gains = rng.uniform(0.9, 1.1, size=3).astype(np.float32)
-    contrast = np.float32(rng.uniform(0.6, 1.3))
-    brightness = np.float32(rng.uniform(-0.12, 0.12))
-    image = (image * gains - 0.5) * contrast + 0.5 + brightness
+    """Gamma, colour balance, contrast and brightness (one lookup table per channel), then
+    sometimes a defocus blur, then sensor noise."""
+    gamma = float(np.exp(rng.uniform(np.log(0.7), np.log(1.4))))
+    gains = rng.uniform(0.9, 1.1, size=3)
+    contrast = rng.uniform(0.6, 1.3)
+    brightness = rng.uniform(-0.12, 0.12)
+    levels = (np.arange(256) / 255.0) ** gamma
+    table = ((levels[:, None] * gains - 0.5) * contrast + 0.5 + brightness) * 255.0
+    table = np.clip(np.rint(table), 0, 255).astype(np.uint8).reshape(256, 1, 3)
+    image = cv2.LUT(frame, table)
     if rng.random() < 0.3:
         image = cv2.GaussianBlur(image, (0, 0), float(rng.uniform(0.5, 1.5)))
-    image = image * 255.0 + rng.normal(0.0, rng.uniform(0, 5), size=image.shape).astype(
-        np.float32)
-    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+    noisy = image.astype(np.float32)
+    noisy += np.float32(rng.uniform(0, 5)) * rng.standard_normal(image.shape, np.float32)
+    return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
 
 
 def still_pair_from_photo(
