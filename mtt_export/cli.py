@@ -281,6 +281,15 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
               show_default=True,
               help="auto: bf16 autocast where the CPU has native bf16 (AVX512-BF16 or AMX; "
                    "about half the step time), else fp32. The log says which ran.")
+@click.option("--real-share", type=float, default=0.0, show_default=True,
+              help="Share of the training sequences made of real imagery (make data's train "
+                   "split): real cut-outs over real photographs and video frames, a moving "
+                   "camera.")
+@click.option("--still-share", type=float, default=0.0, show_default=True,
+              help="Share of still pairs: one real photograph seen twice, the second view "
+                   "under a random similarity and photometric change.")
+@click.option("--data-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Real imagery folder [default: $MTT_HOME/data, where make data puts it].")
 @click.option("--data-worker/--no-data-worker", default=True, show_default=True,
               help="Cut the batches in a worker process while the network steps (the same "
                    "batches as in-process).")
@@ -288,6 +297,7 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
 def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_start: float,
                lr_end: float, stop_after: int | None, resume: bool, init_from: Path | None,
                mix: str, crops: str, scale_jitter: float, precision: str,
+               real_share: float, still_share: float, data_dir: Path | None,
                data_worker: bool) -> None:
     """Train MT-Track on generated sequences into OUT (model.pt, resume.pt, log.jsonl).
 
@@ -307,7 +317,8 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
         raise InputError(f"--width {width}: must lie in 0.05..4")
     cfg = TrainConfig(width=width, steps=steps, batch=batch, seed=seed, lr_start=lr_start,
                       lr_end=lr_end, mix=mix, crops=crops, scale_jitter=scale_jitter,
-                      precision=precision)
+                      precision=precision, real_share=real_share, still_share=still_share,
+                      data_dir=str(data_dir) if data_dir else "")
     start = _load(init_from, False) if init_from is not None else None
     train(cfg, out, resume=resume, log=lambda line: click.echo(line, err=True),
           stop_after=stop_after, init_from=start, data_worker=data_worker)

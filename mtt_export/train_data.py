@@ -20,6 +20,8 @@ from torch import Tensor
 from mtt_runtime.constants import TrackingConstants
 from mtt_runtime.crop import box_to_center, channel_mean, crop, crop_sides
 from mtt_runtime.errors import InputError, MttError
+from mtt_runtime.realdata.stills import StillPair
+from mtt_runtime.realdata.training import training_clip, training_still_pair
 from mtt_runtime.synthetic.clips import Clip, ClipSpec, generate_clip
 
 from .config import ModelConfig
@@ -65,10 +67,21 @@ class TrainConfig:
     # "auto": bf16 autocast where the CPU computes bf16 natively (about halves a step), else
     # fp32; "fp32" or "bf16" force one.
     precision: str = "auto"
+    # Shares of the pool's sequences made of real imagery (``make data``'s train split): real
+    # cut-outs over real photographs and video frames seen by a moving camera, and still pairs
+    # (one photograph, the second view under a similarity and a photometric change). The rest
+    # are generated from ``mix``.
+    real_share: float = 0.0
+    still_share: float = 0.0
+    data_dir: str = ""  # the real imagery's folder; "" is $MTT_HOME/data
 
     def __post_init__(self) -> None:
         if self.mix not in SPEC_MIXES:
             raise InputError(f"unknown sequence mix {self.mix!r} (one of {', '.join(SPEC_MIXES)})")
+        if not (0.0 <= self.real_share <= 1.0 and 0.0 <= self.still_share <= 1.0
+                and self.real_share + self.still_share <= 1.0):
+            raise InputError(f"--real-share {self.real_share} and --still-share "
+                             f"{self.still_share}: each in 0..1, together at most 1")
         if self.precision not in ("auto", "fp32", "bf16"):
             raise InputError(f"unknown precision {self.precision!r} (auto, fp32 or bf16)")
         if self.crops not in ("tracking", "centred"):
@@ -129,15 +142,48 @@ SPEC_MIXES: dict[str, Callable[[np.random.Generator, int, int], ClipSpec]] = {
 }
 
 
+# Of the real clips, the share at 176x144 with targets up to 0.45 of the frame's short side (a
+# face in a car's webcam): the search crop is then larger than the frame, and the size answer
+# must not grow into the padding.
+SMALL_FRAME_SHARE = 0.2
+
+
 class SequencePool:
-    """A rolling pool of generated sequences (generation is cheap, memory is not)."""
+    """A rolling pool of training sequences (making one is cheap, memory is not).
+
+    ``template_frames[i]`` lists the frames of ``clips[i]`` a template may come from (None:
+    any that shows the whole target); a still pair's template is its first view only.
+    """
 
     def __init__(self, cfg: TrainConfig, rng: np.random.Generator) -> None:
         self.cfg = cfg
         self.rng = rng
-        self.clips = [self._new() for _ in range(cfg.pool)]
+        self.clips: list[Clip] = []
+        self.template_frames: list[np.ndarray | None] = []
+        for _ in range(cfg.pool):
+            clip, templates = self._new()
+            self.clips.append(clip)
+            self.template_frames.append(templates)
 
-    def _new(self) -> Clip:
+    def _new(self) -> tuple[Clip, np.ndarray | None]:
+        cfg = self.cfg
+        if cfg.real_share or cfg.still_share:  # no extra draw when only generated ones are asked
+            kind = self.rng.random()
+            data_dir = cfg.data_dir or None
+            if kind < cfg.still_share:
+                pair = training_still_pair(self.rng, data_dir)
+                return still_clip(pair, cfg.previous_frames + 2), np.array([0])
+            if kind < cfg.still_share + cfg.real_share:
+                # Half as long as the generated ones: a real clip costs a few times more to make.
+                frames = max(cfg.clip_frames // 2, cfg.previous_frames + 3)
+                if self.rng.random() < SMALL_FRAME_SHARE:
+                    # A small frame with a large target: its search crop overhangs the frame.
+                    return training_clip(self.rng, data_dir, frames=frames, width=176,
+                                         height=144, max_side_share=0.45), None
+                return training_clip(self.rng, data_dir, frames=frames), None
+        return self._generated(), None
+
+    def _generated(self) -> Clip:
         seed = int(self.rng.integers(TRAIN_SEEDS.start, TRAIN_SEEDS.stop))
         for _ in range(100):
             spec = SPEC_MIXES[self.cfg.mix](self.rng, self.cfg.clip_frames, seed)
@@ -149,7 +195,20 @@ class SequencePool:
 
     def refresh(self) -> None:
         for _ in range(self.cfg.refresh):
-            self.clips[int(self.rng.integers(len(self.clips)))] = self._new()
+            i = int(self.rng.integers(len(self.clips)))
+            self.clips[i], self.template_frames[i] = self._new()
+
+
+def still_clip(pair: StillPair, search_frames: int) -> Clip:
+    """A still pair as a clip: the template view, then the search view ``search_frames``
+    times (a target that does not move between the search frames)."""
+    frames = [pair.template] + [pair.search] * search_frames
+    boxes = np.stack([pair.template_box] + [pair.search_box] * search_frames).astype(np.float64)
+    height, width = pair.template.shape[:2]
+    spec = ClipSpec(frames=len(frames), width=width, height=height,
+                    target_size=(max(float(pair.template_box[2]), 2.0),
+                                 max(float(pair.template_box[3]), 2.0)))
+    return Clip(frames=frames, boxes=boxes, attributes=[], spec=spec, drawn_boxes=boxes.copy())
 
 
 @dataclass
@@ -161,10 +220,11 @@ class Batch:
 
 
 def _pick_frames(clip: Clip, length: int, max_gap: int, rng: np.random.Generator,
-                 stride: int = 1) -> tuple[int, int] | None:
+                 stride: int = 1, allowed_templates: np.ndarray | None = None,
+                 ) -> tuple[int, int] | None:
     """A current frame whose window of ``length`` frames, ``stride`` apart and ending at it,
     all show the target (at least 3 px of it), and a template frame at most ``max_gap`` away
-    that shows all of it."""
+    that shows all of it (one of ``allowed_templates`` when given)."""
     boxes = clip.boxes
     drawn = clip.drawn_boxes if clip.drawn_boxes is not None else boxes
     seen = np.isfinite(boxes).all(axis=1) & (np.nan_to_num(boxes[:, 2:]) >= 3).all(axis=1)
@@ -178,6 +238,8 @@ def _pick_frames(clip: Clip, length: int, max_gap: int, rng: np.random.Generator
         return None
     current = int(currents[rng.integers(len(currents))])
     templates = np.flatnonzero(whole)
+    if allowed_templates is not None:
+        templates = np.intersect1d(templates, allowed_templates)
     templates = templates[np.abs(templates - current) <= max_gap]
     if len(templates) == 0:
         return None
@@ -206,10 +268,12 @@ def sample_batch(pool: SequencePool, cfg: TrainConfig, c: TrackingConstants) -> 
         if attempts > 100 * cfg.batch:
             raise RuntimeError("no usable sample in the sequence pool: the targets are hidden "
                                "or out of the head's reach in every window tried")
-        clip = pool.clips[int(rng.integers(len(pool.clips)))]
+        pick = int(rng.integers(len(pool.clips)))
+        clip = pool.clips[pick]
         stride = 2 if tracking and rng.random() < cfg.skip_frames else 1
         # Tracking crops also need the frame before the window: its box places the first crop.
-        picked = _pick_frames(clip, length + tracking, cfg.max_gap, rng, stride)
+        picked = _pick_frames(clip, length + tracking, cfg.max_gap, rng, stride,
+                              pool.template_frames[pick])
         if picked is None:  # the target is hidden too often in this clip: draw another
             continue
         current, t_idx = picked

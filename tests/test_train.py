@@ -326,3 +326,37 @@ def test_bf16_is_chosen_only_where_the_cpu_has_it(monkeypatch: pytest.MonkeyPatc
     assert train.resolve_precision("fp32") == "fp32"
     with pytest.raises(InputError, match="unknown precision"):
         TrainConfig(precision="fp16")
+
+
+def test_a_still_pair_trains_with_its_first_view_as_template(fresh_model) -> None:
+    from mtt_export.train_data import _pick_frames, still_clip, template_crop
+    from mtt_runtime.realdata.stills import still_pair_from_photo
+
+    rng = np.random.default_rng(2)
+    photo = rng.integers(0, 255, size=(300, 400, 3), dtype=np.uint8)
+    pair = still_pair_from_photo(photo, rng, size=(320, 240))
+    clip = still_clip(pair, 5)
+    assert len(clip.frames) == 6 and np.array_equal(clip.boxes[0], pair.template_box)
+    assert all(np.array_equal(b, pair.search_box) for b in clip.boxes[1:])
+    # Any view would do as a template without the restriction; with it, only the first.
+    picks = {_pick_frames(clip, 5, 100, np.random.default_rng(s), 1, np.array([0]))[1]
+             for s in range(20)}
+    assert picks == {0}
+    free = {_pick_frames(clip, 5, 100, np.random.default_rng(s))[1] for s in range(20)}
+    assert free - {0}
+
+    cfg = TrainConfig(batch=2, pool=1, clip_frames=12, crops="centred", shift=0.0,
+                      scale_jitter=0.0)
+    c = tracking_constants(fresh_model)
+    pool = SequencePool(cfg, np.random.default_rng(0))
+    pool.clips[0], pool.template_frames[0] = clip, np.array([0])
+    batch = sample_batch(pool, cfg, c)
+    assert torch.equal(batch.template[0], torch.from_numpy(template_crop(clip, 0, c)))
+    assert torch.isfinite(batch.target).all()
+
+
+def test_real_and_still_shares_are_bounded() -> None:
+    with pytest.raises(InputError, match="together at most 1"):
+        TrainConfig(real_share=0.7, still_share=0.4)
+    with pytest.raises(InputError, match="each in 0..1"):
+        TrainConfig(real_share=-0.1)
