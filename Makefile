@@ -26,6 +26,10 @@ TRAIN2_ARGS := --mix uav --steps 1200 --batch 8 --width 0.25 --seed 1 --lr-start
 # instead of reading it off the crop's scale (which, in tracking, inflated every box).
 TRAIN3_ARGS := --mix uav --steps 400 --batch 8 --width 0.25 --seed 2 --lr-start 3e-3 \
 	--lr-end 3e-4 --scale-jitter 0.4
+# A fourth phase adds real imagery (make data's train split): half the sequences are real
+# cut-outs over real photographs and video frames, a tenth are still pairs of one photograph.
+TRAIN4_ARGS := --mix uav --real-share 0.5 --still-share 0.1 --steps 4000 --batch 8 --width 0.25 \
+	--seed 3 --lr-start 3e-3 --lr-end 3e-4 --scale-jitter 0.4
 # KCF and CSRT live in opencv-contrib-python-headless, which installs the same `cv2` module as
 # the runtime's opencv-python-headless: the two must not share a venv, so rivals get their own.
 BENCH_VENV := .venv-bench
@@ -67,14 +71,16 @@ demo: install
 		--output $(DEMO_DIR)/boxes.txt --json $(DEMO_DIR)/track.json \
 		--save-video $(DEMO_DIR)/tracked.mp4 --gt $(DEMO_DIR)/clip.mp4.gt.txt
 
-# Retrain the demo checkpoint from scratch (seeded) into demo_out/train3/model.pt.
-train-demo: install
+# Retrain the demo checkpoint from scratch (seeded) into demo_out/train4/model.pt; the fourth
+# phase resumes where it stopped (it needs make data).
+train-demo: install data
 	$(BIN)/mtt-train $(DEMO_DIR)/train $(TRAIN_ARGS) --no-resume
 	$(BIN)/mtt-train $(DEMO_DIR)/train2 --init-from $(DEMO_DIR)/train/model.pt $(TRAIN2_ARGS) \
 		--no-resume
 	$(BIN)/mtt-train $(DEMO_DIR)/train3 --init-from $(DEMO_DIR)/train2/model.pt $(TRAIN3_ARGS) \
 		--no-resume
-	@echo "to use it: cp $(DEMO_DIR)/train3/model.pt $(DEMO_WEIGHTS) && make demo"
+	$(BIN)/mtt-train $(DEMO_DIR)/train4 --init-from $(DEMO_DIR)/train3/model.pt $(TRAIN4_ARGS)
+	@echo "to use it: cp $(DEMO_DIR)/train4/model.pt $(DEMO_WEIGHTS) && make demo"
 
 $(BENCH_STAMP): pyproject.toml
 	$(PY) -m venv $(BENCH_VENV)
@@ -89,12 +95,17 @@ bench-env: $(BENCH_STAMP)
 $(DEMO_MODEL)/manifest.json: $(DEMO_WEIGHTS) Makefile | $(STAMP)
 	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force $(DEMO_CONSTANTS)
 
-# The two held-out benchmarks (seeds in mtt_runtime/evaluation/suite.py): `uav` (12 sequences)
-# and `uav-test` (the same conditions on 36 other seeds), each through mtt-eval, then the OpenCV
-# rivals through the same harness; tables and plots go to benchmarks/results/ (uav) and
-# benchmarks/results/uav-test/. Last, where MT-Track's box error comes from on each (its network's
+# The held-out benchmarks: `real` (32 sequences of real imagery from sources training never
+# sees; make data), then the generated `uav` (12 sequences) and `uav-test` (the same conditions
+# on 36 other seeds; seeds in mtt_runtime/evaluation/suite.py), each through mtt-eval, then the
+# OpenCV rivals through the same harness; tables and plots go to benchmarks/results/real/,
+# benchmarks/results/ (uav) and benchmarks/results/uav-test/. Last, where MT-Track's box error comes from on each (its network's
 # own centre bias, and oracle AUCs with the true size or centre): box_error.md beside them.
-eval: install $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
+eval: install data $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
+	$(BIN)/mtt-eval --suite real --model $(DEMO_MODEL) --out $(EVAL_DIR)/real
+	$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite real --trackers MIL,KCF,CSRT \
+		--with MT-Track=$(EVAL_DIR)/real --work $(EVAL_DIR)/real/rivals \
+		--out benchmarks/results/real
 	$(BIN)/mtt-eval --suite uav --model $(DEMO_MODEL) --out $(EVAL_DIR)
 	$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite uav --trackers MIL,KCF,CSRT \
 		--with MT-Track=$(EVAL_DIR) --work $(EVAL_DIR)/rivals --out benchmarks/results
