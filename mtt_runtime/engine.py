@@ -15,10 +15,12 @@ from typing import Protocol
 import numpy as np
 import onnxruntime as ort
 
+from .bindings import resolve_bindings
 from .constants import TrackingConstants
 from .errors import ModelError
 from .geometry import roi_windows
-from .manifest import GRAPH_NAMES, Manifest, load_manifest, split_binding
+from .manifest import GRAPH_NAMES, Manifest, load_manifest
+from .threads import check_threads
 
 
 @dataclass
@@ -63,9 +65,16 @@ class Engine(Protocol):
 class SessionConfig:
     """How onnxruntime runs the graphs. Defaults: CPU, onnxruntime's own thread count."""
 
-    threads: int = 0  # intra-op threads; 0 lets onnxruntime choose
+    threads: int = 0  # intra-op threads; 0 lets onnxruntime choose; at most the usable cores
     providers: tuple[str, ...] = ("CPUExecutionProvider",)
     optimization: str = "all"  # disable | basic | extended | all
+    # The three sessions have a thread pool each and run one after another on the same cores:
+    # a pool that spins after its run takes the cores from the next one (benchmarks/
+    # thread_modes.py measures the choices side by side).
+    spinning: bool = False
+
+    def __post_init__(self) -> None:
+        check_threads(self.threads)
 
     def session_options(self) -> ort.SessionOptions:
         levels = {
@@ -82,6 +91,8 @@ class SessionConfig:
         opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         opts.graph_optimization_level = levels[self.optimization]
         opts.log_severity_level = 3  # warnings from onnxruntime are not the user's business
+        opts.add_session_config_entry("session.intra_op.allow_spinning",
+                                      "1" if self.spinning else "0")
         return opts
 
 
@@ -90,8 +101,10 @@ class OnnxEngine:
 
     def __init__(
         self, model_dir: str | Path, session: SessionConfig | None = None,
-        manifest: Manifest | None = None,
+        manifest: Manifest | None = None, graph_files: dict[str, Path] | None = None,
     ) -> None:
+        """``graph_files`` runs other graphs with the same tensors (the int8 variant) instead
+        of the manifest's fp32 ones."""
         self.model_dir = Path(model_dir)
         self.manifest = manifest or load_manifest(self.model_dir)
         self.constants = self.manifest.constants
@@ -106,7 +119,7 @@ class OnnxEngine:
         opts = self.session_config.session_options()
         self.sessions: dict[str, ort.InferenceSession] = {}
         for name in GRAPH_NAMES:
-            path = self.model_dir / self.manifest.graphs[name].file
+            path = (graph_files or {}).get(name) or self.model_dir / self.manifest.graphs[name].file
             try:
                 self.sessions[name] = ort.InferenceSession(
                     str(path), sess_options=opts, providers=list(self.session_config.providers)
@@ -117,50 +130,12 @@ class OnnxEngine:
 
     def _bind(self) -> None:
         """Resolve every name the per-frame calls need once, so frames only index lists."""
-        m = self.manifest
-
-        def tensor(binding: str, graph: str) -> str:
-            g, t = split_binding(binding)
-            if g != graph:
-                raise ModelError(f"manifest binds {binding} where {graph} was expected")
-            return t
-
-        backbone = m.states("backbone")
-        singles = {role: m.states(role) for role in ("template", "memory", "previous", "history")}
-        if not backbone or any(len(v) != 1 for v in singles.values()):
-            raise ModelError(
-                "manifest state must hold backbone, template, memory, previous and history"
-            )
-        template, memory, previous, history = (singles[r][0] for r in singles)
-        embed, corr, refine = GRAPH_NAMES
-
-        self._embed_inputs = [
-            tensor(m.runtime_inputs["template_crop"], embed),
-            tensor(m.runtime_inputs["first_search_crop"], embed),
-        ]
-        self._embed_outputs = [tensor(s.init, embed) for s in backbone] + [
-            tensor(s.init, embed) for s in (template, memory, previous, history)
-        ]
-        self._n_backbone = len(backbone)
-
-        self._corr_search = tensor(m.runtime_inputs["search_crop"], corr)
-        self._corr_state_inputs = [tensor(s.input, corr) for s in backbone] + [
-            tensor(s.input, corr) for s in (template, memory, previous)
-        ]
-        corr_map_out, refine_map_in = next(
-            (split_binding(src)[1], split_binding(dst)[1])
-            for src, dst in m.feeds.items()
-            if split_binding(src)[0] == corr and split_binding(dst)[0] == refine
-        )
-        self._corr_outputs = [
-            corr_map_out,
-            tensor(m.runtime_outputs["search_feature"], corr),
-            *[tensor(s.next, corr) for s in backbone],
-        ]
-        self._refine_inputs = [refine_map_in, tensor(history.input, refine)]
-        self._refine_outputs = [
-            tensor(m.runtime_outputs[r], refine) for r in ("cls", "quality", "loc")
-        ] + [tensor(history.next, refine)]
+        b = resolve_bindings(self.manifest)
+        self._embed_inputs, self._embed_outputs = list(b.embed_inputs), list(b.embed_outputs)
+        self._n_backbone = b.n_backbone
+        self._corr_search, self._corr_state_inputs = b.corr_search, list(b.corr_state_inputs)
+        self._corr_outputs = list(b.corr_outputs)
+        self._refine_inputs, self._refine_outputs = list(b.refine_inputs), list(b.refine_outputs)
 
     def embed(self, template_crops: np.ndarray, search_crops: np.ndarray) -> StateBatch:
         feeds = dict(zip(self._embed_inputs, (template_crops, search_crops), strict=True))

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .engine import Engine, OnnxEngine, SessionConfig, StateBatch
+from .engine import Engine, StateBatch
+from .engine_factory import make_engine
 from .geometry import (
     box_to_center,
     center_to_box,
@@ -159,13 +160,15 @@ class Tracker:
         providers: Sequence[str] = ("CPUExecutionProvider",),
         optimization: str = "all",
         memory_update: bool = True,
+        precision: str = "fp32",
     ) -> None:
         """``tau`` overrides the model's threshold; ``memory_update=False`` turns the tau rule
-        off (the template memory keeps the first frame's descriptor: the paper's ablation)."""
+        off (the template memory keeps the first frame's descriptor: the paper's ablation).
+        ``precision`` (fp32 | bf16 | int8) and ``threads`` pick the engine of a model folder
+        (``make_engine``); both raise ValueError when out of range."""
         if isinstance(model, (str, os.PathLike)):
-            model = OnnxEngine(
-                model, SessionConfig(threads, tuple(providers), optimization)
-            )
+            model = make_engine(model, precision=precision, threads=threads,
+                                provider=tuple(providers), optimization=optimization)
         self.engine: Engine = model
         self.constants = model.constants if tau is None else model.constants.replace(tau=tau)
         self.memory_update = memory_update

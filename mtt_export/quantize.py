@@ -1,0 +1,267 @@
+"""int8 graphs by static quantization, calibrated on real frames.
+
+``quantize_model(model_dir, frames)`` writes ``<graph>.int8.onnx`` beside each fp32 graph and
+lists them, with their SHA-256, under the manifest's ``variants.int8`` (``mtt_runtime.variants``).
+
+Calibration inputs are what the graphs see when tracking: the fp32 tracker (the runtime's own
+crop code, on the fp32 graphs) runs over the calibration frames, and a recording engine keeps
+every feed of every graph call: crops, and the state tensors those fp32 graphs produced.
+onnxruntime's ``quantize_static`` then takes activation ranges from them (QDQ format, per-channel
+int8 weights, uint8 activations), on convolutions only. These stay fp32:
+
+- the last convolution of each head (cls, quality, loc): a quantized head is a known failure of
+  int8 Siamese trackers (the scores decide the box);
+- the convolution that makes the correlation map from the depth-wise correlation: its input has
+  a range that uint8 cannot hold (quantized, the map was 7 % off and boxes grew by a third over
+  150 frames of the demo weights);
+- ``template_embed``, which runs once per track: the variant lists the fp32 graph for it (its
+  int8 version moved the demo's boxes for no per-frame gain).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import onnx
+from onnxruntime.quantization import (
+    CalibrationDataReader,
+    CalibrationMethod,
+    QuantFormat,
+    QuantType,
+    quantize_static,
+)
+
+from mtt_runtime.bindings import resolve_bindings
+from mtt_runtime.engine import Correlation, Heads, OnnxEngine, SessionConfig, StateBatch
+from mtt_runtime.errors import MttError
+from mtt_runtime.manifest import GRAPH_NAMES, MANIFEST_NAME, load_manifest, sha256_of
+from mtt_runtime.tracker import Box, Tracker
+from mtt_runtime.variants import VARIANTS_KEY
+
+from .verify import relative_difference
+
+VARIANT = "int8"
+# Ops that end a head's path back from its output: the layer that computes the head.
+HEAD_OPS = ("Conv", "ConvTranspose", "Gemm", "MatMul")
+HEAD_OUTPUTS = ("cls", "quality", "loc")
+# Convolutions are 95 % of the graph time; quantizing the attention MatMuls and the element-wise
+# ops as well cost accuracy (the correlation map 48 % off) for little time.
+QUANTIZED_OPS: tuple[str, ...] | None = ("Conv",)
+# The graphs the variant quantizes; the others it takes as they are.
+QUANTIZED_GRAPHS = ("temporal_correlation", "mutual_transformer")
+# Calibration tracks restart every this many frames, so template_embed is calibrated on more
+# than one frame and every track is short enough to stay on what it started on.
+SEGMENT = 4
+TARGETS = 3  # targets per calibration frame (one batch)
+# At most this many feeds of each graph, one in four, are held out of calibration to measure
+# the int8 graph against fp32.
+HELD_OUT = 4
+
+
+class QuantizeError(MttError):
+    """Quantization could not run or write its graphs."""
+
+
+class RecordingEngine:
+    """An engine that runs ``inner`` and keeps a copy of every call's feeds, by tensor name."""
+
+    def __init__(self, inner: OnnxEngine) -> None:
+        self.inner = inner
+        self.constants = inner.constants
+        self.bindings = resolve_bindings(inner.manifest)
+        self.feeds: dict[str, list[dict[str, np.ndarray]]] = {g: [] for g in GRAPH_NAMES}
+
+    def embed(self, template_crops: np.ndarray, search_crops: np.ndarray) -> StateBatch:
+        b = self.bindings
+        self.feeds["template_embed"].append(
+            {b.embed_inputs[0]: template_crops.copy(), b.embed_inputs[1]: search_crops.copy()})
+        return self.inner.embed(template_crops, search_crops)
+
+    def correlate(self, search_crops: np.ndarray, state: StateBatch) -> Correlation:
+        b = self.bindings
+        values = (*state.backbone, state.template, state.memory, state.previous)
+        feeds = {n: np.array(v) for n, v in zip(b.corr_state_inputs, values, strict=True)}
+        feeds[b.corr_search] = search_crops.copy()
+        self.feeds["temporal_correlation"].append(feeds)
+        return self.inner.correlate(search_crops, state)
+
+    def refine(self, corr_map: np.ndarray, history: np.ndarray) -> Heads:
+        b = self.bindings
+        self.feeds["mutual_transformer"].append(
+            {b.refine_inputs[0]: corr_map.copy(), b.refine_inputs[1]: np.array(history)})
+        return self.inner.refine(corr_map, history)
+
+    def roi(self, feature: np.ndarray, centers: np.ndarray) -> np.ndarray:
+        return self.inner.roi(feature, centers)
+
+
+def default_boxes(frame_shape: tuple[int, ...], n: int = TARGETS) -> list[Box]:
+    """``n`` square boxes a sixth of the short side across, at the centre and either side:
+    calibration frames come without boxes, and the ranges depend on crop content, not on which
+    object is tracked."""
+    height, width = frame_shape[:2]
+    side = max(8.0, min(height, width) / 6.0)
+    boxes = []
+    for i in range(n):
+        cx = width * (0.5 + 0.25 * ((i + 1) // 2) * (1 if i % 2 else -1))
+        cy = height * 0.5
+        boxes.append((min(max(cx - side / 2, 0.0), width - side),
+                      min(max(cy - side / 2, 0.0), height - side), side, side))
+    return boxes
+
+
+def collect_feeds(
+    model_dir: Path, frames: Iterable[np.ndarray], boxes: Sequence[Box] | None = None,
+    segment: int = SEGMENT, threads: int = 0,
+) -> dict[str, list[dict[str, np.ndarray]]]:
+    """Every graph's feeds while the fp32 tracker follows ``boxes`` (default: ``default_boxes``)
+    through ``frames``, restarting on the current frame every ``segment`` frames."""
+    engine = RecordingEngine(OnnxEngine(model_dir, SessionConfig(threads)))
+    tracker = Tracker(engine)
+    states = None
+    for i, frame in enumerate(frames):
+        if i % segment == 0:
+            states = tracker.start(frame, list(boxes or default_boxes(frame.shape)))
+        else:
+            assert states is not None
+            states, _ = tracker.advance(frame, states)
+    if not engine.feeds["temporal_correlation"]:
+        raise QuantizeError("calibration needs at least 2 frames")
+    return engine.feeds
+
+
+class _Feeds(CalibrationDataReader):
+    def __init__(self, feeds: Sequence[dict[str, np.ndarray]]) -> None:
+        self._feeds = iter(feeds)
+
+    def get_next(self) -> dict[str, np.ndarray] | None:
+        return next(self._feeds, None)
+
+
+def head_nodes(graph: onnx.ModelProto, outputs: Iterable[str]) -> list[str]:
+    """The names of the last HEAD_OPS node on every path back from each of ``outputs``."""
+    producer = {o: n for n in graph.graph.node for o in n.output}
+    found: list[str] = []
+    for name in outputs:
+        stack, seen = [name], set()
+        while stack:
+            tensor = stack.pop()
+            node = producer.get(tensor)
+            if node is None or id(node) in seen:
+                continue
+            seen.add(id(node))
+            if node.op_type in HEAD_OPS:
+                if node.name not in found:
+                    found.append(node.name)
+                continue
+            stack.extend(node.input)
+    return found
+
+
+@dataclass
+class QuantizeReport:
+    """What was written, and how far each int8 graph's outputs are from fp32 on held-out feeds
+    (``verify.relative_difference``: max |int8 - fp32| / max |fp32|)."""
+
+    files: dict[str, str] = field(default_factory=dict)
+    fp32_nodes: dict[str, list[str]] = field(default_factory=dict)
+    calibration: dict[str, int] = field(default_factory=dict)  # graph -> feeds used
+    parity: dict[str, dict[str, float]] = field(default_factory=dict)
+
+
+def _parity(fp32: Path, int8: Path, feeds: Sequence[dict[str, np.ndarray]]) -> dict[str, float]:
+    import onnxruntime as ort
+
+    opts = SessionConfig().session_options()
+    a = ort.InferenceSession(str(fp32), opts, providers=["CPUExecutionProvider"])
+    b = ort.InferenceSession(str(int8), opts, providers=["CPUExecutionProvider"])
+    names = [o.name for o in a.get_outputs()]
+    worst = dict.fromkeys(names, 0.0)
+    for feed in feeds:
+        for n, x, y in zip(names, a.run(names, feed), b.run(names, feed), strict=True):
+            worst[n] = max(worst[n], relative_difference(y, x))
+    return worst
+
+
+def quantize_model(
+    model_dir: str | Path,
+    frames: Iterable[np.ndarray],
+    boxes: Sequence[Box] | None = None,
+    method: str = "minmax",
+    progress: Callable[[str], None] = lambda _: None,
+    source: str = "",
+    op_types: Sequence[str] | None = QUANTIZED_OPS,
+    exclude: Sequence[str] = (),
+    graphs: Sequence[str] = QUANTIZED_GRAPHS,
+) -> QuantizeReport:
+    """Write the int8 graphs of ``model_dir`` (calibrated on ``frames``) and list them in its
+    manifest, which is replaced atomically; the fp32 graphs are left as they are.
+
+    ``op_types``: the op types quantized (None: all that onnxruntime can); ``exclude``: more
+    node names kept fp32; ``graphs``: which graphs get an int8 version."""
+    model_dir = Path(model_dir)
+    manifest = load_manifest(model_dir)
+    methods = {"minmax": CalibrationMethod.MinMax, "percentile": CalibrationMethod.Percentile,
+               "entropy": CalibrationMethod.Entropy}
+    if method not in methods:
+        raise QuantizeError(f"calibration method {method!r}: not one of {', '.join(methods)}")
+    progress("tracking the calibration frames with the fp32 graphs")
+    feeds = collect_feeds(model_dir, frames, boxes)
+    report = QuantizeReport()
+    bindings = resolve_bindings(manifest)
+    # Per graph, the outputs whose last layer stays fp32.
+    exact = {GRAPH_NAMES[1]: [bindings.corr_outputs[0]],
+             GRAPH_NAMES[2]: [manifest.runtime_outputs[h].partition(":")[2]
+                              for h in HEAD_OUTPUTS]}
+    for name in GRAPH_NAMES:
+        fp32 = model_dir / manifest.graphs[name].file
+        if name not in graphs:
+            report.files[name] = fp32.name
+            continue
+        out = fp32.with_name(f"{fp32.stem}.{VARIANT}.onnx")
+        samples = feeds[name]
+        n_held = min(HELD_OUT, len(samples) // 4)
+        calib, held = samples[:len(samples) - n_held], samples[len(samples) - n_held:] or samples
+        keep = head_nodes(onnx.load(str(fp32)), exact.get(name, []))
+        progress(f"quantizing {name} ({len(calib)} calibration feeds, fp32: {', '.join(keep)})")
+        try:
+            quantize_static(
+                str(fp32), str(out), _Feeds(calib),
+                quant_format=QuantFormat.QDQ, per_channel=True,
+                activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                calibrate_method=methods[method], nodes_to_exclude=[*keep, *exclude],
+                op_types_to_quantize=list(op_types) if op_types else None,
+                calibration_providers=["CPUExecutionProvider"],
+            )
+        except Exception as exc:  # onnxruntime's quantizer raises many types
+            out.unlink(missing_ok=True)
+            raise QuantizeError(f"quantizing {name} failed: {exc}") from None
+        report.files[name] = out.name
+        report.fp32_nodes[name] = keep
+        report.calibration[name] = len(calib)
+        report.parity[name] = _parity(fp32, out, held)
+    _write_variant(model_dir, report, method, source)
+    return report
+
+
+def _write_variant(model_dir: Path, report: QuantizeReport, method: str, source: str) -> None:
+    path = model_dir / MANIFEST_NAME
+    raw = json.loads(path.read_text())
+    raw.setdefault(VARIANTS_KEY, {})[VARIANT] = {
+        "graphs": {name: {"file": f, "sha256": sha256_of(model_dir / f)}
+                   for name, f in report.files.items()},
+        "method": "onnxruntime quantize_static, QDQ, per-channel int8 weights, uint8 "
+                  f"activations, {method} calibration",
+        "quantized_graphs": [n for n in report.files if n in report.calibration],
+        "calibration": {"source": source, "feeds": report.calibration},
+        "fp32_nodes": report.fp32_nodes,
+        "parity": report.parity,
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(raw, indent=2) + "\n")
+    os.replace(tmp, path)

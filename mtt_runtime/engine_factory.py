@@ -1,0 +1,73 @@
+"""``make_engine``: the engine that runs a model folder at a given precision.
+
+| precision | graphs | engine |
+|---|---|---|
+| fp32 | the exported ones | onnxruntime (``OnnxEngine``), any execution provider |
+| bf16 | the exported ones | OpenVINO's CPU runtime, inference precision hint bf16 |
+| int8 | the folder's int8 variant | ``INT8_BACKEND`` (see below) |
+
+Every check that needs no model loading (precision, threads, provider for OpenVINO) comes first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from .engine import Engine, OnnxEngine, SessionConfig
+from .manifest import load_manifest
+from .precision import PrecisionError, check_precision
+from .threads import check_threads
+from .variants import variant_graph_files
+
+CPU = "CPUExecutionProvider"
+BACKENDS = ("onnxruntime", "openvino")
+# Which runtime runs the int8 graphs by default. Both run the same QDQ graphs; onnxruntime
+# needs no extra package (benchmarks/results/bench.md has the two side by side).
+INT8_BACKEND = "onnxruntime"
+
+
+def make_engine(
+    model_dir: str | Path,
+    precision: str = "fp32",
+    threads: int = 0,
+    provider: str | Sequence[str] = CPU,
+    optimization: str = "all",
+    backend: str | None = None,
+) -> Engine:
+    """The engine for ``model_dir`` at ``precision`` (fp32 | bf16 | int8).
+
+    ``threads``: 0 (the runtime chooses) up to the usable cores, else ValueError. ``provider``:
+    onnxruntime's execution provider(s), for the onnxruntime backend only. ``backend``:
+    onnxruntime or openvino (default: onnxruntime for fp32, openvino for bf16,
+    ``INT8_BACKEND`` for int8); bf16 exists only on openvino. A missing ``openvino`` package
+    is a one-line ``MissingExtraError`` naming the extra; int8 on a folder without int8 graphs
+    a one-line ``ModelError``.
+    """
+    check_precision(precision)
+    check_threads(threads)
+    providers = (provider,) if isinstance(provider, str) else tuple(provider)
+    if backend is None:
+        backend = {"fp32": "onnxruntime", "bf16": "openvino", "int8": INT8_BACKEND}[precision]
+    if backend not in BACKENDS:
+        raise PrecisionError(f"backend {backend!r}: not one of {', '.join(BACKENDS)}")
+    if backend == "openvino":
+        if providers != (CPU,):
+            raise PrecisionError(
+                f"precision {precision} runs on OpenVINO's CPU runtime: provider "
+                f"{', '.join(providers)} is onnxruntime's and does not apply")
+        from .openvino_engine import OpenVinoEngine
+
+        return OpenVinoEngine(model_dir, precision=precision, threads=threads)
+    if precision == "bf16":
+        raise PrecisionError(
+            "precision bf16 runs on OpenVINO only (onnxruntime's CPU kernels have no bf16 "
+            "convolutions)")
+    if providers[-1] != CPU:  # the CPU runs what another provider cannot
+        providers = (*providers, CPU)
+    config = SessionConfig(threads, providers, optimization)
+    if precision == "fp32":
+        return OnnxEngine(model_dir, config)
+    manifest = load_manifest(model_dir)
+    return OnnxEngine(model_dir, config, manifest,
+                      graph_files=variant_graph_files(model_dir, manifest, "int8"))
