@@ -114,6 +114,14 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
               help="Accept a TCTrack-lineage checkpoint holding only the shared parts.")
 @click.option("--check-frames", default=30, show_default=True,
               help="Frames of the generated clip the verification tracks.")
+@click.option("--precision", default="fp32", show_default=True,
+              help="fp32: the graphs as exported; int8: also int8 graphs beside them, "
+                   "calibrated on --calibrate (bf16 needs no graphs of its own: it is chosen "
+                   "at run time).")
+@click.option("--calibrate", type=click.Path(path_type=Path), default=None, metavar="DATA",
+              help="int8 calibration frames: a video or a folder of images.")
+@click.option("--calibrate-frames", default=64, show_default=True, metavar="N",
+              help="At most N calibration frames, spread over DATA.")
 @click.option("--constant", "constants", multiple=True, metavar="NAME=VALUE",
               help="Set a tracking constant in the manifest (repeatable): penalty_k, "
                    "window_influence, lr (size smoothing), tau, min_size, motion_lead (0..1: how "
@@ -122,7 +130,8 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
                    "max_search_widening (... and at most this many times the usual side; 2).")
 @user_errors("mtt-export")
 def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
-                check_frames: int, constants: tuple[str, ...]) -> None:
+                check_frames: int, precision: str, calibrate: Path | None,
+                calibrate_frames: int, constants: tuple[str, ...]) -> None:
     """Export checkpoint CKPT to three ONNX graphs and manifest.json in folder OUT.
 
     \b
@@ -130,6 +139,8 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     OUT/temporal_correlation.onnx  (search crop, state) -> correlation map, feature, state
     OUT/mutual_transformer.onnx    (correlation map, history) -> heads, history
     OUT/manifest.json              tensors, state bindings, constants, hashes, FLOPs
+    OUT/*.int8.onnx                with --precision int8: the per-frame graphs quantized,
+                                   listed with their hashes under the manifest's variants
 
     After writing, every graph is run in onnxruntime against the PyTorch model on random
     inputs and along a generated clip; the export fails (and leaves nothing) if any output
@@ -145,6 +156,7 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     from .export import ExportError, export_model, prepare_destination
 
     overrides = parse_constants(constants)
+    calibration = _calibration(precision, calibrate, calibrate_frames)
     prepare_destination(out, force)  # refuse early, before the slow checkpoint load
     if check_frames < 2:
         raise InputError("--check-frames must be at least 2")
@@ -168,9 +180,52 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     def progress(message: str) -> None:
         click.echo(f"  {message} ...", err=True)
 
-    manifest = export_model(model, out, force=force, verify=verify, progress=progress,
+    finish = verify
+    if calibration is not None:
+        def finish(model, folder):  # noqa: F811 - verified first, then quantized, then renamed
+            from .quantize import quantize_model
+
+            if verify is not None:
+                verify(model, folder)
+            result["int8"] = quantize_model(folder, calibration, progress=progress,
+                                            source=str(calibrate))
+
+    manifest = export_model(model, out, force=force, verify=finish, progress=progress,
                             constants=overrides)
     _print_summary(manifest, result.get("diffs"), out)
+    if "int8" in result:
+        _print_int8(result["int8"])
+
+
+def _calibration(precision: str, data: Path | None, limit: int):
+    """The int8 calibration frames (None for fp32); every mistake is a one-line error."""
+    if precision == "bf16":
+        raise InputError("--precision bf16 needs no graphs of its own: export fp32 and run "
+                         "with --precision bf16")
+    if precision not in ("fp32", "int8"):
+        raise InputError(f"--precision {precision!r}: one of fp32, int8")
+    if precision == "fp32":
+        if data is not None:
+            raise InputError("--calibrate is for --precision int8")
+        return None
+    if data is None:
+        raise InputError("--precision int8 needs --calibrate DATA (a video or a folder of "
+                         "images)")
+    from .quantize import calibration_frames
+
+    return calibration_frames(data, limit)
+
+
+def _print_int8(report) -> None:
+    click.echo("int8 graphs (max |int8 - fp32| / max |fp32| on held-out calibration feeds):")
+    for name, file in report.files.items():
+        if name not in report.parity:
+            click.echo(f"  {name:<22}fp32 ({file}: runs once per track)")
+            continue
+        worst = max(report.parity[name].items(), key=lambda kv: kv[1])
+        kept = ", ".join(report.fp32_nodes[name]) or "none"
+        click.echo(f"  {name:<22}{file}: worst output {worst[0]} {worst[1]:.2e}; "
+                   f"fp32 nodes: {kept}")
 
 
 def _check_clip(frames: int):

@@ -38,7 +38,7 @@ from onnxruntime.quantization import (
 
 from mtt_runtime.bindings import resolve_bindings
 from mtt_runtime.engine import Correlation, Heads, OnnxEngine, SessionConfig, StateBatch
-from mtt_runtime.errors import MttError
+from mtt_runtime.errors import InputError, MttError
 from mtt_runtime.manifest import GRAPH_NAMES, MANIFEST_NAME, load_manifest, sha256_of
 from mtt_runtime.tracker import Box, Tracker
 from mtt_runtime.variants import VARIANTS_KEY
@@ -58,6 +58,7 @@ QUANTIZED_GRAPHS = ("temporal_correlation", "mutual_transformer")
 # than one frame and every track is short enough to stay on what it started on.
 SEGMENT = 4
 TARGETS = 3  # targets per calibration frame (one batch)
+CALIBRATION_FRAMES = 64
 # At most this many feeds of each graph, one in four, are held out of calibration to measure
 # the int8 graph against fp32.
 HELD_OUT = 4
@@ -133,6 +134,34 @@ def collect_feeds(
     if not engine.feeds["temporal_correlation"]:
         raise QuantizeError("calibration needs at least 2 frames")
     return engine.feeds
+
+
+def calibration_frames(data: str | Path, limit: int = CALIBRATION_FRAMES) -> list[np.ndarray]:
+    """Up to ``limit`` frames of ``data`` (a video or a folder of images), evenly spaced when it
+    holds more; one-line InputError when it cannot be read or has fewer than 2."""
+    from mtt_runtime.video import open_source
+
+    if limit < 2:
+        raise InputError(f"--calibrate-frames must be at least 2, got {limit}")
+    try:
+        with open_source(str(data), on_bad_frame=lambda index, reason: None) as source:
+            total = source.frame_count
+            wanted = None
+            if total is not None and total > limit:
+                # Runs of consecutive frames spread over the source: tracks need neighbours.
+                starts = np.linspace(0, total - SEGMENT, max(limit // SEGMENT, 1)).astype(int)
+                wanted = {int(s) + k for s in starts for k in range(SEGMENT)}
+            frames = []
+            for frame in source:
+                if wanted is None or frame.index in wanted:
+                    frames.append(frame.image)
+                if len(frames) >= limit:
+                    break
+    except InputError as exc:
+        raise InputError(f"--calibrate {data}: {exc}") from None
+    if len(frames) < 2:
+        raise InputError(f"--calibrate {data}: {len(frames)} frame(s); at least 2 are needed")
+    return frames
 
 
 class _Feeds(CalibrationDataReader):

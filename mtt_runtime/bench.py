@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from .manifest import GRAPH_NAMES, Manifest
+from .precision import SPEED_FLAGS, cpu_flags
 from .tracker import STAGES, Box, TargetState, Tracker
 
 FLOPS_PER_MAC = 2  # one multiply-accumulate = one multiply + one add
@@ -398,8 +399,11 @@ def machine_info() -> dict[str, Any]:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         usable = os.cpu_count()
+    flags = cpu_flags()
     return {
         "cpu": cpu,
+        "cpu_flags": [f for f in SPEED_FLAGS if f in flags],
+        "openvino": _openvino_version(),
         "logical_cores": os.cpu_count(),
         "usable_cores": usable,
         "load_average_1_5_15": load_average(),
@@ -410,6 +414,14 @@ def machine_info() -> dict[str, Any]:
         "opencv": cv2.__version__,
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
     }
+
+
+def _openvino_version() -> str | None:
+    try:
+        import openvino
+    except ImportError:
+        return None
+    return openvino.__version__
 
 
 def bench_clip(frames: int, seed: int = 0) -> tuple[list[np.ndarray], Box]:
@@ -431,6 +443,7 @@ def run_benchmark(
     warmup: int = 5,
     batched: bool = True,
     seed: int = 0,
+    precision: str = "fp32",
 ) -> BenchResult:
     """Track ``warmup`` + ``frames`` frames of a generated clip with ``targets`` targets.
 
@@ -442,7 +455,8 @@ def run_benchmark(
         raise ValueError("frames and targets must be >= 1, warmup and threads >= 0")
     providers = (provider,) if provider == "CPUExecutionProvider" else (
         provider, "CPUExecutionProvider")
-    tracker = Tracker(model_dir, threads=threads, providers=providers, optimization=optimization)
+    tracker = Tracker(model_dir, threads=threads, providers=providers, optimization=optimization,
+                      precision=precision)
     clip_frames, box = bench_clip(warmup + frames + 1, seed)
     loop = FrameLoop(tracker, clip_frames, target_boxes(box, targets, clip_frames[0].shape),
                      batched)
@@ -454,7 +468,8 @@ def run_benchmark(
     samples.init.append(loop.init_seconds)
     loop.run(frames, warmup, samples)
     config = {
-        "model_dir": str(model_dir), "provider": provider, "threads": threads,
+        "model_dir": str(model_dir), "precision": precision,
+        "provider": provider if precision != "bf16" else "OpenVINO CPU", "threads": threads,
         "optimization": optimization, "targets": targets, "batched": batched,
         "frames": frames, "warmup": warmup, "clip": f"generated 640x360, seed {seed}",
     }
@@ -470,8 +485,9 @@ def format_table(result: BenchResult) -> str:
     mode = "batched" if c.get("batched", True) else "one by one"
     n = c.get("targets", 1)
     lines = [
-        f"model {c.get('model_dir')}: {c.get('provider')}, threads {c.get('threads')} "
-        f"(0: onnxruntime chooses), optimization {c.get('optimization')}, "
+        f"model {c.get('model_dir')}: {c.get('precision', 'fp32')} on {c.get('provider')}, "
+        f"threads {c.get('threads')} (0: the engine chooses), optimization "
+        f"{c.get('optimization')}, "
         f"{n} target{'s' if n != 1 else ''} ({mode}), {c.get('frames')} frames after "
         f"{c.get('warmup')} warm-up",
         "",
@@ -494,8 +510,10 @@ def format_table(result: BenchResult) -> str:
     ]
     m = result.machine
     if m:
-        lines.append(f"machine: {m.get('cpu')}, {m.get('usable_cores')} cores, load average "
-                     f"{m.get('load_average_1_5_15')}, onnxruntime {m.get('onnxruntime')}")
+        lines.append(f"machine: {m.get('cpu')} ({', '.join(m.get('cpu_flags') or []) or 'none'}"
+                     f" of {', '.join(SPEED_FLAGS)}), {m.get('usable_cores')} cores, load "
+                     f"average {m.get('load_average_1_5_15')}, onnxruntime "
+                     f"{m.get('onnxruntime')}, openvino {m.get('openvino') or 'not installed'}")
         share = m.get("other_processes_cpu_share")
         if share is not None:
             lines.append(f"other processes used {share:.0%} of the CPUs while this measured"

@@ -16,8 +16,11 @@ import onnxruntime as ort
 from .bench import format_table, run_benchmark
 from .cli_support import user_errors
 from .defaults import resolve_model_dir
+from .engine_factory import preflight
 from .errors import InputError
 from .manifest import load_manifest
+from .precision import PRECISIONS, check_precision
+from .threads import check_threads
 
 PROG = "mtt-bench"
 OPTIMIZATIONS = ("disable", "basic", "extended", "all")
@@ -73,7 +76,10 @@ def _write_atomic(path: Path, text: str) -> None:
 @click.option("--warmup", type=int, default=5, show_default=True, metavar="N",
               help="Frames run first and not timed (onnxruntime allocates on its first runs).")
 @click.option("--threads", type=int, default=0, show_default=True, metavar="T",
-              help="onnxruntime intra-op threads (0: onnxruntime chooses).")
+              help="Engine threads, at most the usable cores (0: the engine chooses).")
+@click.option("--precision", default="fp32", show_default=True,
+              help=f"Network precision: {' | '.join(PRECISIONS)} (bf16 runs on OpenVINO; int8 "
+                   "needs the model's int8 graphs).")
 @click.option("--targets", type=int, default=1, show_default=True, metavar="N",
               help="Targets per frame, batched through the graphs.")
 @click.option("--one-by-one", is_flag=True,
@@ -89,8 +95,9 @@ def _write_atomic(path: Path, text: str) -> None:
               metavar="FILE", help="Also write every figure to FILE as JSON.")
 @user_errors(PROG)
 def bench_main(
-    model_dir: Path | None, frames: int, warmup: int, threads: int, targets: int, one_by_one: bool,
-    provider: str, optimization: str, seed: int, json_path: Path | None,
+    model_dir: Path | None, frames: int, warmup: int, threads: int, precision: str,
+    targets: int, one_by_one: bool, provider: str, optimization: str, seed: int,
+    json_path: Path | None,
 ) -> None:
     """Time the runtime on MODEL_DIR (an exported model; default $MTT_MODEL, else the demo
     model that make demo builds) over a generated clip.
@@ -121,8 +128,8 @@ def bench_main(
         raise InputError(f"--frames must be at least 1, got {frames}")
     if warmup < 0:
         raise InputError(f"--warmup must be 0 or more, got {warmup}")
-    if threads < 0:
-        raise InputError(f"--threads must be 0 (onnxruntime chooses) or more, got {threads}")
+    check_threads(threads, "--threads")
+    check_precision(precision, "--precision")
     if targets < 1:
         raise InputError(f"--targets must be at least 1, got {targets}")
     if seed < 0:
@@ -132,10 +139,13 @@ def bench_main(
         _check_output(json_path)
     model_dir = resolve_model_dir(model_dir)
     load_manifest(model_dir)  # a one-line ModelError now rather than after the clip is made
+    for note in preflight(model_dir, precision, threads):
+        click.echo(f"{PROG}: note: {note}", err=True)
 
     result = run_benchmark(
         model_dir, frames=frames, threads=threads, targets=targets, provider=provider,
         optimization=optimization, warmup=warmup, batched=not one_by_one, seed=seed,
+        precision=precision,
     )
     click.echo(format_table(result))
     if json_path is not None:

@@ -26,8 +26,11 @@ import numpy as np
 
 from .cli_support import parse_box_option, user_errors
 from .defaults import resolve_model_dir
+from .engine_factory import engine_notes, preflight
 from .errors import InputError
+from .precision import PRECISIONS, check_precision
 from .scoring import PRECISION_PX, score_sequence
+from .threads import check_threads
 from .tracker import STAGES, Box, Tracker
 from .video import (
     VIDEO_FOURCC,
@@ -456,7 +459,10 @@ def _on_bad_frame(index: int, reason: str) -> None:
 @click.option("--tau", type=float, default=None,
               help="Memory-update threshold [default: the model manifest's].")
 @click.option("--threads", type=int, default=0, show_default=True,
-              help="onnxruntime intra-op threads (0: onnxruntime chooses).")
+              help="Engine threads, at most the usable cores (0: the engine chooses).")
+@click.option("--precision", default="fp32", show_default=True,
+              help=f"Network precision: {' | '.join(PRECISIONS)} (bf16 needs OpenVINO; int8 "
+                   "the model's int8 graphs, from mtt-export --precision int8).")
 @click.option("--frames", "max_frames", type=int, default=None, metavar="N",
               help="Stop after N frames (the init frame counts).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress on stderr.")
@@ -464,7 +470,7 @@ def _on_bad_frame(index: int, reason: str) -> None:
 def run_main(
     video: str, init_text: str, model: Path | None, output: Path | None,
     json_path: Path | None, save_video: Path | None, gt: Path | None, tau: float | None,
-    threads: int, max_frames: int | None, quiet: bool,
+    threads: int, precision: str, max_frames: int | None, quiet: bool,
 ) -> None:
     """Track one target through VIDEO, starting from the --init box in its first frame.
 
@@ -476,7 +482,7 @@ def run_main(
     --json entry says "skipped": true; --save-video leaves it out.
 
     \b
-    --json FILE holds one object with keys video, model, tau, init, summary,
+    --json FILE holds one object with keys video, model, precision, tau, init, summary,
     scores and frames; frames has one entry per --output line:
       {"frame": i, "box": [x, y, w, h], "confidence": c,
        "memory_updated": bool, "latency_ms": t, "skipped": bool}
@@ -501,8 +507,8 @@ def run_main(
     init_box = parse_box_option(init_text)
     if tau is not None and not math.isfinite(tau):
         raise InputError(f"--tau must be a finite number, got {tau}")
-    if threads < 0:
-        raise InputError(f"--threads must be 0 (onnxruntime chooses) or more, got {threads}")
+    check_threads(threads, "--threads")
+    check_precision(precision, "--precision")
     if max_frames is not None and max_frames < 1:
         raise InputError(f"--frames must be at least 1, got {max_frames}")
     # The same rule as open_source: ASCII digits name a camera, not a file.
@@ -512,6 +518,7 @@ def run_main(
         {"VIDEO": video_path, "--gt": gt},
     )
     model_dir = resolve_model_dir(model)
+    preflight(model_dir, precision, threads)
     gt_boxes = None
     if gt is not None:
         try:
@@ -526,7 +533,9 @@ def run_main(
             check_box_in_frame(init_box, first.image.shape)
         except InputError as exc:
             raise InputError(f"--init: {exc}") from None
-        tracker = Tracker(model_dir, tau=tau, threads=threads)
+        tracker = Tracker(model_dir, tau=tau, threads=threads, precision=precision)
+        for note in engine_notes(tracker.engine):
+            click.echo(f"{PROG}: note: {note}", err=True)
 
         # 3. Track, streaming into the temporary outputs.
         height, width = first.image.shape[:2]
@@ -550,6 +559,7 @@ def run_main(
             document = {
                 "video": video,
                 "model": str(model_dir),
+                "precision": precision,
                 "tau": tracker.constants.tau,
                 "init": list(init_box),
                 "summary": _json_summary(stats),

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from .engine import Engine, OnnxEngine, SessionConfig
 from .manifest import load_manifest
-from .precision import PrecisionError, check_precision
+from .precision import PrecisionError, check_precision, import_openvino
 from .threads import check_threads
 from .variants import variant_graph_files
 
@@ -25,6 +25,36 @@ BACKENDS = ("onnxruntime", "openvino")
 # Which runtime runs the int8 graphs by default. Both run the same QDQ graphs; onnxruntime
 # needs no extra package (benchmarks/results/bench.md has the two side by side).
 INT8_BACKEND = "onnxruntime"
+
+
+def default_backend(precision: str) -> str:
+    return {"fp32": "onnxruntime", "bf16": "openvino", "int8": INT8_BACKEND}[precision]
+
+
+def preflight(
+    model_dir: str | Path, precision: str = "fp32", threads: int = 0, backend: str | None = None,
+) -> list[str]:
+    """The checks ``make_engine`` makes before it loads a graph (precision, threads, the
+    OpenVINO package, the int8 graphs), as the same one-line errors; returns the notes the
+    engine will give (bf16 running as f32)."""
+    check_precision(precision)
+    check_threads(threads)
+    backend = backend or default_backend(precision)
+    notes: list[str] = []
+    if backend == "openvino":
+        from .openvino_engine import bf16_note
+
+        import_openvino(precision)
+        note = bf16_note() if precision == "bf16" else None
+        notes += [note] if note else []
+    if precision == "int8":
+        variant_graph_files(model_dir, load_manifest(model_dir), "int8")
+    return notes
+
+
+def engine_notes(engine: Engine) -> list[str]:
+    """What an engine has to tell its user (OpenVinoEngine's fallback note; none for others)."""
+    return list(getattr(engine, "notes", []))
 
 
 def make_engine(
@@ -47,8 +77,7 @@ def make_engine(
     check_precision(precision)
     check_threads(threads)
     providers = (provider,) if isinstance(provider, str) else tuple(provider)
-    if backend is None:
-        backend = {"fp32": "onnxruntime", "bf16": "openvino", "int8": INT8_BACKEND}[precision]
+    backend = backend or default_backend(precision)
     if backend not in BACKENDS:
         raise PrecisionError(f"backend {backend!r}: not one of {', '.join(BACKENDS)}")
     if backend == "openvino":

@@ -6,7 +6,9 @@ computes bf16 natively, else f32 with a note in ``notes``; fp32 and int8 pin f32
 own default on a CPU with AMX is bf16, which would silently change the fp32 figures; in the int8
 graphs the hint covers what stays unquantized, the heads among it).
 
-Compiled models are shared; inference requests are not thread-safe, so each thread has its own.
+Each graph is compiled for a static batch size, on first use of that size (static shapes ran
+both per-frame graphs about 20 % faster than the graphs' dynamic batch axis here). Compiled
+models are shared; inference requests are not thread-safe, so each thread has its own.
 """
 
 from __future__ import annotations
@@ -27,6 +29,15 @@ from .threads import check_threads
 from .variants import fp32_graph_files, variant_graph_files
 
 DEVICE = "CPU"
+
+
+def bf16_note(core: Any = None) -> str | None:
+    """The note to show when bf16 would run as f32 here (None: bf16 is native)."""
+    if core is None:
+        core = import_openvino("bf16").Core()
+    reason = bf16_fallback_reason(cpu_flags(),
+                                  core.get_property(DEVICE, "OPTIMIZATION_CAPABILITIES"))
+    return None if reason is None else f"bf16 is not native here ({reason}): running f32 instead"
 
 
 class OpenVinoEngine:
@@ -51,12 +62,11 @@ class OpenVinoEngine:
         core = ov.Core()
         hint = "f32"
         if precision == "bf16":
-            capabilities = core.get_property(DEVICE, "OPTIMIZATION_CAPABILITIES")
-            reason = bf16_fallback_reason(cpu_flags(), capabilities)
-            if reason is None:
+            note = bf16_note(core)
+            if note is None:
                 hint = "bf16"
             else:
-                self.notes.append(f"bf16 is not native here ({reason}): running f32 instead")
+                self.notes.append(note)
         # One stream, latency first: the tracker runs one request at a time per thread.
         config: dict[str, Any] = {"INFERENCE_PRECISION_HINT": hint,
                                   "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": "1"}
@@ -64,35 +74,49 @@ class OpenVinoEngine:
             config["INFERENCE_NUM_THREADS"] = threads
         self.inference_precision = hint
         self.threads = threads
-        self._compiled = {}
-        for name in GRAPH_NAMES:
-            try:
-                self._compiled[name] = core.compile_model(str(files[name]), DEVICE, config)
-            except Exception as exc:  # OpenVINO raises RuntimeError and its own types
-                first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc)
-                raise ModelError(f"OpenVINO cannot load {files[name]}: {first}") from None
+        self._core, self._config, self._files = core, config, files
         b = resolve_bindings(self.manifest)
         self._bindings = b
-        self._outputs = {
-            "template_embed": [self._compiled["template_embed"].output(n)
-                               for n in b.embed_outputs],
-            "temporal_correlation": [self._compiled["temporal_correlation"].output(n)
-                                     for n in b.corr_outputs],
-            "mutual_transformer": [self._compiled["mutual_transformer"].output(n)
-                                   for n in b.refine_outputs],
-        }
+        self._output_names = {GRAPH_NAMES[0]: b.embed_outputs, GRAPH_NAMES[1]: b.corr_outputs,
+                              GRAPH_NAMES[2]: b.refine_outputs}
+        self._compiled: dict[tuple[str, int], tuple[Any, list[Any]]] = {}
+        self._lock = threading.Lock()
         self._local = threading.local()
+        for name in GRAPH_NAMES:  # a bad graph fails now, and one target is the common case
+            self._compiled_for(name, 1)
+
+    def _compiled_for(self, graph: str, n: int) -> tuple[Any, list[Any]]:
+        """The graph compiled for batch ``n`` and its output ports, compiled on first use."""
+        key = (graph, n)
+        with self._lock:
+            if key not in self._compiled:
+                path = self._files[graph]
+                try:
+                    model = self._core.read_model(str(path))
+                    model.reshape({i.get_any_name(): [n, *i.get_partial_shape()[1:]]
+                                   for i in model.inputs})
+                    compiled = self._core.compile_model(model, DEVICE, self._config)
+                except Exception as exc:  # OpenVINO raises RuntimeError and its own types
+                    text = str(exc).strip()
+                    first = text.splitlines()[0] if text else type(exc).__name__
+                    raise ModelError(f"OpenVINO cannot load {path}: {first}") from None
+                ports = [compiled.output(name) for name in self._output_names[graph]]
+                self._compiled[key] = (compiled, ports)
+            return self._compiled[key]
 
     def _run(self, graph: str, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+        n = len(next(iter(feeds.values())))
         requests = getattr(self._local, "requests", None)
         if requests is None:
-            requests = self._local.requests = {
-                name: c.create_infer_request() for name, c in self._compiled.items()
-            }
-        result = requests[graph].infer(
-            {k: np.ascontiguousarray(v, np.float32) for k, v in feeds.items()})
+            requests = self._local.requests = {}
+        entry = requests.get((graph, n))
+        if entry is None:
+            compiled, ports = self._compiled_for(graph, n)
+            entry = requests[(graph, n)] = (compiled.create_infer_request(), ports)
+        request, ports = entry
+        result = request.infer({k: np.ascontiguousarray(v, np.float32) for k, v in feeds.items()})
         # infer() copies the outputs out of the request's buffers: the state may be kept.
-        return [result[port] for port in self._outputs[graph]]
+        return [result[port] for port in ports]
 
     def embed(self, template_crops: np.ndarray, search_crops: np.ndarray) -> StateBatch:
         b = self._bindings

@@ -24,8 +24,11 @@ import click
 
 from mtt_runtime.cli_support import user_errors
 from mtt_runtime.defaults import resolve_model_dir
+from mtt_runtime.engine_factory import preflight
 from mtt_runtime.errors import InputError
 from mtt_runtime.manifest import MANIFEST_NAME
+from mtt_runtime.precision import PRECISIONS, check_precision
+from mtt_runtime.threads import check_threads
 
 from .datasets import LAYOUT_ALIASES, LAYOUTS, Dataset, load_dataset
 from .ope import TrackerEvaluation, evaluate, load_results, markdown_table, results_fps
@@ -114,6 +117,11 @@ def write_outputs(
                    "sequences are kept, with a note.")
 @click.option("--workers", type=click.IntRange(min=1),
               help="Processes, one sequence each at a time (default: one per core).")
+@click.option("--threads", type=int, default=1, show_default=True,
+              help="Engine threads in each process, at most the usable cores.")
+@click.option("--precision", default="fp32", show_default=True,
+              help=f"Network precision: {' | '.join(PRECISIONS)} (bf16 runs on OpenVINO; int8 "
+                   "needs the model's int8 graphs).")
 @click.option("--compare", multiple=True, metavar="[NAME=]DIR",
               help="Score another tracker's result folder (<sequence>.txt files) beside ours; "
                    "repeatable.")
@@ -133,6 +141,8 @@ def eval_main(
     tracker_name: str,
     out: Path,
     workers: int | None,
+    threads: int,
+    precision: str,
     compare: tuple[str, ...],
     no_track: bool,
     no_plots: bool,
@@ -151,6 +161,8 @@ def eval_main(
         raise InputError("give either DATASET_DIR or --suite NAME (one of them)")
     if no_track and not compare:
         raise InputError("--no-track needs at least one --compare folder to score")
+    check_threads(threads, "--threads")
+    check_precision(precision, "--precision")
     if suite:
         root = ensure_suite(suite, cache)
     else:
@@ -183,6 +195,8 @@ def eval_main(
         model_dir = resolve_model_dir(model)
         if not (model_dir / MANIFEST_NAME).is_file():
             raise InputError(f"--model {model_dir}: no {MANIFEST_NAME} (not an exported model)")
+        for note in preflight(model_dir, precision, threads):
+            click.echo(f"{PROG}: note: {note}", err=True)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -194,7 +208,7 @@ def eval_main(
         count = workers or default_workers()
         runs = run_dataset(
             dataset,
-            MttFactory(str(model_dir), tau, tracker_name),
+            MttFactory(str(model_dir), tau, tracker_name, threads=threads, precision=precision),
             out / "results",
             workers=count,
             progress=not quiet,
@@ -208,7 +222,8 @@ def eval_main(
         extra = {
             "model": str(model_dir),
             "workers": min(count, len(dataset)),
-            "onnxruntime_threads": 1,
+            "engine_threads": threads,
+            "precision": precision,
             "frames_tracked": sum(r.tracked for r in runs.values()),
             "bad_frames": {n: r.bad_frames for n, r in runs.items() if r.bad_frames},
             "memory_update_rate": memory_update_rate(runs),

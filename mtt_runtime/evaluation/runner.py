@@ -61,10 +61,12 @@ class TrackerFactory(Protocol):
 
 
 class _MttSequenceTracker:
-    def __init__(self, model_dir: str, tau: float | None, memory_update: bool) -> None:
+    def __init__(self, model_dir: str, tau: float | None, memory_update: bool,
+                 threads: int = 1, precision: str = "fp32") -> None:
         from mtt_runtime.tracker import Tracker
 
-        self._tracker = Tracker(model_dir, tau=tau, threads=1, memory_update=memory_update)
+        self._tracker = Tracker(model_dir, tau=tau, threads=threads, memory_update=memory_update,
+                                precision=precision)
         self.memory_updates = 0  # of the current sequence: how often the tau rule fired
 
     def init(self, frame: np.ndarray, box: Box) -> None:
@@ -79,15 +81,18 @@ class _MttSequenceTracker:
 
 @dataclass(frozen=True)
 class MttFactory:
-    """MT-Track on an exported model folder, one onnxruntime thread."""
+    """MT-Track on an exported model folder, one engine thread per process by default."""
 
     model_dir: str
     tau: float | None = None
     name: str = "MT-Track"
     memory_update: bool = True  # False: the tau rule never fires
+    threads: int = 1
+    precision: str = "fp32"  # fp32 | bf16 | int8
 
     def __call__(self) -> SequenceTracker:
-        return _MttSequenceTracker(self.model_dir, self.tau, self.memory_update)
+        return _MttSequenceTracker(self.model_dir, self.tau, self.memory_update, self.threads,
+                                   self.precision)
 
 
 @dataclass(frozen=True)
