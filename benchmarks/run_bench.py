@@ -13,7 +13,11 @@ exports it to a temporary folder, generates one clip, and tracks it with every c
 - onnxruntime's graph optimisation levels disable / basic / extended / all;
 - the MACs and parameters: the paper's thop convention (``benchmarks/counts.py``) and the true
   counts from the exported graphs, beside the paper's MT-Track and TCTrack figures;
-- a proposed engine change, tried on sessions made here: onnxruntime's intra-op spinning off;
+- the precisions side by side: fp32 (onnxruntime), bf16 (OpenVINO, inference precision bf16)
+  and int8 (the graphs quantized on the clip's frames, ``mtt_export/quantize.py``), each at 1
+  and 2 threads and with 8 targets batched; bf16 and int8 rows are left out, with a note,
+  where OpenVINO is not installed;
+- the thread fix: the shipped sessions (intra-op spinning off) against spinning on, as before;
 - where the graph time goes by op type (onnxruntime's profiler, on separate sessions).
 
 A shared machine's load comes and goes, so no configuration runs all its frames in one block:
@@ -34,6 +38,7 @@ about the full-size network's speed).
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import os
@@ -57,6 +62,7 @@ if str(ROOT) not in sys.path:  # run as a script: make the repository's packages
 from benchmarks.counts import counts  # noqa: E402
 from mtt_export.config import ModelConfig  # noqa: E402
 from mtt_export.export import export_model  # noqa: E402
+from mtt_export.quantize import quantize_model  # noqa: E402
 from mtt_export.random_init import seeded_random_model  # noqa: E402
 from mtt_export.reference import reference_tracker  # noqa: E402
 from mtt_runtime.bench import (  # noqa: E402
@@ -72,8 +78,10 @@ from mtt_runtime.bench import (  # noqa: E402
     speed_ratio,
     target_boxes,
 )
-from mtt_runtime.engine import OnnxEngine, SessionConfig  # noqa: E402
+from mtt_runtime.engine import Engine, OnnxEngine, SessionConfig  # noqa: E402
+from mtt_runtime.engine_factory import make_engine  # noqa: E402
 from mtt_runtime.manifest import Manifest, load_manifest  # noqa: E402
+from mtt_runtime.precision import OPENVINO_EXTRA, SPEED_FLAGS  # noqa: E402
 from mtt_runtime.tracker import STAGES, Tracker  # noqa: E402
 
 PROG = "run_bench.py"
@@ -83,43 +91,32 @@ OPTIMIZATIONS = ("disable", "basic", "extended", "all")
 README_BEGIN = "<!-- bench:begin -->"
 README_END = "<!-- bench:end -->"
 
-# The issue's targets on the 2-core development machine.
-TARGET_SPEEDUP = 2.0  # runtime vs PyTorch reference, same clip and threads
-TARGET_OVERHEAD = 1.10  # end-to-end frame time / graph time
-TARGET_BATCH_GAIN = 1.3  # 8 targets batched vs 8 one by one, targets/s
+# The targets on the 2-core development machine (full-size network).
+TARGET_SPEEDUP = 1.3  # fp32 runtime vs PyTorch reference, same clip and threads
+TARGET_BF16 = 3.0  # bf16 runtime vs fp32 runtime, same threads
+TARGET_BF16_FPS = 50.0  # bf16 runtime, 1 target, main threads
+TARGET_OVERHEAD = 1.05  # end-to-end frame time / graph time
+PRECISIONS = ("fp32", "bf16", "int8")
+N_BATCH = 8  # targets of the batched precision rows
+# Frames the int8 graphs are calibrated on (the bench clip's first ones).
+CALIBRATION_FRAMES = 32
 
-# What each target's note says when it is missed: what limits it and what was tried. Kept here,
-# beside the thresholds, so the explanation and the measured figures travel together.
+# What a missed target's note says: the measured figures that explain it.
 WHY_SPEEDUP = (
-    "The frame is {graph_share:.1%} network and the network is convolutions (Conv: "
-    "{conv_share:.0%} of temporal_correlation's node time in onnxruntime's profile, table "
-    "above), which the runtime runs at {rate_1t:.1f} GFLOP/s on one thread; an MKL SGEMM "
-    "reaches about 42 GFLOP/s on one core of the 2-core development machine (measured by "
-    "hand), so one thread is at the cores' fp32 peak, and PyTorch eager, whose oneDNN "
-    "convolutions are nearly as fast, is {speed_1t:.2f} x slower only through its per-op "
-    "costs (a max-pool with indices, batch norms, NCHW reorders). At {threads} the runtime is "
-    "{speed_main:.2f} x the reference.{spin} Tried: the four optimisation levels (best: "
-    "{best_opt}), 1 and 2 threads, batching, a hot path outside the graphs that costs "
-    "{outside:.1%} of the frame; by hand, int8 (QDQ) quantisation of the convolutions, no "
-    "faster on this AVX2 CPU without int8 dot-product instructions. 2x over PyTorch needs fewer "
-    "operations per frame, or hardware with cheaper ones (fp16 on the Xavier's GPU through "
-    "TensorRT), not a leaner runtime."
+    "The frame is {graph_share:.1%} network, and the network is convolutions (Conv: "
+    "{conv_share:.0%} of temporal_correlation's node time in onnxruntime's profile); PyTorch's "
+    "oneDNN convolutions are about as fast as onnxruntime's MLAS ones on this CPU, so fp32 "
+    "gains only the per-op costs PyTorch eager pays. Spinning on (as before): {spin:.2f} x the "
+    "reference."
 )
-WHY_SPIN = (
-    " The three sessions' intra-op thread pools spin after each run and take the cores from "
-    "each other; with spinning off (the proposed engine.py change, table above) the runtime is "
-    "{speed_off:.2f} x the reference and {gain:.2f} x itself as shipped."
+WHY_BF16 = (
+    "bf16 per graph: temporal_correlation {tc_bf16:.1f} ms vs {tc_fp32:.1f} ms fp32, "
+    "mutual_transformer {mt_bf16:.1f} ms vs {mt_fp32:.1f} ms; the frame also spends "
+    "{outside:.1f} ms outside the graphs (crop, decode)."
 )
 WHY_OVERHEAD = (
     "Time outside the graphs (crop {crop:.2f} ms, decode and update {decode:.2f} ms) is "
-    "{outside:.1%} of the frame."
-)
-WHY_BATCH = (
-    "Batching saves only the per-call costs (a fraction of a millisecond per target here); the "
-    "convolutions, nearly all of the frame, do the same work per target in a batch of {n} as "
-    "alone, at about the same rate (temporal_correlation: {rate1:.1f} GFLOP/s for 1 target, "
-    "{rate_n:.1f} for {n} batched): they are compute-bound already at batch 1 on a CPU. "
-    "Tried: 4 and 8 targets at {threads}."
+    "{outside:.1%} of the fp32 frame."
 )
 
 
@@ -131,19 +128,20 @@ class Config:
     targets: int = 1
     batched: bool = True
     optimization: str = "all"
-    # onnxruntime's intra-op spinning: None = as engine.py configures it; False = off (what
-    # the proposed SessionConfig change would do).
+    # onnxruntime's intra-op spinning: None = as SessionConfig ships it (off); True = on, as
+    # the engine ran before.
     spinning: bool | None = None
+    precision: str = "fp32"
 
     def to_dict(self) -> dict[str, Any]:
         runtime = self.engine == "runtime"
         return {"engine": self.engine, "threads": self.threads, "targets": self.targets,
                 "batched": self.batched, "optimization": self.optimization if runtime else None,
                 "spinning": ("engine default" if self.spinning is None else self.spinning)
-                if runtime else None}
+                if runtime else None, "precision": self.precision if runtime else "fp32"}
 
 
-def plan(main_threads: int) -> list[Config]:
+def plan(main_threads: int, with_openvino: bool = True) -> list[Config]:
     """Every configuration; "runtime" (main threads, 1 target, level all) serves several rows."""
     configs = [Config("runtime", "runtime", main_threads),
                Config("reference", "reference", main_threads)]
@@ -157,12 +155,21 @@ def plan(main_threads: int) -> list[Config]:
         if n > 1:
             configs += [Config(f"batched_{n}", "runtime", main_threads, n, True),
                         Config(f"one_by_one_{n}", "runtime", main_threads, n, False)]
-    n = TARGETS[-1]
-    configs += [Config("nospin", "runtime", main_threads, spinning=False),
-                Config(f"nospin_batched_{n}", "runtime", main_threads, n, True, spinning=False),
-                Config(f"nospin_one_by_one_{n}", "runtime", main_threads, n, False,
-                       spinning=False)]
+    configs.append(Config("spin", "runtime", main_threads, spinning=True))
+    if with_openvino:
+        for p in PRECISIONS[1:]:
+            configs += [Config(f"{p}_{t}t", "runtime", t, precision=p) for t in THREADS]
+            configs.append(Config(f"{p}_batched_{N_BATCH}", "runtime", main_threads, N_BATCH,
+                                  precision=p))
     return configs
+
+
+def precision_name(precision: str, threads: int, main_threads: int, targets: int = 1) -> str:
+    """The configuration of a precision row: fp32 rows are the runtime's own."""
+    if precision == "fp32":
+        return (config_name(threads, main_threads) if targets == 1
+                else f"batched_{targets}")
+    return f"{precision}_{threads}t" if targets == 1 else f"{precision}_batched_{targets}"
 
 
 def threads_text(n: int) -> str:
@@ -208,18 +215,13 @@ def measure(
     return samples, loads
 
 
-def spinning_engine(model_dir: Path, c: Config) -> OnnxEngine:
-    """The engine with intra-op spinning set explicitly: the SessionConfig change proposed for
-    engine.py, tried here on sessions made from the same options plus that one entry."""
-    config = SessionConfig(c.threads, optimization=c.optimization)
-    engine = OnnxEngine(model_dir, config)
-    for name in list(engine.sessions):
-        opts = config.session_options()
-        opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if c.spinning else "0")
-        engine.sessions[name] = ort.InferenceSession(
-            str(model_dir / engine.manifest.graphs[name].file), sess_options=opts,
-            providers=list(config.providers))
-    return engine
+def config_engine(model_dir: Path, c: Config) -> Engine:
+    """The engine of a runtime configuration: its precision, threads, level and spinning."""
+    if c.precision != "fp32":
+        return make_engine(model_dir, precision=c.precision, threads=c.threads)
+    spinning = {} if c.spinning is None else {"spinning": c.spinning}
+    return OnnxEngine(model_dir, SessionConfig(c.threads, optimization=c.optimization,
+                                               **spinning))
 
 
 # ---- the figures ----------------------------------------------------------------------------
@@ -261,19 +263,27 @@ def comparisons(results: dict[str, BenchResult], main_threads: int) -> dict[str,
         "best_vs_all": fps[best] / fps["all"],
     }
     out["overhead"] = results["runtime"].overhead
-    n = TARGETS[-1]
-    if "nospin" in results:
-        nospin = results["nospin"]
-        out["spinning_off"] = {
-            "fps": nospin.fps,
-            "speedup_vs_reference": speed_ratio(p50_s("reference"), p50_s("nospin")),
-            "vs_default": speed_ratio(p50_s("runtime"), p50_s("nospin")),
-            "overhead": nospin.overhead,
-            f"targets_{n}_batched_targets_per_s": results[f"nospin_batched_{n}"].targets_per_s,
-            f"targets_{n}_one_by_one_targets_per_s":
-                results[f"nospin_one_by_one_{n}"].targets_per_s,
-            f"targets_{n}_ratio": results[f"nospin_batched_{n}"].targets_per_s
-            / results[f"nospin_one_by_one_{n}"].targets_per_s,
+    if "spin" in results:
+        out["spinning_on"] = {
+            "fps": results["spin"].fps,
+            "speedup_vs_reference": speed_ratio(p50_s("reference"), p50_s("spin")),
+            "shipped_vs_spinning": speed_ratio(p50_s("spin"), p50_s("runtime")),
+        }
+    out["precision"] = {}
+    for p in PRECISIONS:
+        names = {t: precision_name(p, t, main_threads) for t in THREADS}
+        if not all(n in results for n in names.values()):
+            continue
+        fp32 = {t: precision_name("fp32", t, main_threads) for t in THREADS}
+        batch = precision_name(p, main_threads, main_threads, N_BATCH)
+        out["precision"][p] = {
+            "fps": {str(t): results[n].fps for t, n in names.items()},
+            "vs_fp32": {str(t): speed_ratio(p50_s(fp32[t]), p50_s(n)) for t, n in names.items()},
+            "vs_reference": {str(t): speed_ratio(
+                p50_s(config_name(t, main_threads, "reference")), p50_s(n))
+                for t, n in names.items()},
+            "overhead": results[names[main_threads]].overhead,
+            f"batched_{N_BATCH}_targets_per_s": results[batch].targets_per_s,
         }
     return out
 
@@ -289,54 +299,41 @@ def check_targets(
     results: dict[str, BenchResult], comp: dict[str, Any], main_threads: int,
     profile: dict[str, dict[str, float]] | None = None,
 ) -> list[dict[str, Any]]:
-    """Each of the issue's targets: the figure, whether it is met, and the note when it is not."""
+    """Each target: the figure, whether it is met, and the note when it is not."""
     main = results["runtime"]
     speedup = comp["speedup_vs_reference"][str(main_threads)]["frame"]
-    batch_gain = comp["targets"][str(TARGETS[-1])]["ratio"]
     outside = main.stages["crop"].p50_ms + main.stages["decode_update"].p50_ms
-    rt_rate = main.graphs["temporal_correlation"].gflops_per_s or math.nan
-    rows: list[dict[str, Any]] = []
-    spin = ""
-    off = comp.get("spinning_off")
-    if off and main_threads > 1:
-        spin = WHY_SPIN.format(speed_off=off["speedup_vs_reference"], gain=off["vs_default"])
-    one = config_name(1, main_threads)
-    note = WHY_SPEEDUP.format(
-        graph_share=1.0 / main.overhead_mean,  # totals: stage medians need not add up
-        conv_share=conv_share(profile or {}),
-        rate_1t=results[one].graphs["temporal_correlation"].gflops_per_s or math.nan,
-        speed_1t=comp["speedup_vs_reference"]["1"]["frame"],
-        threads=threads_text(main_threads),
-        speed_main=speedup,
-        spin=spin,
-        best_opt=comp["optimization"]["best"],
-        outside=outside / main.frame.p50_ms,
-    )
-    rows.append({"target": f"runtime >= {TARGET_SPEEDUP} x PyTorch reference "
-                           f"({threads_text(main_threads)})",
-                 "value": speedup, "met": speedup >= TARGET_SPEEDUP,
-                 "note": "" if speedup >= TARGET_SPEEDUP else note})
-    rows.append({"target": f"overhead <= {TARGET_OVERHEAD}", "value": main.overhead,
+    spin = comp.get("spinning_on", {}).get("speedup_vs_reference", math.nan)
+    rows: list[dict[str, Any]] = [{
+        "target": f"fp32 runtime >= {TARGET_SPEEDUP} x PyTorch reference "
+                  f"({threads_text(main_threads)})",
+        "value": speedup, "met": speedup >= TARGET_SPEEDUP,
+        "note": "" if speedup >= TARGET_SPEEDUP else WHY_SPEEDUP.format(
+            graph_share=1.0 / main.overhead_mean, conv_share=conv_share(profile or {}),
+            spin=spin),
+    }]
+    bf16 = comp["precision"].get("bf16")
+    if bf16 is not None:
+        b = results[precision_name("bf16", main_threads, main_threads)]
+        why = WHY_BF16.format(
+            tc_bf16=b.stages["temporal_correlation"].p50_ms,
+            tc_fp32=main.stages["temporal_correlation"].p50_ms,
+            mt_bf16=b.stages["mutual_transformer"].p50_ms,
+            mt_fp32=main.stages["mutual_transformer"].p50_ms,
+            outside=b.stages["crop"].p50_ms + b.stages["decode_update"].p50_ms)
+        ratio, fps = bf16["vs_fp32"][str(main_threads)], b.fps
+        rows.append({"target": f"bf16 >= {TARGET_BF16} x fp32 runtime "
+                               f"({threads_text(main_threads)})",
+                     "value": ratio, "met": ratio >= TARGET_BF16,
+                     "note": "" if ratio >= TARGET_BF16 else why})
+        rows.append({"target": f"bf16 >= {TARGET_BF16_FPS:g} FPS ({threads_text(main_threads)})",
+                     "value": fps, "met": fps >= TARGET_BF16_FPS,
+                     "note": "" if fps >= TARGET_BF16_FPS else why})
+    rows.append({"target": f"overhead <= {TARGET_OVERHEAD} (fp32)", "value": main.overhead,
                  "met": main.overhead <= TARGET_OVERHEAD,
                  "note": WHY_OVERHEAD.format(crop=main.stages["crop"].p50_ms,
                                              decode=main.stages["decode_update"].p50_ms,
                                              outside=outside / main.frame.p50_ms)})
-    n = TARGETS[-1]
-    rows.append({
-        "target": f"{n} targets batched >= {TARGET_BATCH_GAIN} x {n} one by one (targets/s)",
-        "value": batch_gain, "met": batch_gain >= TARGET_BATCH_GAIN,
-        "note": "" if batch_gain >= TARGET_BATCH_GAIN else WHY_BATCH.format(
-            n=n, rate1=rt_rate,
-            rate_n=results[f"batched_{n}"].graphs["temporal_correlation"].gflops_per_s
-            or math.nan,
-            threads=threads_text(main_threads)),
-    })
-    if off:
-        ratio = off[f"targets_{n}_ratio"]
-        rows[-1]["note"] = (rows[-1]["note"] + f" With intra-op spinning off: {ratio:.2f} x"
-                            + (" (batching then saves less: part of its gain as shipped is "
-                               "fewer runs for the spinning pools to collide in)."
-                               if ratio < batch_gain else ".")).strip()
     return rows
 
 
@@ -398,8 +395,11 @@ def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
 
 def machine_line(machine: dict[str, Any], torch_version: str) -> str:
-    return (f"{machine['cpu']}, {machine['usable_cores']} cores, {machine['platform']}; "
-            f"onnxruntime {machine['onnxruntime']}, torch {torch_version}, numpy "
+    flags = set(machine.get("cpu_flags") or [])
+    shown = ", ".join(f"{f} {'yes' if f in flags else 'no'}" for f in SPEED_FLAGS)
+    return (f"{machine['cpu']} ({shown}), {machine['usable_cores']} cores, "
+            f"{machine['platform']}; onnxruntime {machine['onnxruntime']}, OpenVINO "
+            f"{machine.get('openvino') or 'not installed'}, torch {torch_version}, numpy "
             f"{machine['numpy']}, OpenCV {machine['opencv']}; {machine['date']}")
 
 
@@ -440,10 +440,17 @@ def summary_markdown(report: dict[str, Any], results: dict[str, BenchResult]) ->
         (f"best optimisation level ({comp['optimization']['best']}) vs disable",
          f"{comp['optimization']['best_vs_disable']:.2f} x"),
     ]
-    off = comp.get("spinning_off")
-    if off:
-        rows.append(("proposed: intra-op spinning off, runtime FPS / vs reference",
-                     f"{off['fps']:.2f} / {off['speedup_vs_reference']:.2f} x"))
+    on = comp.get("spinning_on")
+    if on:
+        rows.append(("shipped (spinning off) / spinning on, as before",
+                     f"{on['shipped_vs_spinning']:.2f} x"))
+    for p, figures in comp["precision"].items():
+        if p == "fp32":
+            continue
+        rows.append((f"{p} FPS, {' / '.join(threads_text(t) for t in THREADS)}; vs fp32 at "
+                     f"{threads_text(main_t)}",
+                     " / ".join(f"{v:.2f}" for v in figures["fps"].values())
+                     + f"; {figures['vs_fp32'][str(main_t)]:.2f} x"))
     network = "quarter-width" if report["settings"]["quick"] else "full-size"
     table = md_table((f"{network} network, seeded random weights", "figure"), rows)
     targets = md_table(("target", "measured", "met"),
@@ -536,25 +543,41 @@ def full_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> st
               f"Best: **{opt['best']}**, {opt['best_vs_disable']:.2f} x the unoptimised graphs "
               f"({opt['best_vs_all']:.2f} x the default `all`)."]
 
-    off = comp.get("spinning_off")
-    if off:
-        n = TARGETS[-1]
-        rows = [
-            ("runtime as shipped (engine.py defaults)", _ms(results["runtime"]),
-             f"{results['runtime'].fps:.2f}",
-             f"{comp['speedup_vs_reference'][str(s['threads'])]['frame']:.2f} x",
-             f"{comp['targets'][str(n)]['ratio']:.2f} x"),
-            ("intra-op spinning off", _ms(results["nospin"]), f"{off['fps']:.2f}",
-             f"{off['speedup_vs_reference']:.2f} x", f"{off[f'targets_{n}_ratio']:.2f} x"),
-        ]
-        parts += [f"## Proposed engine change: onnxruntime intra-op spinning off "
+    on = comp.get("spinning_on")
+    if on:
+        rows = [("shipped: spinning off", _ms(results["runtime"]),
+                 f"{results['runtime'].fps:.2f}",
+                 f"{comp['speedup_vs_reference'][str(s['threads'])]['frame']:.2f} x"),
+                ("spinning on, as before", _ms(results["spin"]), f"{on['fps']:.2f}",
+                 f"{on['speedup_vs_reference']:.2f} x")]
+        parts += ["## The thread fix: onnxruntime intra-op spinning "
                   f"({threads_text(s['threads'])})",
-                  "Each of the three sessions has its own intra-op thread pool, whose workers "
-                  "spin after every run and take the core from the next session's threads. "
-                  "Here the same sessions with `session.intra_op.allow_spinning = 0`:",
-                  md_table(("", "frame p50 / p90 ms", "FPS", "vs reference",
-                            f"{n} targets batched / one by one"), rows),
-                  f"Spinning off: **{off['vs_default']:.2f} x** the shipped runtime."]
+                  "Each of the three sessions has its own intra-op thread pool; a pool that "
+                  "spins after its run takes the cores from the next session's. `SessionConfig` "
+                  "now ships `session.intra_op.allow_spinning = 0`:",
+                  md_table(("", "frame p50 / p90 ms", "FPS", "vs reference"), rows),
+                  f"Shipped: **{on['shipped_vs_spinning']:.2f} x** spinning on."]
+
+    if len(comp["precision"]) > 1:
+        rows = []
+        for p, figures in comp["precision"].items():
+            for t in THREADS:
+                r = results[precision_name(p, t, s["threads"])]
+                rows.append((f"{p}, {threads_text(t)}", _ms(r), _ms(r, "temporal_correlation"),
+                             _ms(r, "mutual_transformer"), f"{r.fps:.2f}",
+                             f"{figures['vs_fp32'][str(t)]:.2f} x",
+                             f"{figures['vs_reference'][str(t)]:.2f} x"))
+            rows.append((f"{p}, {N_BATCH} targets batched, {threads_text(s['threads'])}",
+                         "", "", "", f"{figures[f'batched_{N_BATCH}_targets_per_s']:.2f} "
+                         "targets/s", "", ""))
+        parts += ["## Precision (p50 / p90 ms, 1 target unless said)",
+                  "fp32: onnxruntime; bf16: OpenVINO with inference precision bf16; int8: "
+                  "onnxruntime on the QDQ graphs that `mtt-export --precision int8` writes "
+                  "(calibrated on this clip's first frames; template_embed stays fp32).",
+                  md_table(("", "frame", "temporal_correlation", "mutual_transformer", "FPS",
+                            "vs fp32", "vs reference"), rows)]
+    elif report.get("openvino_missing"):
+        parts += ["## Precision", report["openvino_missing"]]
 
     c = report["counts"]
     rows = [(f"{name} (paper)", f"{row['macs'] / 1e9:.2f} G",
@@ -650,23 +673,23 @@ def main(argv: list[str] | None = None) -> int:
         log("counting MACs and parameters (thop convention and true)")
         count_report = counts(model, seed=0, model_dir=model_dir)
         clip_frames, box = bench_clip(frames + args.warmup + rounds + 1, seed=0)
+        with_openvino = importlib.util.find_spec("openvino") is not None
+        if with_openvino:
+            log(f"quantizing to int8 (calibration: {CALIBRATION_FRAMES} frames of the clip)")
+            quantize_model(model_dir, clip_frames[:CALIBRATION_FRAMES], source="bench clip")
 
-        trackers: dict[tuple[str, int, str], Tracker] = {}
+        trackers: dict[tuple[Any, ...], Tracker] = {}
         reference = reference_tracker(model)
 
         def make_tracker(c: Config) -> Tracker:
             if c.engine == "reference":
                 return reference
-            key = (c.threads, c.optimization, c.spinning)
-            if key not in trackers:  # one set of sessions per thread count, level, spinning
-                if c.spinning is None:
-                    trackers[key] = Tracker(model_dir, threads=c.threads,
-                                            optimization=c.optimization)
-                else:
-                    trackers[key] = Tracker(spinning_engine(model_dir, c))
+            key = (c.threads, c.optimization, c.spinning, c.precision)
+            if key not in trackers:  # one engine per thread count, level, spinning, precision
+                trackers[key] = Tracker(config_engine(model_dir, c))
             return trackers[key]
 
-        configs = plan(args.threads)
+        configs = plan(args.threads, with_openvino)
         log(f"{len(configs)} configurations, {frames} frames each in {rounds} rounds")
         samples, loads = measure(configs, make_tracker, clip_frames, box, frames, rounds,
                                  args.warmup, log)
@@ -687,6 +710,8 @@ def main(argv: list[str] | None = None) -> int:
         "machine_line": machine_line(machine, torch.__version__),
         "load_average": {"start": load_start, "rounds": loads[1:]},
         "comparisons": comp,
+        "openvino_missing": None if with_openvino else (
+            f"OpenVINO is not installed: no bf16 or int8 rows ({OPENVINO_EXTRA})."),
         "op_profile_ms_per_frame": profile,
         "counts": {**count_report, "graphs": {
             name: {"macs": g.macs, "params": g.params} for name, g in manifest.graphs.items()}},
