@@ -227,10 +227,13 @@ def test_suite_comparisons_and_targets() -> None:
         "opt_disable": _result(200), "opt_basic": _result(125), "opt_extended": _result(80),
         "batched_4": _result(300, 4), "one_by_one_4": _result(400, 4),
         "batched_8": _result(500, 8), "one_by_one_8": _result(800, 8),
-        "nospin": _result(50), "nospin_batched_8": _result(360, 8),
-        "nospin_one_by_one_8": _result(400, 8),
+        "spin": _result(200),
+        "bf16_1t": _result(40), "bf16_2t": _result(18), "bf16_batched_8": _result(100, 8),
+        "int8_1t": _result(75), "int8_2t": _result(50), "int8_batched_8": _result(250, 8),
     }
     assert {c.name for c in run_bench.plan(2)} == set(results)
+    assert {c.name for c in run_bench.plan(2, with_openvino=False)} == {
+        k for k in results if not k.startswith(("bf16", "int8"))}
     comp = run_bench.comparisons(results, main_threads=2)
     assert comp["speedup_vs_reference"]["2"]["frame"] == pytest.approx(2.5)
     assert comp["speedup_vs_reference"]["1"]["frame"] == pytest.approx(2.0)
@@ -241,17 +244,21 @@ def test_suite_comparisons_and_targets() -> None:
     assert comp["optimization"]["best_vs_disable"] == pytest.approx(2.5)
     assert comp["optimization"]["best_vs_all"] == pytest.approx(1.25)
     assert comp["overhead"] == pytest.approx(1 / 0.95)
-    off = comp["spinning_off"]
-    assert off["speedup_vs_reference"] == pytest.approx(5.0)  # 250 ms vs 50 ms
-    assert off["vs_default"] == pytest.approx(2.0)
-    assert off["targets_8_ratio"] == pytest.approx(400 / 360)
+    assert comp["spinning_on"]["shipped_vs_spinning"] == pytest.approx(2.0)
+    bf16 = comp["precision"]["bf16"]
+    assert bf16["vs_fp32"] == pytest.approx({"1": 150 / 40, "2": 100 / 18})
+    assert bf16["batched_8_targets_per_s"] == pytest.approx(80.0)
+    assert comp["precision"]["int8"]["vs_reference"]["2"] == pytest.approx(5.0)
     rows = run_bench.check_targets(results, comp, main_threads=2)
-    assert [r["met"] for r in rows] == [True, True, True]
-    results["reference"] = _result(150)
+    assert [r["target"].split(" ")[0] for r in rows] == ["fp32", "bf16", "bf16", "overhead"]
+    assert [r["met"] for r in rows] == [True, True, True, False]  # 1.053 > 1.05
+    results["reference"] = _result(120)
+    results["bf16_2t"] = _result(40)
     comp = run_bench.comparisons(results, main_threads=2)
-    missed = run_bench.check_targets(results, comp, main_threads=2)[0]
-    assert not missed["met"] and missed["value"] == pytest.approx(1.5)
-    assert "spinning off" in missed["note"] and "3.00 x the reference" in missed["note"]
+    rows = run_bench.check_targets(results, comp, main_threads=2)
+    assert [r["met"] for r in rows] == [False, False, False, False]
+    assert rows[0]["value"] == pytest.approx(1.2) and "Spinning on" in rows[0]["note"]
+    assert rows[1]["value"] == pytest.approx(2.5) and "temporal_correlation" in rows[1]["note"]
 
 
 def test_profile_summary_keeps_the_last_runs_by_op_type() -> None:
