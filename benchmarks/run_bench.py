@@ -104,10 +104,8 @@ CALIBRATION_FRAMES = 32
 # What a missed target's note says: the measured figures that explain it.
 WHY_SPEEDUP = (
     "The frame is {graph_share:.1%} network, and the network is convolutions (Conv: "
-    "{conv_share:.0%} of temporal_correlation's node time in onnxruntime's profile); PyTorch's "
-    "oneDNN convolutions are about as fast as onnxruntime's MLAS ones on this CPU, so fp32 "
-    "gains only the per-op costs PyTorch eager pays. Spinning on (as before): {spin:.2f} x the "
-    "reference."
+    "{conv_share:.0%} of temporal_correlation's node time in onnxruntime's profile). Spinning "
+    "on (as before): {spin:.2f} x the reference."
 )
 WHY_BF16 = (
     "bf16 per graph: temporal_correlation {tc_bf16:.1f} ms vs {tc_fp32:.1f} ms fp32, "
