@@ -2,9 +2,9 @@
 
 Parity runs on the committed demo weights (a trained quarter-width network): a random network's
 activations have no structure for int8 ranges to fit, so its int8 error says little about a real
-model's. Tolerances are relative to each output's scale (``verify.relative_difference``) and were
-set with a margin over what the demo weights give here (bf16: below 1e-2; int8 on the per-frame
-graphs: below 5e-2). Speed is never asserted.
+model's. Tolerances are relative to each output's scale (``verify.relative_difference``), with a
+margin over the worst output the demo weights gave on this machine (bf16: 1.3e-2, int8 calibrated
+on 64 frames: 2.5e-2, both on cls; the tests calibrate on 16). Speed is never asserted.
 """
 
 from __future__ import annotations
