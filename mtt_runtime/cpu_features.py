@@ -8,13 +8,16 @@ from pathlib import Path
 # The flags that decide between fp32, bf16 and int8 on x86: wide vectors, int8 dot products,
 # native bf16 (AVX512-BF16, or AMX tiles), AMX int8.
 SPEED_FLAGS = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16", "amx_int8")
+# Either flag means bf16 dot products in hardware; without both, bf16 is emulated and runs
+# slower than fp32.
+NATIVE_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 
 
 @functools.cache
-def cpu_flags() -> frozenset[str]:
-    """The CPU's feature flags as Linux reports them (empty where /proc/cpuinfo has none)."""
+def cpu_flags(path: str = "/proc/cpuinfo") -> frozenset[str]:
+    """The first CPU's feature flags as Linux reports them (empty where there are none)."""
     try:
-        text = Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
+        text = Path(path).read_text(encoding="utf-8", errors="replace")
     except OSError:
         return frozenset()
     for line in text.splitlines():
@@ -26,7 +29,7 @@ def cpu_flags() -> frozenset[str]:
 
 def native_bf16() -> bool:
     """Whether the CPU computes in bf16 natively (else bf16 is emulated, slower than fp32)."""
-    return bool({"avx512_bf16", "amx_bf16"} & cpu_flags())
+    return bool(set(NATIVE_BF16_FLAGS) & cpu_flags())
 
 
 def speed_flags() -> list[str]:

@@ -25,9 +25,12 @@ import numpy as np
 
 from mtt_runtime.atomic_output import write_text
 from mtt_runtime.defaults import resolve_model_dir
+from mtt_runtime.engine_factory import preflight
 from mtt_runtime.errors import InputError
 from mtt_runtime.frontends.cli_support import user_errors
 from mtt_runtime.manifest import MANIFEST_NAME
+from mtt_runtime.precision import PRECISIONS, check_precision
+from mtt_runtime.threads import check_threads
 
 from .datasets import LAYOUT_ALIASES, LAYOUTS, Dataset, load_dataset
 from .ope import TrackerEvaluation, evaluate, load_results, markdown_table, results_fps
@@ -114,6 +117,11 @@ def write_outputs(
                    "sequences are kept, with a note.")
 @click.option("--workers", type=click.IntRange(min=1),
               help="Processes, one sequence each at a time (default: one per core).")
+@click.option("--threads", type=int, default=1, show_default=True,
+              help="Engine threads in each process, at most the usable cores.")
+@click.option("--precision", default="fp32", show_default=True,
+              help=f"Network precision: {' | '.join(PRECISIONS)} (bf16 runs on OpenVINO; int8 "
+                   "needs the model's int8 graphs).")
 @click.option("--compare", multiple=True, metavar="[NAME=]DIR",
               help="Score another tracker's result folder (<sequence>.txt files) beside ours; "
                    "repeatable.")
@@ -133,6 +141,8 @@ def eval_main(
     tracker_name: str,
     out: Path,
     workers: int | None,
+    threads: int,
+    precision: str,
     compare: tuple[str, ...],
     no_track: bool,
     no_plots: bool,
@@ -151,10 +161,12 @@ def eval_main(
         raise InputError("give either DATASET_DIR or --suite NAME (one of them)")
     if no_track and not compare:
         raise InputError("--no-track needs at least one --compare folder to score")
+    check_threads(threads, "--threads")
+    check_precision(precision, "--precision")
     dataset = _open_dataset(dataset_dir, suite, cache, layout, sequences)
     # Everything the user named is read before any tracking time is spent.
     others = _read_compared(compare, dataset, set() if no_track else {tracker_name})
-    model_dir = None if no_track else _check_model(model)
+    model_dir = None if no_track else _check_model(model, precision, threads)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -163,7 +175,8 @@ def eval_main(
     evaluations: list[TrackerEvaluation] = []
     extra: dict[str, Any] = {}
     if model_dir is not None:
-        ours, extra = _track_dataset(dataset, model_dir, tau, tracker_name, out, workers, quiet)
+        ours, extra = _track_dataset(dataset, model_dir, tau, tracker_name, out, workers,
+                                     threads, precision, quiet)
         evaluations.append(ours)
     for name, predictions, fps in others:
         evaluations.append(evaluate(name, dataset, predictions, fps=fps))
@@ -211,21 +224,23 @@ def _read_compared(compare: tuple[str, ...], dataset: Dataset,
     return others
 
 
-def _check_model(model: Path | None) -> Path:
+def _check_model(model: Path | None, precision: str, threads: int) -> Path:
     model_dir = resolve_model_dir(model)
     if not (model_dir / MANIFEST_NAME).is_file():
         raise InputError(f"--model {model_dir}: no {MANIFEST_NAME} (not an exported model)")
+    for note in preflight(model_dir, precision, threads):
+        click.echo(f"{PROG}: note: {note}", err=True)
     return model_dir
 
 
 def _track_dataset(dataset: Dataset, model_dir: Path, tau: float | None, tracker_name: str,
-                   out: Path, workers: int | None,
+                   out: Path, workers: int | None, threads: int, precision: str,
                    quiet: bool) -> tuple[TrackerEvaluation, dict[str, Any]]:
     """Track every sequence into ``out/results`` and score MT-Track from those files."""
     count = workers or default_workers()
     runs = run_dataset(
         dataset,
-        MttFactory(str(model_dir), tau, tracker_name),
+        MttFactory(str(model_dir), tau, tracker_name, threads=threads, precision=precision),
         out / "results",
         workers=count,
         progress=not quiet,
@@ -238,7 +253,8 @@ def _track_dataset(dataset: Dataset, model_dir: Path, tau: float | None, tracker
     extra = {
         "model": str(model_dir),
         "workers": min(count, len(dataset)),
-        "onnxruntime_threads": 1,
+        "engine_threads": threads,
+        "precision": precision,
         "frames_tracked": sum(r.tracked for r in runs.values()),
         "bad_frames": {n: r.bad_frames for n, r in runs.items() if r.bad_frames},
         "memory_update_rate": memory_update_rate(runs),

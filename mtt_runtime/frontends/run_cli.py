@@ -25,6 +25,7 @@ import numpy as np
 
 from mtt_runtime.atomic_output import StagedFile, check_writable, commit_all
 from mtt_runtime.defaults import resolve_model_dir
+from mtt_runtime.engine_factory import engine_notes, preflight
 from mtt_runtime.errors import InputError
 from mtt_runtime.evaluation.scoring import PRECISION_PX, score_sequence
 from mtt_runtime.frontends.cli_support import parse_box_option, user_errors
@@ -37,6 +38,8 @@ from mtt_runtime.frontends.video import (
     open_writer,
     read_boxes,
 )
+from mtt_runtime.precision import PRECISIONS, check_precision
+from mtt_runtime.threads import check_threads
 from mtt_runtime.tracker import STAGES, Box, Tracker
 
 PROG = "mtt-run"
@@ -418,8 +421,7 @@ def _print_summary(
 def _check_numbers(tau: float | None, threads: int, max_frames: int | None) -> None:
     if tau is not None and not math.isfinite(tau):
         raise InputError(f"--tau must be a finite number, got {tau}")
-    if threads < 0:
-        raise InputError(f"--threads must be 0 (onnxruntime chooses) or more, got {threads}")
+    check_threads(threads, "--threads")
     if max_frames is not None and max_frames < 1:
         raise InputError(f"--frames must be at least 1, got {max_frames}")
 
@@ -485,7 +487,10 @@ def _on_bad_frame(index: int, reason: str) -> None:
 @click.option("--tau", type=float, default=None,
               help="Memory-update threshold [default: the model manifest's].")
 @click.option("--threads", type=int, default=0, show_default=True,
-              help="onnxruntime intra-op threads (0: onnxruntime chooses).")
+              help="Engine threads, at most the usable cores (0: the engine chooses).")
+@click.option("--precision", default="fp32", show_default=True,
+              help=f"Network precision: {' | '.join(PRECISIONS)} (bf16 needs OpenVINO; int8 "
+                   "the model's int8 graphs, from mtt-export --precision int8).")
 @click.option("--frames", "max_frames", type=int, default=None, metavar="N",
               help="Stop after N frames (the init frame counts).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress on stderr.")
@@ -493,7 +498,7 @@ def _on_bad_frame(index: int, reason: str) -> None:
 def run_main(
     video: str, init_text: str, model: Path | None, output: Path | None,
     json_path: Path | None, save_video: Path | None, gt: Path | None, tau: float | None,
-    threads: int, max_frames: int | None, quiet: bool,
+    threads: int, precision: str, max_frames: int | None, quiet: bool,
 ) -> None:
     """Track one target through VIDEO, starting from the --init box in its first frame.
 
@@ -505,7 +510,7 @@ def run_main(
     --json entry says "skipped": true; --save-video leaves it out.
 
     \b
-    --json FILE holds one object with keys video, model, tau, init, summary,
+    --json FILE holds one object with keys video, model, precision, tau, init, summary,
     scores and frames; frames has one entry per --output line:
       {"frame": i, "box": [x, y, w, h], "confidence": c,
        "memory_updated": bool, "latency_ms": t, "skipped": bool}
@@ -532,6 +537,7 @@ def run_main(
     # model (the slowest check); then track into temporary outputs.
     init_box = parse_box_option(init_text)
     _check_numbers(tau, threads, max_frames)
+    check_precision(precision, "--precision")
     # The same rule as open_source: ASCII digits name a camera, not a file.
     video_path = None if re.fullmatch(r"[0-9]+", video) else Path(video).expanduser()
     _check_outputs(
@@ -539,6 +545,7 @@ def run_main(
         {"VIDEO": video_path, "--gt": gt},
     )
     model_dir = resolve_model_dir(model)
+    preflight(model_dir, precision, threads)
     gt_boxes = _read_gt(gt)
     with open_source(video, on_bad_frame=_on_bad_frame) as source:
         first = source.first_frame()
@@ -546,12 +553,14 @@ def run_main(
             check_box_in_frame(init_box, first.image.shape)
         except InputError as exc:
             raise InputError(f"--init: {exc}") from None
-        tracker = Tracker(model_dir, tau=tau, threads=threads)
+        tracker = Tracker(model_dir, tau=tau, threads=threads, precision=precision)
+        for note in engine_notes(tracker.engine):
+            click.echo(f"{PROG}: note: {note}", err=True)
         outputs = _Outputs(output, json_path, save_video)
         try:
             run, stats, scores, written = _track_and_write(
                 source, tracker, init_box, outputs, max_frames, quiet, gt_boxes,
-                {"video": video, "model": str(model_dir)},
+                {"video": video, "model": str(model_dir), "precision": precision},
             )
         except BaseException:
             outputs.discard()
