@@ -17,7 +17,7 @@ exports it to a temporary folder, generates one clip, and tracks it with every c
   and int8 (the graphs quantized on the clip's frames, ``mtt_export/quantize.py``), each at 1
   and 2 threads and with 8 targets batched; bf16 and int8 rows are left out, with a note,
   where OpenVINO is not installed;
-- the thread fix: the shipped sessions (intra-op spinning off) against spinning on, as before;
+- onnxruntime's intra-op spinning: SessionConfig's default (off) against spinning on;
 - where the graph time goes by op type (onnxruntime's profiler, on separate sessions).
 
 A shared machine's load comes and goes, so no configuration runs all its frames in one block:
@@ -110,7 +110,7 @@ CALIBRATION_FRAMES = 32
 WHY_SPEEDUP = (
     "The frame is {graph_share:.1%} network, and the network is convolutions (Conv: "
     "{conv_share:.0%} of temporal_correlation's node time in onnxruntime's profile). Spinning "
-    "on (as before): {spin:.2f} x the reference."
+    "on: {spin:.2f} x the reference."
 )
 WHY_BF16 = (
     "bf16 per graph: temporal_correlation {tc_bf16:.1f} ms vs {tc_fp32:.1f} ms fp32, "
@@ -131,8 +131,7 @@ class Config:
     targets: int = 1
     batched: bool = True
     optimization: str = "all"
-    # onnxruntime's intra-op spinning: None = as SessionConfig ships it (off); True = on, as
-    # the engine ran before.
+    # onnxruntime's intra-op spinning: None = as SessionConfig sets it (off); True = on.
     spinning: bool | None = None
     precision: str = "fp32"
 
@@ -445,7 +444,7 @@ def summary_markdown(report: dict[str, Any], results: dict[str, BenchResult]) ->
     ]
     on = comp.get("spinning_on")
     if on:
-        rows.append(("shipped (spinning off) / spinning on, as before",
+        rows.append(("spinning off (the default) / spinning on",
                      f"{on['shipped_vs_spinning']:.2f} x"))
     for p, figures in comp["precision"].items():
         if p == "fp32":
@@ -489,11 +488,8 @@ def profile_markdown(profile: dict[str, dict[str, float]], top: int = 5) -> str:
     return md_table(("graph", "op type", "ms per frame", "share"), rows)
 
 
-def full_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> str:
-    s = report["settings"]
-    comp = report["comparisons"]
-    parts = ["# mtt benchmark", summary_markdown(report, results)]
-
+def _reference_section(report: dict[str, Any], results: dict[str, BenchResult]) -> list[str]:
+    s, comp = report["settings"], report["comparisons"]
     rows = []
     for t in THREADS:
         for engine in ("runtime", "reference"):
@@ -505,83 +501,95 @@ def full_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> st
         rows.append((f"**runtime / reference speed, {threads_text(t)}**",
                      f"{sp['frame']:.2f} x", f"{sp['temporal_correlation']:.2f} x",
                      f"{sp['mutual_transformer']:.2f} x", ""))
-    parts += ["## Runtime against the PyTorch reference tracker (p50 / p90 ms)",
-              "Same clip, same thread count (`torch.set_num_threads` = onnxruntime's intra-op "
-              "threads), same `Tracker` code around the network.",
-              md_table(("", "frame", "temporal_correlation", "mutual_transformer", "FPS"), rows)]
+    return ["## Runtime against the PyTorch reference tracker (p50 / p90 ms)",
+            "Same clip, same thread count (`torch.set_num_threads` = onnxruntime's intra-op "
+            "threads), same `Tracker` code around the network.",
+            md_table(("", "frame", "temporal_correlation", "mutual_transformer", "FPS"), rows)]
 
+
+def _stages_section(report: dict[str, Any], results: dict[str, BenchResult]) -> list[str]:
     main = results["runtime"]
     rows = [(stage, f"{main.stages[stage].p50_ms:.2f}", f"{main.stages[stage].p90_ms:.2f}")
             for stage in STAGES]
     rows.append(("frame (end to end)", f"{main.frame.p50_ms:.2f}", f"{main.frame.p90_ms:.2f}"))
-    parts += ["## Where a frame's time goes (runtime, 1 target, "
-              f"{threads_text(s['threads'])}, level all)",
-              md_table(("stage", "p50 ms", "p90 ms"), rows),
-              f"Overhead (frame time / graph time, median per frame): **{main.overhead:.3f}** "
-              f"(ratio of totals {main.overhead_mean:.3f})."]
+    return ["## Where a frame's time goes (runtime, 1 target, "
+            f"{threads_text(report['settings']['threads'])}, level all)",
+            md_table(("stage", "p50 ms", "p90 ms"), rows),
+            f"Overhead (frame time / graph time, median per frame): **{main.overhead:.3f}** "
+            f"(ratio of totals {main.overhead_mean:.3f}).",
+            "## Where the graph time goes (onnxruntime's profiler, main configuration)",
+            profile_markdown(report["op_profile_ms_per_frame"])]
 
-    parts += ["## Where the graph time goes (onnxruntime's profiler, main configuration)",
-              profile_markdown(report["op_profile_ms_per_frame"])]
 
+def _scaling_section(report: dict[str, Any], results: dict[str, BenchResult]) -> list[str]:
+    comp, s = report["comparisons"], report["settings"]
     rows = []
     for engine in ("runtime", "reference"):
         th = comp["threads"][engine]
         rows.append((engine, *(f"{v:.2f}" for v in th["fps"].values()), f"{th['scaling']:.2f} x"))
-    parts += ["## Threads (FPS, 1 target)",
-              md_table(("", *(threads_text(t) for t in THREADS),
-                        "scaling"), rows)]
-
+    parts = ["## Threads (FPS, 1 target)",
+             md_table(("", *(threads_text(t) for t in THREADS), "scaling"), rows)]
     rows = [(n, f"{v['batched_targets_per_s']:.2f}", f"{v['one_by_one_targets_per_s']:.2f}",
              f"{v['ratio']:.2f} x") for n, v in comp["targets"].items()]
     parts += [f"## Targets per frame ({threads_text(s['threads'])}; targets/s)",
               md_table(("targets", "batched", "one by one", "batched / one by one"), rows),
               "With 1 target both are the same call."]
+    return parts
 
+
+def _session_options_section(report: dict[str, Any],
+                             results: dict[str, BenchResult]) -> list[str]:
+    comp, s = report["comparisons"], report["settings"]
     opt = comp["optimization"]
     rows = [(level, _ms(results["runtime" if level == "all" else f"opt_{level}"]),
              f"{fps:.2f}", f"{fps / opt['fps']['disable']:.2f} x")
             for level, fps in opt["fps"].items()]
-    parts += ["## onnxruntime graph optimisation level (1 target)",
-              md_table(("level", "frame p50 / p90 ms", "FPS", "vs disable"), rows),
-              f"Best: **{opt['best']}**, {opt['best_vs_disable']:.2f} x the unoptimised graphs "
-              f"({opt['best_vs_all']:.2f} x the default `all`)."]
-
+    parts = ["## onnxruntime graph optimisation level (1 target)",
+             md_table(("level", "frame p50 / p90 ms", "FPS", "vs disable"), rows),
+             f"Best: **{opt['best']}**, {opt['best_vs_disable']:.2f} x the unoptimised graphs "
+             f"({opt['best_vs_all']:.2f} x the default `all`)."]
     on = comp.get("spinning_on")
     if on:
-        rows = [("shipped: spinning off", _ms(results["runtime"]),
+        rows = [("spinning off (SessionConfig's default)", _ms(results["runtime"]),
                  f"{results['runtime'].fps:.2f}",
                  f"{comp['speedup_vs_reference'][str(s['threads'])]['frame']:.2f} x"),
-                ("spinning on, as before", _ms(results["spin"]), f"{on['fps']:.2f}",
+                ("spinning on", _ms(results["spin"]), f"{on['fps']:.2f}",
                  f"{on['speedup_vs_reference']:.2f} x")]
-        parts += ["## The thread fix: onnxruntime intra-op spinning "
+        parts += ["## onnxruntime intra-op spinning "
                   f"({threads_text(s['threads'])})",
                   "Each of the three sessions has its own intra-op thread pool; a pool that "
-                  "spins after its run takes the cores from the next session's. `SessionConfig` "
-                  "now ships `session.intra_op.allow_spinning = 0`:",
+                  "spins after its run takes the cores from the next session's, so "
+                  "`SessionConfig` sets `session.intra_op.allow_spinning = 0`:",
                   md_table(("", "frame p50 / p90 ms", "FPS", "vs reference"), rows),
-                  f"Shipped: **{on['shipped_vs_spinning']:.2f} x** spinning on."]
+                  f"Spinning off: **{on['shipped_vs_spinning']:.2f} x** spinning on."]
+    return parts
 
-    if len(comp["precision"]) > 1:
-        rows = []
-        for p, figures in comp["precision"].items():
-            for t in THREADS:
-                r = results[precision_name(p, t, s["threads"])]
-                rows.append((f"{p}, {threads_text(t)}", _ms(r), _ms(r, "temporal_correlation"),
-                             _ms(r, "mutual_transformer"), f"{r.fps:.2f}",
-                             f"{figures['vs_fp32'][str(t)]:.2f} x",
-                             f"{figures['vs_reference'][str(t)]:.2f} x"))
-            rows.append((f"{p}, {N_BATCH} targets batched, {threads_text(s['threads'])}",
-                         "", "", "", f"{figures[f'batched_{N_BATCH}_targets_per_s']:.2f} "
-                         "targets/s", "", ""))
-        parts += ["## Precision (p50 / p90 ms, 1 target unless said)",
-                  "fp32: onnxruntime; bf16: OpenVINO with inference precision bf16; int8: "
-                  "onnxruntime on the QDQ graphs that `mtt-export --precision int8` writes "
-                  "(calibrated on this clip's first frames; template_embed stays fp32).",
-                  md_table(("", "frame", "temporal_correlation", "mutual_transformer", "FPS",
-                            "vs fp32", "vs reference"), rows)]
-    elif report.get("openvino_missing"):
-        parts += ["## Precision", report["openvino_missing"]]
 
+def _precision_section(report: dict[str, Any], results: dict[str, BenchResult]) -> list[str]:
+    comp, s = report["comparisons"], report["settings"]
+    if len(comp["precision"]) <= 1:
+        return ["## Precision", report["openvino_missing"]] if report.get(
+            "openvino_missing") else []
+    rows = []
+    for p, figures in comp["precision"].items():
+        for t in THREADS:
+            r = results[precision_name(p, t, s["threads"])]
+            rows.append((f"{p}, {threads_text(t)}", _ms(r), _ms(r, "temporal_correlation"),
+                         _ms(r, "mutual_transformer"), f"{r.fps:.2f}",
+                         f"{figures['vs_fp32'][str(t)]:.2f} x",
+                         f"{figures['vs_reference'][str(t)]:.2f} x"))
+        rows.append((f"{p}, {N_BATCH} targets batched, {threads_text(s['threads'])}",
+                     "", "", "", f"{figures[f'batched_{N_BATCH}_targets_per_s']:.2f} "
+                     "targets/s", "", ""))
+    return ["## Precision (p50 / p90 ms, 1 target unless said)",
+            "fp32: onnxruntime; bf16: OpenVINO with inference precision bf16; int8: "
+            "onnxruntime on the QDQ graphs that `mtt-export --precision int8` writes "
+            "(calibrated on this clip's first frames; template_embed stays fp32).",
+            md_table(("", "frame", "temporal_correlation", "mutual_transformer", "FPS",
+                      "vs fp32", "vs reference"), rows)]
+
+
+def _counts_section(report: dict[str, Any], results: dict[str, BenchResult]) -> list[str]:
     c = report["counts"]
     rows = [(f"{name} (paper)", f"{row['macs'] / 1e9:.2f} G",
              f"{2 * row['macs'] / 1e9:.2f} G", f"{row['params'] / 1e6:.2f} M")
@@ -594,16 +602,28 @@ def full_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> st
     graphs = [(name, f"{g.macs / 1e9:.3f} G", f"{2 * g.macs / 1e9:.3f} G",
                f"{g.params / 1e6:.3f} M",
                "once per track" if g.gflops_per_s is None else f"{g.gflops_per_s:.1f}")
-              for name, g in main.graphs.items()]
-    parts += ["## Counts (per-frame step, one target)",
-              "The paper's \"FLOPs\" are thop's MACs; FLOPs here = 2 x MACs.",
-              md_table(("", "MACs", "FLOPs", "params"), rows),
-              md_table(("graph (true, from the manifest)", "MACs", "FLOPs", "params",
-                        "achieved GFLOP/s"), graphs)]
+              for name, g in results["runtime"].graphs.items()]
+    return ["## Counts (per-frame step, one target)",
+            "The paper's \"FLOPs\" are thop's MACs; FLOPs here = 2 x MACs.",
+            md_table(("", "MACs", "FLOPs", "params"), rows),
+            md_table(("graph (true, from the manifest)", "MACs", "FLOPs", "params",
+                      "achieved GFLOP/s"), graphs)]
 
+
+def _targets_section(report: dict[str, Any], results: dict[str, BenchResult]) -> list[str]:
     notes = [f"- **{t['target']}**: {t['value']:.2f}, {'met' if t['met'] else 'missed'}."
              + (f" {t['note']}" if t["note"] else "") for t in report["targets"]]
-    parts += ["## Targets", "\n".join(notes)]
+    return ["## Targets", "\n".join(notes)]
+
+
+_SECTIONS = (_reference_section, _stages_section, _scaling_section, _session_options_section,
+             _precision_section, _counts_section, _targets_section)
+
+
+def full_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> str:
+    parts = ["# mtt benchmark", summary_markdown(report, results)]
+    for section in _SECTIONS:
+        parts += section(report, results)
     return "\n\n".join(parts) + "\n"
 
 
@@ -619,7 +639,7 @@ def update_readme(path: Path, summary: str) -> None:
     write_text(path, new)
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results",
                         help="folder for bench.json and bench.md (made if missing)")
@@ -635,33 +655,40 @@ def main(argv: list[str] | None = None) -> int:
                         help="smoke run: quarter-width network, few frames")
     parser.add_argument("--readme", type=Path, default=None, metavar="FILE",
                         help=f"replace FILE's {README_BEGIN} ... {README_END} section")
-    args = parser.parse_args(argv)
-    frames = args.frames or (4 if args.quick else 20)
-    rounds = min(args.rounds or (2 if args.quick else 4), frames)
+    return parser
+
+
+def _argument_error(args: argparse.Namespace, frames: int, rounds: int) -> str | None:
+    """What is wrong with the arguments, checked before minutes of measuring (None: nothing)."""
     if frames < 1 or rounds < 1 or args.warmup < 0 or args.threads not in THREADS:
-        print(f"{PROG}: error: --frames and --rounds must be >= 1, --warmup >= 0, --threads "
-              f"one of {THREADS}", file=sys.stderr)
-        return 2
-    if args.readme is not None:  # checked now, not after minutes of measuring
+        return (f"--frames and --rounds must be >= 1, --warmup >= 0, --threads one of "
+                f"{THREADS}")
+    if args.readme is not None:
         try:
             text = args.readme.read_text()
         except OSError as exc:
-            print(f"{PROG}: error: cannot read {args.readme}: {exc.strerror}", file=sys.stderr)
-            return 2
+            return f"cannot read {args.readme}: {exc.strerror}"
         if README_BEGIN not in text or README_END not in text:
-            print(f"{PROG}: error: {args.readme} has no {README_BEGIN} ... {README_END} "
-                  "section to replace", file=sys.stderr)
-            return 2
-    args.out.mkdir(parents=True, exist_ok=True)
+            return f"{args.readme} has no {README_BEGIN} ... {README_END} section to replace"
+    return None
 
-    def log(message: str) -> None:
-        print(f"{PROG}: {message}", file=sys.stderr, flush=True)
 
-    width = 0.25 if args.quick else 1.0
-    load_start = load_average()
-    log(f"load average {load_start}; building the {'quarter-width' if args.quick else 'full-size'}"
-        " seeded random network")
-    model = seeded_random_model(0, ModelConfig.scaled(width) if width != 1.0 else None)
+@dataclass
+class _Measured:
+    """What one run measured, before it is turned into figures."""
+
+    configs: list[Config]
+    samples: dict[str, Samples]
+    loads: list[Any]
+    manifest: Manifest
+    counts: dict[str, Any]
+    profile: dict[str, dict[str, float]]
+    with_openvino: bool
+
+
+def _measure_all(model: Any, threads: int, frames: int, rounds: int, warmup: int,
+                 log: Callable[[str], None]) -> _Measured:
+    """Export ``model``, count it, quantize it, then time every configuration in rounds."""
     with tempfile.TemporaryDirectory(prefix="mtt-bench-") as tmp:
         model_dir = Path(tmp) / "model"
         log("exporting it")
@@ -669,7 +696,7 @@ def main(argv: list[str] | None = None) -> int:
         manifest = load_manifest(model_dir)
         log("counting MACs and parameters (thop convention and true)")
         count_report = counts(model, seed=0, model_dir=model_dir)
-        clip_frames, box = bench_clip(frames + args.warmup + rounds + 1, seed=0)
+        clip_frames, box = bench_clip(frames + warmup + rounds + 1, seed=0)
         with_openvino = importlib.util.find_spec("openvino") is not None
         if with_openvino:
             log(f"quantizing to int8 (calibration: {CALIBRATION_FRAMES} frames of the clip)")
@@ -686,14 +713,19 @@ def main(argv: list[str] | None = None) -> int:
                 trackers[key] = Tracker(config_engine(model_dir, c))
             return trackers[key]
 
-        configs = plan(args.threads, with_openvino)
+        configs = plan(threads, with_openvino)
         log(f"{len(configs)} configurations, {frames} frames each in {rounds} rounds")
         samples, loads = measure(configs, make_tracker, clip_frames, box, frames, rounds,
-                                 args.warmup, log)
+                                 warmup, log)
         profile_runs = min(frames, 5)
         log(f"profiling the main configuration ({profile_runs} frames, onnxruntime's profiler)")
-        profile = op_profile(model_dir, args.threads, clip_frames, box, profile_runs)
-    results = summarize(configs, samples, manifest)
+        profile = op_profile(model_dir, threads, clip_frames, box, profile_runs)
+    return _Measured(configs, samples, loads, manifest, count_report, profile, with_openvino)
+
+
+def _report(args: argparse.Namespace, width: float, frames: int, rounds: int,
+            load_start: Any, m: _Measured,
+            results: dict[str, BenchResult]) -> dict[str, Any]:
     machine = machine_info()
     comp = comparisons(results, args.threads)
     report: dict[str, Any] = {
@@ -705,19 +737,43 @@ def main(argv: list[str] | None = None) -> int:
                      "clip": "generated 640x360, seed 0", "weights": "seeded random, seed 0"},
         "machine": {**machine, "torch": torch.__version__},
         "machine_line": machine_line(machine, torch.__version__),
-        "load_average": {"start": load_start, "rounds": loads[1:]},
+        "load_average": {"start": load_start, "rounds": m.loads[1:]},
         "comparisons": comp,
-        "openvino_missing": None if with_openvino else (
+        "openvino_missing": None if m.with_openvino else (
             f"OpenVINO is not installed: no bf16 or int8 rows ({OPENVINO_EXTRA})."),
-        "op_profile_ms_per_frame": profile,
-        "counts": {**count_report, "graphs": {
-            name: {"macs": g.macs, "params": g.params} for name, g in manifest.graphs.items()}},
+        "op_profile_ms_per_frame": m.profile,
+        "counts": {**m.counts, "graphs": {
+            name: {"macs": g.macs, "params": g.params} for name, g in m.manifest.graphs.items()}},
         "configs": {name: {"config": r.config, **{k: v for k, v in r.to_dict().items()
                                                    if k not in ("machine", "units", "config")}}
                     for name, r in results.items()},
         "units": next(iter(results.values())).to_dict()["units"],
     }
-    report["targets"] = check_targets(results, comp, args.threads, profile)
+    report["targets"] = check_targets(results, comp, args.threads, m.profile)
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    frames = args.frames or (4 if args.quick else 20)
+    rounds = min(args.rounds or (2 if args.quick else 4), frames)
+    problem = _argument_error(args, frames, rounds)
+    if problem:
+        print(f"{PROG}: error: {problem}", file=sys.stderr)
+        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    def log(message: str) -> None:
+        print(f"{PROG}: {message}", file=sys.stderr, flush=True)
+
+    width = 0.25 if args.quick else 1.0
+    load_start = load_average()
+    log(f"load average {load_start}; building the {'quarter-width' if args.quick else 'full-size'}"
+        " seeded random network")
+    model = seeded_random_model(0, ModelConfig.scaled(width) if width != 1.0 else None)
+    measured = _measure_all(model, args.threads, frames, rounds, args.warmup, log)
+    results = summarize(measured.configs, measured.samples, measured.manifest)
+    report = _report(args, width, frames, rounds, load_start, measured, results)
     markdown = full_markdown(report, results)
     write_text(args.out / "bench.json", json.dumps(report, indent=2) + "\n")
     write_text(args.out / "bench.md", markdown)

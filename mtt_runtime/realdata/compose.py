@@ -29,6 +29,7 @@ from mtt_runtime.synthetic.clips import (
     MOTIONS,
     Clip,
     ClipSpec,
+    Layer,
     _attributes,
     _blur_kernel,
     _boxes,
@@ -36,8 +37,9 @@ from mtt_runtime.synthetic.clips import (
     _motion_directions,
     _object_path,
     _overlap,
-    _paste,
     _ramp,
+    crossing_boxes,
+    paste_layers,
 )
 
 from .library import SourceLibrary
@@ -278,29 +280,39 @@ def _reduced(source: np.ndarray, scales: np.ndarray) -> tuple[np.ndarray, np.nda
     return reduced, scales * (source.shape[1] / size[0])
 
 
-def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
-    """Compose the clip ``spec`` describes from ``library``'s files (deterministic for a given
-    spec and split; see the module docstring)."""
-    rngs = _streams(spec.seed)
-    sources: dict[str, str] = {}
+@dataclass
+class _TargetLook:
+    """The target's source file, its picture at the clip's largest size, and where it came
+    from (the photograph and box of a crop target; None for a cut-out)."""
 
-    # -- the target's look first: its aspect sets its box
-    trng = rngs["target"]
-    crop_photo = None
+    entry: DataFile
+    texture: np.ndarray
+    aspect: float
+    full: np.ndarray | None = None
+    photo: np.ndarray | None = None
+    box: np.ndarray | None = None
+
+
+def _pick_target(spec: RealClipSpec, rng: np.random.Generator,
+                 library: SourceLibrary) -> tuple[DataFile, np.ndarray | None, float,
+                                                  np.ndarray | None]:
+    """(entry, cut-out pixels or None, aspect, photograph or None): the target's look first,
+    since its aspect sets its box."""
     if spec.target == "cutout":
-        target_entry = _pick_cutout(trng, library)
-        target_full = library.cutout(target_entry)
-        aspect = target_full.shape[1] / target_full.shape[0]
-    else:
-        if not library.images:
-            raise InputError(f"no image in the {library.split} split of {library.data_dir}")
-        target_entry = library.images[int(trng.integers(len(library.images)))]
-        crop_photo = library.photo(target_entry)
-        aspect = float(np.exp(trng.uniform(np.log(0.5), np.log(2.0))))
-    sources["target"] = target_entry.file
+        entry = _pick_cutout(rng, library)
+        full = library.cutout(entry)
+        return entry, full, full.shape[1] / full.shape[0], None
+    if not library.images:
+        raise InputError(f"no image in the {library.split} split of {library.data_dir}")
+    entry = library.images[int(rng.integers(len(library.images)))]
+    photo = library.photo(entry)
+    return entry, None, float(np.exp(rng.uniform(np.log(0.5), np.log(2.0)))), photo
 
+
+def _clip_spec(spec: RealClipSpec, aspect: float) -> ClipSpec:
+    """The generated-clip spec whose target path, camera and tags the composition follows."""
     total_scale = (1.0 + spec.scale_change) * (1.0 + spec.camera_zoom) - 1.0
-    clip_spec = ClipSpec(
+    return ClipSpec(
         frames=spec.frames, width=spec.width, height=spec.height,
         target_size=_fitted_size(spec, aspect, total_scale), motion=spec.motion,
         scale_change=total_scale, distractor=spec.distractor, camera_jitter=spec.camera_jitter,
@@ -308,97 +320,126 @@ def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
         occlusion=spec.occlusion, seed=spec.seed, aspect_change=spec.aspect_change,
         motion_blur=spec.motion_blur,
     )
+
+
+def _distractor(spec: RealClipSpec, clip_spec: ClipSpec, rng: np.random.Generator,
+                library: SourceLibrary, look: _TargetLook, sizes: np.ndarray, boxes: np.ndarray,
+                shake: np.ndarray, margin: float, sources: dict[str, str]) -> Layer:
+    """A look-alike: another place of the target's photograph, or another cut-out of its kind
+    (itself mirrored when it is the only one of its kind in the split)."""
+    need_w, need_h = math.ceil(sizes[:, 0].max()), math.ceil(sizes[:, 1].max())
+    if look.photo is not None and look.box is not None:
+        other = textured_box(rng, look.photo, look.aspect, avoid=look.box)
+        d_aspect = look.aspect
+        picture = _cut(look.photo, other, need_w, need_h)
+        sources["distractor"] = look.entry.file
+    else:
+        assert look.full is not None
+        kin = library.lookalikes(look.entry)
+        if kin:
+            d_entry = kin[int(rng.integers(len(kin)))]
+            picture = library.cutout(d_entry)
+        else:
+            d_entry, picture = look.entry, look.full[:, ::-1]
+        d_aspect = picture.shape[1] / picture.shape[0]
+        sources["distractor"] = d_entry.file
+    area = sizes[:, 0] * sizes[:, 1] * rng.uniform(0.8, 1.2) ** 2
+    d_sizes = np.stack([np.sqrt(area * d_aspect), np.sqrt(area / d_aspect)], axis=1)
+    d_sizes = np.minimum(d_sizes, np.array([spec.width, spec.height]) - 2 * margin - 1)
+    for _ in range(20):  # a start clear of the target, as in synthetic clips
+        d_boxes = _boxes(_object_path(rng, clip_spec, d_sizes, margin) + shake, d_sizes)
+        if not _overlap(boxes[0], d_boxes[0], inflate=1.5):
+            break
+    texture = _resized(np.ascontiguousarray(picture), math.ceil(d_sizes[:, 0].max()),
+                       math.ceil(d_sizes[:, 1].max()))
+    return Layer(texture, d_boxes)
+
+
+def _occluder(spec: RealClipSpec, rng: np.random.Generator, library: SourceLibrary,
+              look: _TargetLook, sizes: np.ndarray, boxes: np.ndarray,
+              sources: dict[str, str]) -> Layer:
+    """A cut-out of another kind that crosses the target in the middle third of the clip."""
+    entry = _pick_cutout(rng, library, avoid={look.entry.category})
+    sources["occluder"] = entry.file
+    full = library.cutout(entry)
+    start = int(0.35 * spec.frames)
+    stop = max(int(0.65 * spec.frames), start + 1)
+    middle = sizes[(start + stop) // 2]
+    # Narrower than the target and taller: it covers a part, never all of it.
+    fit = min(0.7 * middle[0] / full.shape[1], 1.6 * middle[1] / full.shape[0])
+    o_w, o_h = full.shape[1] * fit, full.shape[0] * fit
+    texture = _resized(full, max(1, math.ceil(o_w)), max(1, math.ceil(o_h)))
+    side = 1.0 if rng.uniform() < 0.5 else -1.0
+    lift = rng.uniform(-0.2, 0.2) * middle[1]
+    return Layer(texture, crossing_boxes(boxes, start, stop, (o_w, o_h), side, lift))
+
+
+def _backgrounds(spec: RealClipSpec, rng: np.random.Generator, library: SourceLibrary,
+                 sources: dict[str, str]) -> list[np.ndarray]:
+    """The frames of a video, or one photograph, that the camera looks at."""
+    if spec.background == "video" and library.videos:
+        video = library.videos[int(rng.integers(len(library.videos)))]
+        start_frame = int(rng.integers(max(video.frames - spec.frames, 0) + 1))
+        sources["background"] = video.file
+        return library.video_frames(video, start_frame, spec.frames)
+    if not library.images:
+        raise InputError(f"no image in the {library.split} split of {library.data_dir}")
+    entry = library.images[int(rng.integers(len(library.images)))]
+    sources["background"] = entry.file
+    return [library.photo(entry)]
+
+
+def _sensor(spec: RealClipSpec, rng: np.random.Generator, frame: np.ndarray,
+            gain: float) -> np.ndarray:
+    """Darkness with its sensor noise, or the illumination ramp's gain alone."""
+    noise_sigma = 2.0 + 8.0 * spec.darkness if spec.darkness > 0 else 0.0
+    if noise_sigma > 0:
+        noisy = frame.astype(np.float32) * np.float32(gain)
+        noisy += np.float32(noise_sigma) * rng.standard_normal(frame.shape, np.float32)
+        return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+    if gain != 1.0:
+        return cv2.convertScaleAbs(frame, alpha=float(gain))
+    return frame
+
+
+def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
+    """Compose the clip ``spec`` describes from ``library``'s files (deterministic for a given
+    spec and split; see the module docstring)."""
+    rngs = _streams(spec.seed)
+    sources: dict[str, str] = {}
+    entry, full, aspect, photo = _pick_target(spec, rngs["target"], library)
+    sources["target"] = entry.file
+    clip_spec = _clip_spec(spec, aspect)
     frames_n, width, height = spec.frames, spec.width, spec.height
     sizes = _sizes(clip_spec)
     need_w, need_h = math.ceil(sizes[:, 0].max()), math.ceil(sizes[:, 1].max())
-    crop_box = None
-    if crop_photo is not None:
-        crop_box = textured_box(trng, crop_photo, aspect)
-        target_tex = _cut(crop_photo, crop_box, need_w, need_h)
+    if photo is not None:
+        box = textured_box(rngs["target"], photo, aspect)
+        look = _TargetLook(entry, _cut(photo, box, need_w, need_h), aspect, photo=photo, box=box)
     else:
-        target_tex = _resized(target_full, need_w, need_h)
+        assert full is not None
+        look = _TargetLook(entry, _resized(full, need_w, need_h), aspect, full=full)
 
     pan, shake = _camera_offsets(rngs["camera"], clip_spec)
     margin = 3.0 * spec.camera_jitter + 1.0
     boxes = _boxes(_object_path(rngs["path"], clip_spec, sizes, margin) + shake, sizes)
+    distractor = (_distractor(spec, clip_spec, rngs["distractor"], library, look, sizes, boxes,
+                              shake, margin, sources) if spec.distractor else None)
+    occluder = (_occluder(spec, rngs["occluder"], library, look, sizes, boxes, sources)
+                if spec.occlusion else None)
+    layers = [layer for layer in (distractor, Layer(look.texture, boxes), occluder)
+              if layer is not None]
 
-    distractor_boxes = None
-    distractor_tex = None
-    if spec.distractor:
-        drng = rngs["distractor"]
-        if crop_photo is not None and crop_box is not None:
-            # Another place of the same photograph, cut at the same size.
-            other = textured_box(drng, crop_photo, aspect, avoid=crop_box)
-            d_aspect = aspect
-            look = _cut(crop_photo, other, need_w, need_h)
-            sources["distractor"] = target_entry.file
-        else:
-            kin = library.lookalikes(target_entry)
-            if kin:
-                d_entry = kin[int(drng.integers(len(kin)))]
-                look = library.cutout(d_entry)
-            else:  # the only one of its kind in this split: itself, mirrored
-                d_entry, look = target_entry, target_full[:, ::-1]
-            d_aspect = look.shape[1] / look.shape[0]
-            sources["distractor"] = d_entry.file
-        area = sizes[:, 0] * sizes[:, 1] * drng.uniform(0.8, 1.2) ** 2
-        d_sizes = np.stack([np.sqrt(area * d_aspect), np.sqrt(area / d_aspect)], axis=1)
-        d_sizes = np.minimum(d_sizes, np.array([width, height]) - 2 * margin - 1)
-        for _ in range(20):  # a start clear of the target, as in synthetic clips
-            d_boxes = _boxes(_object_path(drng, clip_spec, d_sizes, margin) + shake, d_sizes)
-            if not _overlap(boxes[0], d_boxes[0], inflate=1.5):
-                break
-        distractor_boxes = d_boxes
-        distractor_tex = _resized(np.ascontiguousarray(look), math.ceil(d_sizes[:, 0].max()),
-                                  math.ceil(d_sizes[:, 1].max()))
-
-    occluder_boxes: dict[int, np.ndarray] = {}
-    occluder_tex = None
-    if spec.occlusion:
-        orng = rngs["occluder"]
-        o_entry = _pick_cutout(orng, library, avoid={target_entry.category})
-        sources["occluder"] = o_entry.file
-        o_full = library.cutout(o_entry)
-        start = int(0.35 * frames_n)
-        stop = max(int(0.65 * frames_n), start + 1)
-        middle = sizes[(start + stop) // 2]
-        # Narrower than the target and taller: it covers a part, never all of it.
-        fit = min(0.7 * middle[0] / o_full.shape[1], 1.6 * middle[1] / o_full.shape[0])
-        o_w, o_h = o_full.shape[1] * fit, o_full.shape[0] * fit
-        occluder_tex = _resized(o_full, max(1, math.ceil(o_w)), max(1, math.ceil(o_h)))
-        side = 1.0 if orng.uniform() < 0.5 else -1.0
-        lift = orng.uniform(-0.2, 0.2) * middle[1]
-        for t in range(start, stop):
-            u = (t - start) / max(stop - start - 1, 1)
-            cx, cy = boxes[t, :2] + boxes[t, 2:] / 2
-            reach = (boxes[t, 2] + o_w) / 2
-            ox = cx + side * reach * (2 * u - 1)
-            occluder_boxes[t] = np.array([ox - o_w / 2, cy + lift - o_h / 2, o_w, o_h])
-
-    # -- the background, through the camera: the view drifts with the pan, and the shake moves
+    # The background, through the camera: the view drifts with the pan, and the shake moves
     # background and target alike.
     brng = rngs["background"]
-    drift = pan - shake
-    if spec.background == "video" and library.videos:
-        video = library.videos[int(brng.integers(len(library.videos)))]
-        start_frame = int(brng.integers(max(video.frames - frames_n, 0) + 1))
-        backgrounds = library.video_frames(video, start_frame, frames_n)
-        sources["background"] = video.file
-    else:
-        if not library.images:
-            raise InputError(f"no image in the {library.split} split of {library.data_dir}")
-        photo_entry = library.images[int(brng.integers(len(library.images)))]
-        backgrounds = [library.photo(photo_entry)]
-        sources["background"] = photo_entry.file
+    backgrounds = _backgrounds(spec, brng, library, sources)
     source_size = (backgrounds[0].shape[1], backgrounds[0].shape[0])
-    scales, centres = _view_scales(spec, (width, height), source_size, drift, brng)
+    scales, centres = _view_scales(spec, (width, height), source_size, pan - shake, brng)
     # One reduction serves every frame of a photograph; a video's frames are reduced alike.
     reduced, view_scales = _reduced(backgrounds[0], scales)
     ratio = view_scales / scales
-
-    srng = rngs["sensor"]
     gains = (1.0 - spec.illumination_change * _ramp(frames_n)) * (1.0 - spec.darkness)
-    noise_sigma = 2.0 + 8.0 * spec.darkness if spec.darkness > 0 else 0.0
     blur_directions = _motion_directions(boxes) if spec.motion_blur > 0 else None
 
     frames: list[np.ndarray] = []
@@ -406,21 +447,11 @@ def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
         if len(backgrounds) > 1 and t > 0:
             reduced = _reduced(backgrounds[t], scales)[0]
         frame = _render_view(reduced, view_scales[t], centres[t] / ratio[t], (width, height))
-        if distractor_tex is not None and distractor_boxes is not None:
-            _paste(frame, distractor_tex, distractor_boxes[t])
-        _paste(frame, target_tex, boxes[t])
-        if occluder_tex is not None and t in occluder_boxes:
-            _paste(frame, occluder_tex, occluder_boxes[t])
+        paste_layers(frame, layers, t)
         if blur_directions is not None and t > 0:
             kernel = _blur_kernel(spec.motion_blur, blur_directions[t])
             frame = cv2.filter2D(frame, -1, kernel, borderType=cv2.BORDER_REFLECT)
-        if noise_sigma > 0:
-            noisy = frame.astype(np.float32) * np.float32(gains[t])
-            noisy += np.float32(noise_sigma) * srng.standard_normal(frame.shape, np.float32)
-            frame = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
-        elif gains[t] != 1.0:
-            frame = cv2.convertScaleAbs(frame, alpha=float(gains[t]))
-        frames.append(frame)
+        frames.append(_sensor(spec, rngs["sensor"], frame, gains[t]))
 
     nowhere = np.zeros(frames_n, dtype=bool)
     tags = _attributes(clip_spec, boxes, nowhere, nowhere, nowhere)
@@ -429,5 +460,6 @@ def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
     if spec.darkness > 0:
         tags.append(LOW_ILLUMINATION)
     clip = Clip(frames=frames, boxes=boxes.copy(), attributes=tags, spec=clip_spec,
-                distractor_boxes=distractor_boxes, drawn_boxes=boxes)
+                distractor_boxes=None if distractor is None else distractor.boxes,
+                drawn_boxes=boxes)
     return Composition(clip, sources)

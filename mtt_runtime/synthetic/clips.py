@@ -593,7 +593,7 @@ def _overlap(a: np.ndarray, b: np.ndarray, inflate: float) -> bool:
 
 
 @dataclass
-class _Layer:
+class Layer:
     """One pasted object: its texture and its box per frame (frames it is absent from: none)."""
 
     texture: np.ndarray
@@ -626,7 +626,7 @@ def _target_path(spec: ClipSpec, rngs: dict[str, np.random.Generator]
 
 def _distractor_layer(spec: ClipSpec, rng: np.random.Generator, sizes: np.ndarray,
                       boxes: np.ndarray, shake: np.ndarray, margin: float,
-                      target_hue: float) -> _Layer:
+                      target_hue: float) -> Layer:
     d_sizes = sizes * rng.uniform(0.85, 1.15)
     # A few tries for a start well clear of the target, so the first frame (where the
     # tracker is initialised) is unambiguous; afterwards the paths may cross.
@@ -639,28 +639,44 @@ def _distractor_layer(spec: ClipSpec, rng: np.random.Generator, sizes: np.ndarra
         rng, math.ceil(d_sizes[:, 0].max()), math.ceil(d_sizes[:, 1].max()), hue,
         spec.target_color,
     )
-    return _Layer(texture, d_boxes)
+    return Layer(texture, d_boxes)
 
 
-def _occluder_layer(spec: ClipSpec, rng: np.random.Generator, boxes: np.ndarray) -> _Layer:
+def _occluder_layer(spec: ClipSpec, rng: np.random.Generator, boxes: np.ndarray) -> Layer:
     """A bar that crosses the target in the middle third of the clip."""
     frames_n = spec.frames
     o_w, o_h = 0.6 * spec.target_size[0], 1.5 * spec.target_size[1]
     texture = _occluder_texture(rng, math.ceil(o_w), math.ceil(o_h))
     start, stop = int(0.35 * frames_n), max(int(0.65 * frames_n), int(0.35 * frames_n) + 1)
     side = 1.0 if rng.uniform() < 0.5 else -1.0  # crossing left-to-right or back
+    return Layer(texture, crossing_boxes(boxes, start, stop, (o_w, o_h), side))
+
+
+def crossing_boxes(boxes: np.ndarray, start: int, stop: int, size: tuple[float, float],
+                   side: float, lift: float = 0.0) -> dict[int, np.ndarray]:
+    """Boxes of an occluder of ``size`` that crosses the target's ``boxes`` from one side to
+    the other (``side`` +1: left to right) over frames start..stop-1, ``lift`` px below its
+    centre line."""
+    o_w, o_h = size
     crossing: dict[int, np.ndarray] = {}
     for t in range(start, stop):
         u = (t - start) / max(stop - start - 1, 1)
         cx, cy = boxes[t, :2] + boxes[t, 2:] / 2
         reach = (boxes[t, 2] + o_w) / 2
         ox = cx + side * reach * (2 * u - 1)
-        crossing[t] = np.array([ox - o_w / 2, cy - o_h / 2, o_w, o_h])
-    return _Layer(texture, crossing)
+        crossing[t] = np.array([ox - o_w / 2, cy + lift - o_h / 2, o_w, o_h])
+    return crossing
+
+
+def paste_layers(frame: np.ndarray, layers: list[Layer], t: int) -> None:
+    """Paste frame ``t`` of every layer that is in it, bottom to top."""
+    for layer in layers:
+        if isinstance(layer.boxes, np.ndarray) or t in layer.boxes:
+            _paste(frame, layer.texture, layer.boxes[t])
 
 
 def _render_frames(spec: ClipSpec, rng: np.random.Generator, camera: np.ndarray,
-                   layers: list[_Layer], blur_directions: np.ndarray | None) -> list[np.ndarray]:
+                   layers: list[Layer], blur_directions: np.ndarray | None) -> list[np.ndarray]:
     """Each frame: a translated view of one background canvas, the layers pasted bottom to
     top, then blur, low resolution and the illumination ramp."""
     frames_n, width, height = spec.frames, spec.width, spec.height
@@ -683,9 +699,7 @@ def _render_frames(spec: ClipSpec, rng: np.random.Generator, camera: np.ndarray,
             frame = cv2.warpAffine(
                 canvas, view, (width, height), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
             )
-        for layer in layers:
-            if isinstance(layer.boxes, np.ndarray) or t in layer.boxes:
-                _paste(frame, layer.texture, layer.boxes[t])
+        paste_layers(frame, layers, t)
         if blur_directions is not None and t > 0:
             kernel = _blur_kernel(spec.motion_blur, blur_directions[t])
             frame = cv2.filter2D(frame, -1, kernel, borderType=cv2.BORDER_REFLECT)
@@ -708,7 +722,7 @@ def generate_clip(spec: ClipSpec) -> Clip:
     width, height = spec.width, spec.height
     sizes, boxes, pan, shake, margin, excursion = _target_path(spec, rngs)
     target_hue = float(rngs["target"].uniform(0, 180))
-    target = _Layer(_object_texture(rngs["target"], math.ceil(sizes[:, 0].max()),
+    target = Layer(_object_texture(rngs["target"], math.ceil(sizes[:, 0].max()),
                                     math.ceil(sizes[:, 1].max()), target_hue,
                                     spec.target_color), boxes)
     distractor = (_distractor_layer(spec, rngs["distractor"], sizes, boxes, shake, margin,
@@ -718,7 +732,7 @@ def generate_clip(spec: ClipSpec) -> Clip:
     cover = None
     if spec.full_occlusion:
         cover_boxes, (c_w, c_h) = _cover_boxes(rngs["cover"], spec, boxes)
-        cover = _Layer(_cover_texture(rngs["cover"], c_w, c_h), cover_boxes)
+        cover = Layer(_cover_texture(rngs["cover"], c_w, c_h), cover_boxes)
     hidden = np.array([t in cover_boxes and _hidden_by(boxes[t], cover_boxes[t])
                        for t in range(spec.frames)], dtype=bool)
     outside = (
