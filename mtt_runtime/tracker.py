@@ -16,12 +16,13 @@ import io
 import os
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from .constants import TUNABLE_CONSTANTS
 from .crop import box_to_center, center_to_box, channel_mean, crop_into, crop_sides, search_side
 from .engine import Engine, OnnxEngine, SessionConfig, StateBatch
 from .heads import decode_heads, hanning_window, select_box, update_target
@@ -148,15 +149,25 @@ class Tracker:
         providers: Sequence[str] = ("CPUExecutionProvider",),
         optimization: str = "all",
         memory_update: bool = True,
+        constants: Mapping[str, float] | None = None,
     ) -> None:
         """``tau`` overrides the model's threshold; ``memory_update=False`` turns the tau rule
-        off (the template memory keeps the first frame's descriptor: the paper's ablation)."""
+        off (the template memory keeps the first frame's descriptor: the paper's ablation).
+        ``constants`` overrides tunable tracking constants (``TUNABLE_CONSTANTS``) of the
+        manifest for this tracker only; ValueError names a constant that is not tunable or a
+        value out of its bounds."""
         if isinstance(model, (str, os.PathLike)):
             model = OnnxEngine(
                 model, SessionConfig(threads, tuple(providers), optimization)
             )
         self.engine: Engine = model
-        self.constants = model.constants if tau is None else model.constants.replace(tau=tau)
+        overrides = dict(constants or {})
+        if tau is not None:
+            overrides["tau"] = tau
+        fixed = sorted(set(overrides) - set(TUNABLE_CONSTANTS))
+        if fixed:  # the network's own constants follow from its graphs
+            raise ValueError(f"not a tunable constant: {', '.join(fixed)}")
+        self.constants = model.constants.replace(**overrides) if overrides else model.constants
         self.memory_update = memory_update
         self.window = hanning_window(self.constants.score_size)
         self._scratch = _Scratch()

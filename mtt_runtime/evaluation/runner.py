@@ -1,189 +1,94 @@
-"""Run a tracker over a dataset's sequences, one process per core, and write pysot results.
+"""Run trackers over a dataset's sequences on a backend, and write pysot results.
 
-One-pass evaluation: each sequence's tracker is initialised on the first frame's ground-truth box
-and then runs to the end without help; the first result line is that box (pysot's convention),
-then one predicted box per frame. Results go to ``<results>/<sequence>.txt`` as each sequence
-finishes (atomic: temp name, then rename).
-
-Parallelism: sequences are spread over ``workers`` processes; each builds its tracker once and
-runs onnxruntime with one intra-op thread (and OpenCV with one thread), so N processes use N
-cores without oversubscription, and the FPS each reports is that of one core. Processes are
-started with 'spawn': the parent may have loaded libraries (torch in the tests, OpenMP) that a
-fork would copy in an unsafe state. A progress bar on stderr counts sequences and frames.
-
-A tracker is given as a *factory*: a picklable object whose call returns something with
-``init(frame, box)`` and ``update(frame) -> box`` (:class:`SequenceTracker`); the rival OpenCV
-trackers in ``benchmarks/rivals.py`` run through the same code as MT-Track.
+:func:`run_dataset` tracks every sequence of a dataset with one tracker factory;
+:func:`run_grid` with several (a sweep's settings), all as tasks of one run, so a backend
+keeps every worker busy across settings. Where the tasks run is the backend's business
+(:mod:`.backend`: this machine's processes by default, or a Ray cluster); results go to
+``<results>/<sequence>.txt`` as each sequence finishes, written here, atomically, whichever
+backend tracked them. A progress bar on stderr counts sequences and frames. A sequence that
+failed on every attempt is left out of the results and listed in :attr:`DatasetRun.skipped`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-import multiprocessing
 import os
-import queue as queue_module
 import sys
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, TextIO
+from typing import TextIO
 
-import cv2
 import numpy as np
 
 from mtt_runtime.atomic_output import write_text
-from mtt_runtime.errors import InputError, MttError
-from mtt_runtime.frontends.video import open_source
+from mtt_runtime.errors import InputError
 
+from .backend import Backend, Task, default_workers
 from .datasets import Dataset
-from .datasets import Sequence as DatasetSequence
+from .local_backend import LocalBackend
 
-Box = tuple[float, float, float, float]
-# Workers report frames in batches: one message per frame would cost more than tracking tiny
-# frames; a sequence's last batch is sent when it ends.
-_REPORT_EVERY = 10
+# Re-exported: the names callers have always imported from here.
+from .tracking import (  # noqa: F401
+    MttFactory,
+    SequenceRun,
+    SequenceTracker,
+    TrackerFactory,
+    track_sequence,
+)
+
+__all__ = [
+    "DatasetRun",
+    "MttFactory",
+    "Progress",
+    "SequenceRun",
+    "SequenceTracker",
+    "TrackerFactory",
+    "default_workers",
+    "format_result_line",
+    "memory_update_rate",
+    "run_dataset",
+    "run_grid",
+    "track_sequence",
+    "write_result",
+]
 # Without a terminal (logs, CI) the progress is one line this often, not a redrawn bar.
 _LOG_EVERY_S = 10.0
 
 
-class SequenceTracker(Protocol):
-    def init(self, frame: np.ndarray, box: Box) -> None: ...
-
-    def update(self, frame: np.ndarray) -> Box: ...
-
-
-class TrackerFactory(Protocol):
-    """Picklable; ``name`` labels results; calling it builds one tracker (once per process)."""
-
-    name: str
-
-    def __call__(self) -> SequenceTracker: ...
-
-
-class _MttSequenceTracker:
-    def __init__(self, model_dir: str, tau: float | None, memory_update: bool) -> None:
-        from mtt_runtime.tracker import Tracker
-
-        self._tracker = Tracker(model_dir, tau=tau, threads=1, memory_update=memory_update)
-        self.memory_updates = 0  # of the current sequence: how often the tau rule fired
-
-    def init(self, frame: np.ndarray, box: Box) -> None:
-        self._tracker.init(frame, box)
-        self.memory_updates = 0
-
-    def update(self, frame: np.ndarray) -> Box:
-        result = self._tracker.update(frame)
-        self.memory_updates += result.memory_updated
-        return result.box
-
-
 @dataclass(frozen=True)
-class MttFactory:
-    """MT-Track on an exported model folder, one onnxruntime thread."""
+class DatasetRun(Mapping[str, SequenceRun]):
+    """One factory over a dataset: its runs by sequence name, in the dataset's order (it is a
+    mapping of them), ``skipped`` sequence name -> the error of its last attempt, ``workers``
+    how many sequences ran at once at most."""
 
-    model_dir: str
-    tau: float | None = None
-    name: str = "MT-Track"
-    memory_update: bool = True  # False: the tau rule never fires
+    runs: dict[str, SequenceRun]
+    skipped: dict[str, str] = field(default_factory=dict)
+    workers: int = 1
 
-    def __call__(self) -> SequenceTracker:
-        return _MttSequenceTracker(self.model_dir, self.tau, self.memory_update)
+    def __getitem__(self, name: str) -> SequenceRun:
+        return self.runs[name]
 
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.runs)
 
-@dataclass(frozen=True)
-class SequenceRun:
-    """One sequence's result: ``boxes`` (F, 4), ``seconds`` spent in ``update`` calls,
-    ``tracked`` frames updated (all but the first), ``bad_frames`` that could not be decoded
-    (the previous box is repeated for them), ``memory_updates`` the frames on which MT-Track's
-    tau rule updated its template memory (None for trackers without one)."""
+    def __len__(self) -> int:
+        return len(self.runs)
 
-    name: str
-    boxes: np.ndarray
-    seconds: float
-    tracked: int
-    bad_frames: int = 0
-    memory_updates: int | None = None
-
-    @property
-    def fps(self) -> float | None:
-        return self.tracked / self.seconds if self.seconds > 0 else None
+    def scored(self, dataset: Dataset) -> Dataset:
+        """``dataset`` without the sequences that failed; they join its ``skipped`` with the
+        error, as sequences its layout could not read do."""
+        if not self.skipped:
+            return dataset
+        skipped = {**dataset.skipped,
+                   **{n: f"failed on every attempt: {e}" for n, e in self.skipped.items()}}
+        kept = tuple(s for s in dataset.sequences if s.name not in self.skipped)
+        return dataclasses.replace(dataset, sequences=kept, skipped=skipped)
 
 
-# -- one sequence (runs in a worker, or in-process with one worker) ---------------------------
-
-_WORKER: dict[str, Any] = {}
-
-
-def _init_worker(factory: TrackerFactory, reports: Any) -> None:
-    """Pool initializer: build the tracker once. An error is kept and raised by the first task:
-    an exception escaping an initializer makes multiprocessing restart the worker forever."""
-    cv2.setNumThreads(1)
-    _WORKER.clear()
-    _WORKER["report"] = reports.put if reports is not None else None
-    try:
-        _WORKER["tracker"] = factory()
-    except Exception as exc:  # handed to the parent by the first task
-        _WORKER["error"] = exc
-
-
-def _run_one(seq: DatasetSequence) -> SequenceRun:
-    if "error" in _WORKER:
-        raise _WORKER["error"]
-    return track_sequence(_WORKER["tracker"], seq, _WORKER.get("report"))
-
-
-def track_sequence(
-    tracker: SequenceTracker,
-    seq: DatasetSequence,
-    report: Callable[[tuple[str, int]], None] | None = None,
-) -> SequenceRun:
-    """One-pass run of ``tracker`` over ``seq``; ``report((name, frames))`` counts progress."""
-    gt = seq.ground_truth()
-    n = len(gt)
-    boxes = np.empty((n, 4), dtype=np.float64)
-    bad = 0
-
-    def skipped(index: int, reason: str) -> None:
-        nonlocal bad
-        bad += 1
-
-    seconds = 0.0
-    tracked = 0
-    unreported = 0
-    with open_source(seq.source, on_bad_frame=skipped) as source:
-        last = -1
-        for frame in source:
-            if frame.index >= n:  # more frames than ground truth: the rest is not scored
-                break
-            if last < 0:
-                init = tuple(float(v) for v in gt[0])
-                tracker.init(frame.image, init)  # type: ignore[arg-type]
-                # Normally frame 0; if the first frames were undecodable, the init box stands
-                # for them too.
-                boxes[: frame.index + 1] = init
-            else:
-                boxes[last + 1 : frame.index] = boxes[last]  # undecodable frames in between
-                start = time.perf_counter()
-                box = tracker.update(frame.image)
-                seconds += time.perf_counter() - start
-                tracked += 1
-                boxes[frame.index] = box
-            last = frame.index
-            unreported += 1
-            if report is not None and unreported >= _REPORT_EVERY:
-                report((seq.name, unreported))
-                unreported = 0
-    if last < n - 1:  # the source ended early (truncated video): hold the last box
-        boxes[last + 1 :] = boxes[last]
-        bad += n - 1 - last
-    if report is not None:
-        report((seq.name, unreported + max(n - 1 - last, 0)))
-    return SequenceRun(seq.name, boxes, seconds, tracked, bad,
-                       getattr(tracker, "memory_updates", None))
-
-
-def memory_update_rate(runs: dict[str, SequenceRun]) -> float | None:
+def memory_update_rate(runs: Mapping[str, SequenceRun]) -> float | None:
     """Fraction of tracked frames on which the tau rule updated the memory (None: no counts)."""
     counted = [r for r in runs.values() if r.memory_updates is not None]
     tracked = sum(r.tracked for r in counted)
@@ -252,15 +157,89 @@ class Progress:
             self.stream.flush()
 
 
-# -- the dataset -----------------------------------------------------------------------------
+# -- the run ---------------------------------------------------------------------------------
 
 
-def default_workers() -> int:
-    """One process per core this process may use."""
+@dataclass
+class _RunEvents:
+    """The backend's reports turned into result files, runs and the progress bar."""
+
+    folders: list[Path]
+    bar: Progress | None
+    runs: list[dict[str, SequenceRun]]
+    skipped: list[dict[str, str]]
+    credited: dict[int, int] = field(default_factory=dict)  # frames shown, per task key
+    ended: set[int] = field(default_factory=set)
+
+    def frames(self, task: Task, frames: int) -> None:
+        if task.key in self.ended:  # a count that arrived after its result
+            return
+        delta = frames - self.credited.get(task.key, 0)
+        self.credited[task.key] = frames
+        if self.bar and delta:
+            self.bar.add_frames(delta)
+
+    def done(self, task: Task, run: SequenceRun) -> None:
+        write_result(self.folders[task.factory] / f"{run.name}.txt", run.boxes)
+        self.runs[task.factory][run.name] = run
+        self._end(task, task.sequence.frames)
+
+    def failed(self, task: Task, error: str) -> None:
+        self.skipped[task.factory][task.sequence.name] = error
+        if self.bar:  # its frames will never be tracked
+            self.bar.total_frames = max(1, self.bar.total_frames - task.sequence.frames)
+        self._end(task, 0)
+
+    def _end(self, task: Task, frames: int) -> None:
+        self.frames(task, frames)
+        self.ended.add(task.key)
+        if self.bar:
+            self.bar.finish_sequence()
+
+
+def _make_folder(path: str | os.PathLike[str]) -> Path:
+    out = Path(path)
     try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{out}: cannot create folder ({exc.strerror or exc})") from None
+    return out
+
+
+def run_grid(
+    dataset: Dataset,
+    factories: Sequence[TrackerFactory],
+    results_dirs: Sequence[str | os.PathLike[str]],
+    backend: Backend | None = None,
+    progress: bool | TextIO = True,
+    label: str | None = None,
+) -> list[DatasetRun]:
+    """Track every sequence of ``dataset`` with every factory, factory ``i``'s results into
+    ``results_dirs[i]``; one :class:`DatasetRun` per factory.
+
+    ``backend``: where the tasks run (default: a local pool, one process per core). Each
+    factory's sequences go longest first, so the last sequences to end are short ones.
+    """
+    if len(factories) != len(results_dirs) or not factories:
+        raise ValueError("one results folder per factory, and at least one factory")
+    folders = [_make_folder(d) for d in results_dirs]
+    backend = backend or LocalBackend()
+    longest_first = sorted(dataset.sequences, key=lambda s: -s.frames)
+    tasks = [Task(key, index, seq) for key, (index, seq) in
+             enumerate((i, s) for i in range(len(factories)) for s in longest_first)]
+    bar: Progress | None = None
+    if progress:
+        stream = progress if not isinstance(progress, bool) else None
+        total = sum(t.sequence.frames for t in tasks)
+        bar = Progress(label or factories[0].name, len(tasks), total, stream)
+    events = _RunEvents(folders, bar, [{} for _ in factories], [{} for _ in factories])
+    workers = backend.run(factories, tasks, events)
+    order = [s.name for s in dataset.sequences]
+    return [
+        DatasetRun({n: runs[n] for n in order if n in runs},
+                   {n: skipped[n] for n in order if n in skipped}, workers)
+        for runs, skipped in zip(events.runs, events.skipped, strict=True)
+    ]
 
 
 def run_dataset(
@@ -269,67 +248,15 @@ def run_dataset(
     results_dir: str | os.PathLike[str],
     workers: int | None = None,
     progress: bool | TextIO = True,
-) -> dict[str, SequenceRun]:
+    backend: Backend | None = None,
+) -> DatasetRun:
     """Track every sequence of ``dataset``; write ``results_dir/<sequence>.txt`` for each.
 
-    ``workers``: processes (default: one per core; 1 runs in this process). The factory is
+    ``workers``: processes of the default local backend (default: one per core; 1 runs in
+    this process); ``backend`` another backend instead. With several workers the factory is
     called once here first, so a bad model fails at once with its own one-line error.
     """
-    out = Path(results_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{out}: cannot create folder ({exc.strerror or exc})") from None
-    sequences: Sequence[DatasetSequence] = dataset.sequences
-    count = max(1, min(workers or default_workers(), len(sequences)))
-    bar: Progress | None = None
-    if progress:
-        stream = progress if not isinstance(progress, bool) else None
-        total = sum(s.frames for s in sequences)
-        bar = Progress(f"{factory.name}", len(sequences), total, stream)
-    runs: dict[str, SequenceRun] = {}
-
-    def done(run: SequenceRun) -> None:
-        write_result(out / f"{run.name}.txt", run.boxes)
-        runs[run.name] = run
-        if bar:
-            bar.finish_sequence()
-
-    def frames(message: tuple[str, int]) -> None:
-        if bar:
-            bar.add_frames(message[1])
-
-    if count == 1:
-        previous = cv2.getNumThreads()
-        try:
-            _init_worker(factory, None)
-            _WORKER["report"] = frames
-            for seq in sequences:
-                done(_run_one(seq))
-        finally:
-            _WORKER.clear()
-            cv2.setNumThreads(previous)
-        return runs
-
-    factory()  # fail here, in one line, rather than once per worker
-    context = multiprocessing.get_context("spawn")
-    reports = context.Queue()
-    with context.Pool(count, initializer=_init_worker, initargs=(factory, reports)) as pool:
-        pending = {seq.name: pool.apply_async(_run_one, (seq,)) for seq in sequences}
-        try:
-            while pending:
-                try:
-                    frames(reports.get(timeout=0.1))
-                except queue_module.Empty:
-                    pass
-                for name in [k for k, r in pending.items() if r.ready()]:
-                    done(pending.pop(name).get())
-            while True:  # counts sent just before the last sequence ended
-                try:
-                    frames(reports.get_nowait())
-                except queue_module.Empty:
-                    break
-        except MttError:
-            pool.terminate()
-            raise
-    return runs
+    if backend is not None and workers is not None:
+        raise ValueError("give workers or a backend, not both")
+    return run_grid(dataset, [factory], [results_dir], backend or LocalBackend(workers),
+                    progress)[0]

@@ -1,0 +1,250 @@
+"""The Ray backend: each sequence is a Ray task, on a local Ray started for the run or on a
+running cluster (``address``, HOST:PORT of its head).
+
+The model folder goes into Ray's object store once per run (:mod:`.model_bundle`); each node
+fetches it once and lays it out under its temp folder, named by its digest. The dataset's
+frames do not travel: every node reads them at the path the driver gives (a shared file system),
+and a node that cannot see them stops the run with a one-line error.
+
+Faults: Ray retries a task whose worker died and one that raised (``max_retries``,
+``retry_exceptions``), so it runs :data:`ATTEMPTS` times at most; the user's errors
+(:class:`MttError`) come back as values instead, so Ray does not retry what would fail again.
+Progress: workers send their frame counts to a small actor the driver reads a few times a
+second.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import socket
+import time
+import uuid
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mtt_runtime.errors import InputError, MttError
+
+from .backend import (
+    ATTEMPTS,
+    Task,
+    TaskEvents,
+    TrackerCache,
+    check_factories,
+    default_workers,
+    describe_failure,
+)
+from .model_bundle import FolderBundle, materialise, pack_folder
+from .tracking import SequenceTracker, TrackerFactory
+
+EXTRA_HINT = "pip install 'mtt[cluster]'"
+_POLL_S = 0.25
+
+
+class ClusterError(MttError):
+    """Ray missing, or a cluster that cannot be reached; one line."""
+
+
+def import_ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise ClusterError(f"--backend ray needs Ray, which is not installed: {EXTRA_HINT}") \
+            from None
+    return ray
+
+
+# -- in a Ray worker process ------------------------------------------------------------------
+
+# Kept between the tasks a Ray worker runs, as a pool worker keeps its tracker.
+_CACHE = TrackerCache()
+
+
+def _track(factory: TrackerFactory, key: str, bundle: tuple[str, list[Any]] | None,
+           task: Task, sink: Any) -> tuple[str, Any]:
+    """One task on a Ray worker: ("done", SequenceRun) or ("user_error", MttError); any other
+    exception is raised for Ray to retry."""
+    import ray
+
+    source = Path(task.sequence.source)
+    if not source.exists():
+        return ("user_error", InputError(
+            f"{source}: not found on node {socket.gethostname()}; with --backend ray every node "
+            "reads the dataset at the same path (a shared file system)"))
+
+    def build() -> SequenceTracker:
+        if bundle is None:
+            return factory()
+        digest, (ref,) = bundle
+        folder = materialise(digest, lambda: ray.get(ref))
+        return factory.at_folder(str(folder))()  # type: ignore[attr-defined]
+
+    def report(frames: int) -> None:
+        sink.report.remote(task.key, frames)
+
+    try:
+        return ("done", _CACHE.run(key, build, task.sequence, report))
+    except MttError as exc:
+        return ("user_error", exc)
+
+
+class _FrameSink:
+    """Frames tracked so far per task key, since the driver last asked."""
+
+    def __init__(self) -> None:
+        self._counts: dict[int, int] = {}
+
+    def report(self, key: int, frames: int) -> None:
+        self._counts[key] = frames
+
+    def take(self) -> dict[int, int]:
+        counts, self._counts = self._counts, {}
+        return counts
+
+
+# -- in the driver ----------------------------------------------------------------------------
+
+
+def _shipped(factory: TrackerFactory) -> str | None:
+    folder = getattr(factory, "shipped_folder", None)
+    return folder() if callable(folder) else None
+
+
+class RayBackend:
+    """Tasks on Ray: a local instance of ``workers`` CPUs started for the run (default: one per
+    core), or the cluster at ``address`` (``workers`` then caps the tasks in flight)."""
+
+    name = "ray"
+
+    def __init__(self, workers: int | None = None, address: str | None = None,
+                 attempts: int = ATTEMPTS) -> None:
+        self.ray = import_ray()
+        self.workers = workers
+        self.address = address
+        self.attempts = attempts
+
+    def describe(self) -> dict[str, object]:
+        return {"backend": self.name, "ray_address": self.address, "ray": self.ray.__version__}
+
+    @contextlib.contextmanager
+    def _session(self) -> Iterator[None]:
+        """Ray for the run: one already initialised in this process is used and left running;
+        one this run starts or joins is shut down (left, for a cluster) after it."""
+        ray = self.ray
+        if ray.is_initialized():
+            yield
+            return
+        options: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.WARNING}
+        if self.address:
+            try:
+                ray.init(address=self.address, **options)
+            except (ConnectionError, ValueError, RuntimeError) as exc:
+                first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                raise ClusterError(f"--address {self.address}: cannot join a Ray cluster there "
+                                   f"({first})") from None
+        else:
+            # "local": a fresh instance even where another one runs on this machine.
+            ray.init(address="local", num_cpus=self.workers or default_workers(),
+                     include_dashboard=False, **options)
+        try:
+            yield
+        finally:
+            ray.shutdown()
+
+    def run(self, factories: Sequence[TrackerFactory], tasks: Sequence[Task],
+            events: TaskEvents) -> int:
+        check_factories(factories)
+        with self._session():
+            return self._run(factories, tasks, events)
+
+    def _run(self, factories: Sequence[TrackerFactory], tasks: Sequence[Task],
+             events: TaskEvents) -> int:
+        ray = self.ray
+        bundles: dict[str, tuple[str, list[Any]]] = {}
+        shipped: list[tuple[str, list[Any]] | None] = []
+        for factory in factories:
+            folder = _shipped(factory)
+            if folder is not None and folder not in bundles:
+                bundle: FolderBundle = pack_folder(folder)
+                # In a list, so Ray passes the reference and a worker fetches it only when its
+                # node has no copy yet.
+                bundles[folder] = (bundle.digest, [ray.put(bundle)])
+            shipped.append(bundles[folder] if folder is not None else None)
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        dispatch = _Dispatch(
+            ray=ray,
+            remote=ray.remote(num_cpus=1, max_retries=self.attempts - 1,
+                              retry_exceptions=True)(_track),
+            sink=ray.remote(num_cpus=0)(_FrameSink).remote(),
+            factories=list(factories),
+            shipped=shipped,
+            events=events,
+            limit=max(1, min(self.workers or cpus, cpus, len(tasks))),
+            waiting=list(reversed(tasks)),
+            by_key={t.key: t for t in tasks},
+        )
+        try:
+            dispatch.run()
+        except BaseException:
+            dispatch.cancel()
+            raise
+        return dispatch.limit
+
+
+@dataclass
+class _Dispatch:
+    """The driver's side of one run: at most ``limit`` tasks in flight, results and frame
+    counts handed to ``events`` as they come."""
+
+    ray: Any
+    remote: Any
+    sink: Any
+    factories: list[TrackerFactory]
+    shipped: list[tuple[str, list[Any]] | None]
+    events: TaskEvents
+    limit: int
+    waiting: list[Task]  # next task last
+    by_key: dict[int, Task]
+    pending: dict[Any, Task] = field(default_factory=dict)
+    # Tracker keys of this run, unique in workers that outlive it (a cluster's).
+    run_id: str = field(default_factory=lambda: uuid.uuid4().hex[:8])
+
+    def run(self) -> None:
+        last_poll = 0.0
+        while self.waiting or self.pending:
+            while self.waiting and len(self.pending) < self.limit:
+                task = self.waiting.pop()
+                ref = self.remote.remote(self.factories[task.factory],
+                                         f"{self.run_id}-{task.factory}",
+                                         self.shipped[task.factory], task, self.sink)
+                self.pending[ref] = task
+            ready, _ = self.ray.wait(list(self.pending), num_returns=1, timeout=_POLL_S)
+            if time.monotonic() - last_poll >= _POLL_S:
+                for key, count in self.ray.get(self.sink.take.remote()).items():
+                    self.events.frames(self.by_key[key], count)
+                last_poll = time.monotonic()
+            for ref in ready:
+                self._collect(self.pending.pop(ref), ref)
+
+    def _collect(self, task: Task, ref: Any) -> None:
+        exceptions = self.ray.exceptions
+        try:
+            kind, value = self.ray.get(ref)
+        except exceptions.RayTaskError as exc:  # it raised on its last attempt
+            cause = getattr(exc, "cause", None)
+            self.events.failed(task, describe_failure(cause if cause is not None else exc))
+            return
+        except exceptions.RayError as exc:  # its worker died on its last attempt
+            self.events.failed(task, describe_failure(exc))
+            return
+        if kind == "user_error":
+            raise value
+        self.events.done(task, value)
+
+    def cancel(self) -> None:
+        """Stop what is still in flight: a joined cluster would finish it for nobody."""
+        for ref in self.pending:
+            with contextlib.suppress(Exception):
+                self.ray.cancel(ref, force=True)

@@ -1,0 +1,158 @@
+"""One sequence through one tracker: the tracker protocols, MT-Track's factory and the run.
+
+One-pass evaluation: each sequence's tracker is initialised on the first frame's ground-truth box
+and then runs to the end without help; the first result box is that box (pysot's convention),
+then one predicted box per frame.
+
+A tracker is given as a *factory*: a picklable object whose call returns something with
+``init(frame, box)`` and ``update(frame) -> box`` (:class:`SequenceTracker`); the rival OpenCV
+trackers in ``benchmarks/rivals.py`` run through the same code as MT-Track. Factories are built
+where the sequences run (a worker process, a cluster node), so they carry paths, not trackers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from mtt_runtime.frontends.video import open_source
+
+from .datasets import Sequence as DatasetSequence
+
+Box = tuple[float, float, float, float]
+# Workers report frames in batches: one message per frame would cost more than tracking tiny
+# frames; a sequence's last batch is sent when it ends.
+REPORT_EVERY = 10
+
+
+class SequenceTracker(Protocol):
+    def init(self, frame: np.ndarray, box: Box) -> None: ...
+
+    def update(self, frame: np.ndarray) -> Box: ...
+
+
+class TrackerFactory(Protocol):
+    """Picklable; ``name`` labels results; calling it builds one tracker (once per process)."""
+
+    name: str
+
+    def __call__(self) -> SequenceTracker: ...
+
+
+class _MttSequenceTracker:
+    def __init__(self, factory: MttFactory) -> None:
+        from mtt_runtime.tracker import Tracker
+
+        self._tracker = Tracker(factory.model_dir, tau=factory.tau, threads=1,
+                                memory_update=factory.memory_update,
+                                constants=dict(factory.constants))
+        self.memory_updates = 0  # of the current sequence: how often the tau rule fired
+
+    def init(self, frame: np.ndarray, box: Box) -> None:
+        self._tracker.init(frame, box)
+        self.memory_updates = 0
+
+    def update(self, frame: np.ndarray) -> Box:
+        result = self._tracker.update(frame)
+        self.memory_updates += result.memory_updated
+        return result.box
+
+
+@dataclass(frozen=True)
+class MttFactory:
+    """MT-Track on an exported model folder, one onnxruntime thread.
+
+    ``constants``: (name, value) pairs overriding the manifest's tunable tracking constants (a
+    tuple, so the factory stays hashable and picklable).
+    """
+
+    model_dir: str
+    tau: float | None = None
+    name: str = "MT-Track"
+    memory_update: bool = True  # False: the tau rule never fires
+    constants: tuple[tuple[str, float], ...] = ()
+
+    def __call__(self) -> SequenceTracker:
+        return _MttSequenceTracker(self)
+
+    def shipped_folder(self) -> str | None:
+        """The folder a remote worker needs a copy of (the exported model)."""
+        return self.model_dir
+
+    def at_folder(self, folder: str) -> MttFactory:
+        """The same tracker on a copy of the model at ``folder``."""
+        return dataclasses.replace(self, model_dir=folder)
+
+
+@dataclass(frozen=True)
+class SequenceRun:
+    """One sequence's result: ``boxes`` (F, 4), ``seconds`` spent in ``update`` calls,
+    ``tracked`` frames updated (all but the first), ``bad_frames`` that could not be decoded
+    (the previous box is repeated for them), ``memory_updates`` the frames on which MT-Track's
+    tau rule updated its template memory (None for trackers without one)."""
+
+    name: str
+    boxes: np.ndarray
+    seconds: float
+    tracked: int
+    bad_frames: int = 0
+    memory_updates: int | None = None
+
+    @property
+    def fps(self) -> float | None:
+        return self.tracked / self.seconds if self.seconds > 0 else None
+
+
+def track_sequence(
+    tracker: SequenceTracker,
+    seq: DatasetSequence,
+    report: Callable[[tuple[str, int]], None] | None = None,
+) -> SequenceRun:
+    """One-pass run of ``tracker`` over ``seq``; ``report((name, frames))`` counts progress."""
+    gt = seq.ground_truth()
+    n = len(gt)
+    boxes = np.empty((n, 4), dtype=np.float64)
+    bad = 0
+
+    def skipped(index: int, reason: str) -> None:
+        nonlocal bad
+        bad += 1
+
+    seconds = 0.0
+    tracked = 0
+    unreported = 0
+    with open_source(seq.source, on_bad_frame=skipped) as source:
+        last = -1
+        for frame in source:
+            if frame.index >= n:  # more frames than ground truth: the rest is not scored
+                break
+            if last < 0:
+                init = tuple(float(v) for v in gt[0])
+                tracker.init(frame.image, init)  # type: ignore[arg-type]
+                # Normally frame 0; if the first frames were undecodable, the init box stands
+                # for them too.
+                boxes[: frame.index + 1] = init
+            else:
+                boxes[last + 1 : frame.index] = boxes[last]  # undecodable frames in between
+                start = time.perf_counter()
+                box = tracker.update(frame.image)
+                seconds += time.perf_counter() - start
+                tracked += 1
+                boxes[frame.index] = box
+            last = frame.index
+            unreported += 1
+            if report is not None and unreported >= REPORT_EVERY:
+                report((seq.name, unreported))
+                unreported = 0
+    if last < n - 1:  # the source ended early (truncated video): hold the last box
+        boxes[last + 1 :] = boxes[last]
+        bad += n - 1 - last
+    if report is not None:
+        report((seq.name, unreported + max(n - 1 - last, 0)))
+    return SequenceRun(seq.name, boxes, seconds, tracked, bad,
+                       getattr(tracker, "memory_updates", None))
