@@ -16,6 +16,7 @@ from pathlib import Path
 
 from mtt_runtime.atomic_output import StagedFile, commit_all
 from mtt_runtime.errors import MttError
+from mtt_runtime.evaluation.backend import BACKENDS, Backend, make_backend
 from mtt_runtime.evaluation.datasets import Dataset, load_dataset
 from mtt_runtime.evaluation.suite import ensure_suite, suite_names
 
@@ -24,13 +25,20 @@ FileWriters = dict[str, Callable[[Path], object]]
 
 
 def harness_parser(prog: str, doc: str, work: str) -> argparse.ArgumentParser:
-    """A parser with --cache, --model, --workers, --out, --work (default ``work``), --quiet."""
+    """A parser with --cache, --model, --workers, --backend, --address, --out, --work (default
+    ``work``), --quiet."""
     parser = argparse.ArgumentParser(prog=prog, description=doc.split("\n\n")[0])
     parser.add_argument("--cache", type=Path, help="suite cache folder")
     parser.add_argument("--model", type=Path,
                         help="exported MT-Track model folder (default $MTT_MODEL, else the demo "
                              "model)")
-    parser.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="sequences at once (default: cores)")
+    parser.add_argument("--backend", choices=BACKENDS, default="local",
+                        help="where sequences run (default: %(default)s; ray needs mtt[cluster])")
+    parser.add_argument("--address", metavar="HOST:PORT",
+                        help="with --backend ray: a running cluster's head (default: a local "
+                             "Ray for the run)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"),
                         help="where the tables and plots go (default: %(default)s)")
     parser.add_argument("--work", type=Path, default=Path(work),
@@ -44,6 +52,11 @@ def add_dataset_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", nargs="?", type=Path, help="dataset folder (or use --suite)")
     parser.add_argument("--suite", help=f"a generated suite ({', '.join(suite_names())})")
     parser.add_argument("--layout", help="force a dataset layout")
+
+
+def backend_from_args(args: argparse.Namespace) -> Backend:
+    """The backend --backend, --workers and --address name (checked, not started)."""
+    return make_backend(args.backend, args.workers, args.address)
 
 
 def dataset_from_args(args: argparse.Namespace) -> Dataset:

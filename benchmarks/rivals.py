@@ -54,6 +54,7 @@ from mtt_runtime.evaluation.runner import MttFactory, default_workers, run_datas
 
 from .harness_cli import (
     add_dataset_arguments,
+    backend_from_args,
     dataset_from_args,
     harness_parser,
     run_reporting_errors,
@@ -170,7 +171,8 @@ def _run(args: argparse.Namespace) -> int:
     names = [n for n in names if n not in {name for name, _ in ran}]
     not_run = {n: why for n in names if (why := availability(n))}
     model_dir = resolve_model_dir(args.model) if MTT in names else None
-    workers = args.workers or default_workers()
+    backend = backend_from_args(args)
+    workers = min(args.workers or default_workers(), len(dataset))  # until a run says
 
     evaluations: list[TrackerEvaluation] = [
         evaluate(name, dataset, predictions, fps=fps) for name, predictions, fps in done
@@ -180,9 +182,12 @@ def _run(args: argparse.Namespace) -> int:
             print(f"{PROG}: {name} not run: {not_run[name]}", file=sys.stderr)
             continue
         factory = MttFactory(str(model_dir)) if name == MTT else OpenCvFactory(name)
-        runs = run_dataset(
-            dataset, factory, args.work / name / "results", workers, progress=not args.quiet
-        )
+        runs = run_dataset(dataset, factory, args.work / name / "results", backend=backend,
+                           progress=not args.quiet)
+        if runs.skipped:  # the trackers are compared on the same sequences or not at all
+            sequence, error = next(iter(runs.skipped.items()))
+            raise MttError(f"{name}: sequence {sequence} failed on every attempt ({error})")
+        workers = runs.workers
         seconds = sum(r.seconds for r in runs.values())
         fps = sum(r.tracked for r in runs.values()) / seconds if seconds > 0 else None
         evaluation = evaluate(name, dataset, {n: r.boxes for n, r in runs.items()}, fps=fps)
@@ -198,7 +203,7 @@ def _run(args: argparse.Namespace) -> int:
     frames = sum(s.frames for s in dataset.sequences)
     cpu = platform.processor() or platform.machine()
     notes = [
-        f"{len(dataset)} sequences, {frames} frames; {min(workers, len(dataset))} processes, "
+        f"{len(dataset)} sequences, {frames} frames; {workers} processes, "
         f"1 thread each; {_opencv_build()}; {cpu}, {os.cpu_count()} cores.",
         "FPS: update calls only, per process (decoding and init excluded).",
     ]
@@ -213,7 +218,7 @@ def _run(args: argparse.Namespace) -> int:
         "dataset": dataset.name,
         "sequences": len(dataset),
         "frames": frames,
-        "workers": min(workers, len(dataset)),
+        "workers": workers,
         "opencv": _opencv_build(),
         "trackers": {
             e.tracker: {**e.overall.scores(), "fps": e.fps} for e in evaluations

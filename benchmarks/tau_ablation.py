@@ -10,6 +10,10 @@ on how large the trained quality logits are.
 
     python -m benchmarks.tau_ablation --suite uav --model MODEL_DIR [--out benchmarks/results]
     python -m benchmarks.tau_ablation --suite uav --taus off,1,1.1,1.2,2,3
+    python -m benchmarks.tau_ablation --suite uav --backend ray --address HEAD:PORT
+
+Every setting's sequences are tasks of one run (:func:`mtt_runtime.evaluation.sweep.run_sweep`),
+on the local pool or on Ray.
 
 Writes OUT/tau_ablation.md, OUT/tau_ablation.json and OUT/tau_ablation.png (precision and
 success AUC against tau, "off" as a dashed line); result files go to --work.
@@ -29,17 +33,19 @@ from typing import TYPE_CHECKING
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import MttError, finite_number
 from mtt_runtime.evaluation.datasets import load_dataset
-from mtt_runtime.evaluation.ope import evaluate, json_number, load_results
-from mtt_runtime.evaluation.runner import (
-    MttFactory,
-    default_workers,
-    memory_update_rate,
-    run_dataset,
-)
+from mtt_runtime.evaluation.ope import json_number
+from mtt_runtime.evaluation.runner import MttFactory, memory_update_rate
 from mtt_runtime.evaluation.suite import ensure_suite
+from mtt_runtime.evaluation.sweep import SweepPoint, run_sweep
 from mtt_runtime.manifest import load_manifest
 
-from .harness_cli import FileWriters, harness_parser, run_reporting_errors, write_together
+from .harness_cli import (
+    FileWriters,
+    backend_from_args,
+    harness_parser,
+    run_reporting_errors,
+    write_together,
+)
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -142,22 +148,28 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     settings = parse_taus(args.taus)  # before any tracking time is spent
+    backend = backend_from_args(args)
     model_dir = resolve_model_dir(args.model)
     manifest = load_manifest(model_dir)
     root = ensure_suite(args.suite, args.cache)
     dataset = dataclasses.replace(load_dataset(root), name=f"{args.suite} suite")
-    workers = args.workers or default_workers()
+    points = [
+        SweepPoint((("tau", label),),
+                   MttFactory(str(model_dir), tau if math.isfinite(tau) else None,
+                              f"tau={label}", memory_update=math.isfinite(tau)),
+                   args.work / f"tau_{label}")
+        for label, tau in settings
+    ]
+    print(f"{PROG}: {len(points)} settings ({args.taus}) on the {args.backend} backend",
+          file=sys.stderr)
     rows: list[AblationRow] = []
-    for label, tau in settings:
-        print(f"{PROG}: memory update {'off' if label == 'off' else 'tau = ' + label}",
-              file=sys.stderr)
-        folder = args.work / f"tau_{label}"
-        factory = MttFactory(str(model_dir), tau if math.isfinite(tau) else None,
-                             f"tau={label}", memory_update=math.isfinite(tau))
-        runs = run_dataset(dataset, factory, folder, workers=workers, progress=not args.quiet)
-        scores = evaluate(label, dataset, load_results(folder, dataset)).overall.scores()
+    skipped: list[str] = []
+    for (label, tau), result in zip(settings, run_sweep(dataset, points, backend,
+                                                        progress=not args.quiet), strict=True):
+        scores = result.evaluation.overall.scores()
         rows.append(AblationRow(label, tau, scores["precision"], scores["norm_precision"],
-                                scores["success_auc"], memory_update_rate(runs)))
+                                scores["success_auc"], memory_update_rate(result.run)))
+        skipped += [f"{label}: {name} ({error})" for name, error in result.run.skipped.items()]
 
     title = f"Memory-update threshold on the {dataset.name}"
     notes = [
@@ -169,6 +181,8 @@ def _run(args: argparse.Namespace) -> int:
         "frame's confidence is (softmax fg + quality logit) / 2).",
         f"Made by: python -m benchmarks.tau_ablation --suite {args.suite} --taus {args.taus}",
     ]
+    if skipped:  # scored on the sequences each setting tracked
+        notes.append("Skipped after failing on every attempt: " + "; ".join(skipped) + ".")
     document = {
         "suite": args.suite,
         "model": str(model_dir),

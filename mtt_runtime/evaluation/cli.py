@@ -1,14 +1,16 @@
 """``mtt-eval``: one-pass evaluation of MT-Track (and other trackers' results) on a dataset.
 
     mtt-eval DATASET_DIR [--model DIR] [--out DIR] [--compare [NAME=]RESULTS_DIR ...]
-    mtt-eval --suite uav [--model DIR] [--out DIR]
+    mtt-eval --suite uav [--model DIR] [--out DIR] [--backend ray [--address HOST:PORT]]
+    mtt-eval --suite uav-val --sweep --constant lr=0.05,0.08 [--model A --model B]
 
 Writes into OUT: ``results/<sequence>.txt`` (pysot layout, one x,y,w,h line a frame),
 ``summary.json`` (``{"overall": {"precision", "norm_precision", "success_auc", ...},
 "sequences": {NAME: {...}}, "attributes": {...}, "compared": {...}, ...}``), ``table.md`` (the
 trackers side by side, overall and per attribute) and, with matplotlib, ``success.png``,
 ``precision.png`` and ``norm_precision.png``. Everything the user controls is checked before
-the first frame is tracked.
+the first frame is tracked. With ``--sweep``: ``OUT/<setting>/results/`` per setting and one
+table, ``sweep.md`` and ``sweep.json`` (:mod:`.sweep`).
 """
 
 from __future__ import annotations
@@ -23,16 +25,26 @@ from typing import Any
 import click
 import numpy as np
 
-from mtt_runtime.atomic_output import write_text
+from mtt_runtime.atomic_output import StagedFile, commit_all, write_text
 from mtt_runtime.defaults import resolve_model_dir
-from mtt_runtime.errors import InputError
+from mtt_runtime.errors import InputError, MttError
 from mtt_runtime.frontends.cli_support import user_errors
 from mtt_runtime.manifest import MANIFEST_NAME
 
+from .backend import BACKENDS, Backend, make_backend
 from .datasets import LAYOUT_ALIASES, LAYOUTS, Dataset, load_dataset
 from .ope import TrackerEvaluation, evaluate, load_results, markdown_table, results_fps
-from .runner import MttFactory, SequenceRun, default_workers, memory_update_rate, run_dataset
+from .runner import DatasetRun, MttFactory, memory_update_rate, run_dataset, run_fps
 from .suite import ensure_suite, suite_names
+from .sweep import (
+    SweepAxis,
+    grid_points,
+    model_axis,
+    parse_constant_axes,
+    run_sweep,
+    sweep_document,
+    sweep_markdown,
+)
 
 PROG = "mtt-eval"
 DEFAULT_OUT = "eval_out"
@@ -49,12 +61,6 @@ def parse_compare(text: str) -> tuple[str, Path]:
         resolved = folder.resolve()
         name = resolved.parent.name if resolved.name == "results" else resolved.name
     return name, folder
-
-
-def run_fps(runs: dict[str, SequenceRun]) -> float | None:
-    """Frames per second over all sequences: tracked frames / seconds in ``update``."""
-    seconds = sum(r.seconds for r in runs.values())
-    return sum(r.tracked for r in runs.values()) / seconds if seconds > 0 else None
 
 
 def write_json(path: Path, document: dict[str, Any]) -> None:
@@ -104,16 +110,31 @@ def write_outputs(
 @click.option("--layout", help="Force a layout: " + ", ".join([*LAYOUTS, *LAYOUT_ALIASES])
               + " (default: detected).")
 @click.option("--sequences", help="Only these sequences (comma-separated names).")
-@click.option("--model", type=click.Path(path_type=Path),
-              help="Exported model folder (default $MTT_MODEL, else the demo model).")
+@click.option("--model", "models", multiple=True, type=click.Path(path_type=Path),
+              help="Exported model folder (default $MTT_MODEL, else the demo model); with "
+                   "--sweep, repeatable.")
 @click.option("--tau", type=float, help="Override the model's memory-update threshold.")
+@click.option("--constant", "constant_items", multiple=True, metavar="NAME=V[,V...]",
+              help="Override a tunable tracking constant for this run (repeatable); with "
+                   "--sweep, each value is a setting.")
+@click.option("--sweep", is_flag=True,
+              help="Track every combination of the --model folders and --constant values; "
+                   "write one table (sweep.md, sweep.json).")
+@click.option("--backend", "backend_name", type=click.Choice(BACKENDS), default="local",
+              show_default=True,
+              help="Where sequences run: processes on this machine, or Ray tasks (needs "
+                   "mtt[cluster]).")
+@click.option("--address", metavar="HOST:PORT",
+              help="With --backend ray: join the running cluster whose head is there (default: "
+                   "start a local Ray for the run).")
 @click.option("--name", "tracker_name", default="MT-Track", show_default=True,
               help="Our tracker's name in tables and plots.")
 @click.option("--out", type=click.Path(path_type=Path), default=DEFAULT_OUT, show_default=True,
               help="Output folder. Result files there from an earlier run over other "
                    "sequences are kept, with a note.")
 @click.option("--workers", type=click.IntRange(min=1),
-              help="Processes, one sequence each at a time (default: one per core).")
+              help="Sequences at once (default: one per core; with --address, the cluster's "
+                   "CPUs).")
 @click.option("--compare", multiple=True, metavar="[NAME=]DIR",
               help="Score another tracker's result folder (<sequence>.txt files) beside ours; "
                    "repeatable.")
@@ -128,8 +149,12 @@ def eval_main(
     cache: Path | None,
     layout: str | None,
     sequences: str | None,
-    model: Path | None,
+    models: tuple[Path, ...],
     tau: float | None,
+    constant_items: tuple[str, ...],
+    sweep: bool,
+    backend_name: str,
+    address: str | None,
     tracker_name: str,
     out: Path,
     workers: int | None,
@@ -146,24 +171,36 @@ def eval_main(
       mtt-eval ~/data/DTB70 --model model/ --out dtb70_eval
       mtt-eval --suite uav --out eval_out
       mtt-eval ~/data/UAV123_10fps --out ev --compare TCTrack=~/results/UAV123_10fps/TCTrack
+      mtt-eval ~/data/UAV123 --backend ray --address head-node:6380 --out uav123_eval
+      mtt-eval --suite uav-val --sweep --constant lr=0.05,0.08,0.12 --out sweep_lr
     """
     if (dataset_dir is None) == (suite is None):
         raise InputError("give either DATASET_DIR or --suite NAME (one of them)")
     if no_track and not compare:
         raise InputError("--no-track needs at least one --compare folder to score")
+    axes = _constant_axes(constant_items, tau, sweep, len(models))
+    if sweep and (compare or no_track):
+        raise InputError("--sweep scores its own settings: --compare and --no-track are for "
+                         "a single run")
+    backend = make_backend(backend_name, workers, address)  # Ray imported, not started
     dataset = _open_dataset(dataset_dir, suite, cache, layout, sequences)
     # Everything the user named is read before any tracking time is spent.
     others = _read_compared(compare, dataset, set() if no_track else {tracker_name})
-    model_dir = None if no_track else _check_model(model)
+    model_dirs = [] if no_track else [_check_model(m) for m in models or (None,)]
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"--out {out}: cannot create folder ({exc.strerror or exc})") from None
+    if sweep:
+        _sweep(dataset, [model_axis(model_dirs), *axes], tracker_name, out, backend, quiet)
+        return
 
     evaluations: list[TrackerEvaluation] = []
     extra: dict[str, Any] = {}
-    if model_dir is not None:
-        ours, extra = _track_dataset(dataset, model_dir, tau, tracker_name, out, workers, quiet)
+    if model_dirs:
+        factory = MttFactory(str(model_dirs[0]), name=tracker_name,
+                             constants=tuple((a.name, float(a.values[0])) for a in axes))
+        dataset, ours, extra = _track_dataset(dataset, factory, out, backend, quiet)
         evaluations.append(ours)
     for name, predictions, fps in others:
         evaluations.append(evaluate(name, dataset, predictions, fps=fps))
@@ -218,32 +255,92 @@ def _check_model(model: Path | None) -> Path:
     return model_dir
 
 
-def _track_dataset(dataset: Dataset, model_dir: Path, tau: float | None, tracker_name: str,
-                   out: Path, workers: int | None,
-                   quiet: bool) -> tuple[TrackerEvaluation, dict[str, Any]]:
-    """Track every sequence into ``out/results`` and score MT-Track from those files."""
-    count = workers or default_workers()
-    runs = run_dataset(
-        dataset,
-        MttFactory(str(model_dir), tau, tracker_name),
-        out / "results",
-        workers=count,
-        progress=not quiet,
-    )
+def _constant_axes(items: tuple[str, ...], tau: float | None, sweep: bool,
+                   models: int) -> list[SweepAxis]:
+    """--constant (and --tau, a constant like the others) as axes; one value each unless
+    --sweep."""
+    axes = parse_constant_axes(items)
+    if tau is not None:
+        if any(a.name == "tau" for a in axes):
+            raise InputError("--tau and --constant tau: give one of them")
+        axes.append(parse_constant_axes([f"tau={tau!r}"])[0])
+    if not sweep:
+        several = next((a for a in axes if len(a.values) > 1), None)
+        if several is not None:
+            raise InputError(f"--constant {several.name}: several values need --sweep")
+        if models > 1:
+            raise InputError("several --model folders need --sweep")
+    return axes
+
+
+def _track_dataset(dataset: Dataset, factory: MttFactory, out: Path, backend: Backend,
+                   quiet: bool) -> tuple[Dataset, TrackerEvaluation, dict[str, Any]]:
+    """Track every sequence into ``out/results`` and score MT-Track from those files; the
+    dataset returned lists the sequences that failed on every attempt as skipped."""
+    run = run_dataset(dataset, factory, out / "results", backend=backend, progress=not quiet)
+    scored = _report_failures(run, dataset)
     # Scored from the files as written, so the summary is what anyone re-scoring the
     # results folder gets (the files round boxes to 1e-4 px).
-    predictions = load_results(out / "results", dataset)
-    _note_other_results(out / "results", dataset)
-    ours = evaluate(tracker_name, dataset, predictions, fps=run_fps(runs))
+    predictions = load_results(out / "results", scored)
+    _note_other_results(out / "results", scored)  # a failed sequence's older file too
+    ours = evaluate(factory.name, scored, predictions, fps=run_fps(run))
     extra = {
-        "model": str(model_dir),
-        "workers": min(count, len(dataset)),
+        "model": factory.model_dir,
+        **backend.describe(),
+        "workers": run.workers,
         "onnxruntime_threads": 1,
-        "frames_tracked": sum(r.tracked for r in runs.values()),
-        "bad_frames": {n: r.bad_frames for n, r in runs.items() if r.bad_frames},
-        "memory_update_rate": memory_update_rate(runs),
+        "constants": dict(factory.constants),
+        "frames_tracked": sum(r.tracked for r in run.values()),
+        "bad_frames": {n: r.bad_frames for n, r in run.items() if r.bad_frames},
+        "memory_update_rate": memory_update_rate(run),
     }
-    return ours, extra
+    return scored, ours, extra
+
+
+def _report_failures(run: DatasetRun, dataset: Dataset, label: str = "") -> Dataset:
+    """A warning per sequence that failed on every attempt; the dataset without them (an
+    MttError if none is left)."""
+    where = f" ({label})" if label else ""
+    for name, error in run.skipped.items():
+        click.echo(f"{PROG}: warning: sequence {name}{where} skipped: failed on every attempt: "
+                   f"{error}", err=True)
+    scored = run.scored(dataset)
+    if not scored.sequences:
+        name, error = next(iter(run.skipped.items()))
+        raise MttError(f"no sequence could be tracked{where} ({name}: {error})")
+    return scored
+
+
+def _sweep(dataset: Dataset, axes: list[SweepAxis], tracker_name: str, out: Path,
+           backend: Backend, quiet: bool) -> None:
+    """Every point of the grid as tasks of one run; sweep.md and sweep.json written together."""
+    points = grid_points(axes, out, tracker_name)
+    click.echo(f"{PROG}: sweep of {len(points)} settings x {len(dataset)} sequences", err=True)
+    results = run_sweep(dataset, points, backend, progress=not quiet)
+    for result in results:
+        for name, error in result.run.skipped.items():
+            click.echo(f"{PROG}: warning: sequence {name} ({result.point.label}) skipped: "
+                       f"failed on every attempt: {error}", err=True)
+    varying = [a.name for a in axes if len(a.labels) > 1]
+    fixed = [f"{a.name}={a.labels[0]}" for a in axes if len(a.labels) == 1]
+    notes = [f"{len(dataset)} sequences, {sum(s.frames for s in dataset.sequences)} frames"
+             + (f"; fixed: {', '.join(fixed)}" if fixed else "") + "."]
+    if any(r.run.skipped for r in results):
+        notes.append("Rows with skipped sequences are scored on the others only.")
+    markdown = sweep_markdown(results, varying, f"Sweep on {dataset.name}", notes)
+    document = sweep_document(results, axes, dataset, {
+        **backend.describe(), "workers": results[0].run.workers if results else 0,
+        "models": {label: value for label, value in zip(axes[0].labels, axes[0].values,
+                                                          strict=True)}})
+    staged = [StagedFile(out / "sweep.md", "--out"), StagedFile(out / "sweep.json", "--out")]
+    for file, text in zip(staged, (markdown, json.dumps(document, indent=1) + "\n"),
+                          strict=True):
+        with file.open() as handle:
+            handle.write(text)
+    commit_all(staged)
+    click.echo(markdown, nl=False)
+    for file in staged:
+        click.echo(f"{PROG}: wrote {file.path}", err=True)
 
 
 def _note_other_results(folder: Path, dataset: Dataset) -> None:

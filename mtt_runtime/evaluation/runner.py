@@ -50,6 +50,7 @@ __all__ = [
     "format_result_line",
     "memory_update_rate",
     "run_dataset",
+    "run_fps",
     "run_grid",
     "track_sequence",
     "write_result",
@@ -86,6 +87,12 @@ class DatasetRun(Mapping[str, SequenceRun]):
                    **{n: f"failed on every attempt: {e}" for n, e in self.skipped.items()}}
         kept = tuple(s for s in dataset.sequences if s.name not in self.skipped)
         return dataclasses.replace(dataset, sequences=kept, skipped=skipped)
+
+
+def run_fps(runs: Mapping[str, SequenceRun]) -> float | None:
+    """Frames per second over all sequences: tracked frames / seconds in ``update``."""
+    seconds = sum(r.seconds for r in runs.values())
+    return sum(r.tracked for r in runs.values()) / seconds if seconds > 0 else None
 
 
 def memory_update_rate(runs: Mapping[str, SequenceRun]) -> float | None:
