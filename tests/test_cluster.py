@@ -226,6 +226,23 @@ def test_address_without_ray_backend_is_refused() -> None:
         make_backend("local", None, "127.0.0.1:6380")
 
 
+@requires_ray
+def test_an_address_where_no_head_listens_fails_at_once_in_one_line() -> None:
+    import socket
+
+    from mtt_runtime.evaluation.ray_backend import ClusterError
+
+    with socket.socket() as probe:  # a port that was free a moment ago
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    with pytest.raises(ClusterError) as caught:
+        make_backend("ray", None, f"127.0.0.1:{port}")
+    assert str(caught.value).startswith(f"--address 127.0.0.1:{port}: no Ray head answers")
+    assert f"ray start --head --port {port}" in str(caught.value)
+    with pytest.raises(ClusterError, match="expected HOST:PORT"):
+        make_backend("ray", None, "head-node")
+
+
 # -- the model folder on its way to the workers -----------------------------------------------
 
 

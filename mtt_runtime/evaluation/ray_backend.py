@@ -41,6 +41,9 @@ from .tracking import SequenceTracker, TrackerFactory
 
 EXTRA_HINT = "pip install 'mtt[cluster]'"
 _POLL_S = 0.25
+# Ray itself keeps retrying an address where nothing listens for minutes; a plain TCP
+# connection says so in seconds.
+_PROBE_S = 5.0
 
 
 class ClusterError(MttError):
@@ -107,6 +110,20 @@ class _FrameSink:
 # -- in the driver ----------------------------------------------------------------------------
 
 
+def check_address(address: str, timeout: float = _PROBE_S) -> None:
+    """One-line ClusterError unless ``address`` is HOST:PORT and something accepts a TCP
+    connection there (a Ray head's GCS port)."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise ClusterError(f"--address {address}: expected HOST:PORT (the head's --port)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise ClusterError(
+            f"--address {address}: no Ray head answers there ({exc.strerror or exc}); start "
+            f"one with: ray start --head --port {port}") from None
+
+
 def _shipped(factory: TrackerFactory) -> str | None:
     folder = getattr(factory, "shipped_folder", None)
     return folder() if callable(folder) else None
@@ -121,6 +138,8 @@ class RayBackend:
     def __init__(self, workers: int | None = None, address: str | None = None,
                  attempts: int = ATTEMPTS) -> None:
         self.ray = import_ray()
+        if address:
+            check_address(address)
         self.workers = workers
         self.address = address
         self.attempts = attempts
