@@ -343,3 +343,17 @@ def test_sweep_on_ray_matches_the_local_pool(
     for a, b in zip(local, ray, strict=True):
         assert _files(a.point.results_dir) == _files(b.point.results_dir)
         assert a.evaluation.overall.scores() == b.evaluation.overall.scores()
+
+
+@pytest.mark.ray
+@requires_ray
+def test_a_node_that_cannot_see_the_dataset_stops_the_run_in_one_line(
+    ray_session, tiny: Dataset, tmp_path: Path
+) -> None:
+    import dataclasses
+
+    gone = dataclasses.replace(tiny.sequences[0], source=tmp_path / "elsewhere" / "img")
+    dataset = dataclasses.replace(tiny, sequences=(gone,))
+    with pytest.raises(InputError, match="not found on node .*same path"):
+        run_dataset(dataset, Shaky(str(tmp_path / "m"), (0, 0, 0, 0)), tmp_path / "out",
+                    backend=_ray_backend(), progress=False)

@@ -332,15 +332,29 @@ def _sweep(dataset: Dataset, axes: list[SweepAxis], tracker_name: str, out: Path
         **backend.describe(), "workers": results[0].run.workers if results else 0,
         "models": {label: value for label, value in zip(axes[0].labels, axes[0].values,
                                                           strict=True)}})
-    staged = [StagedFile(out / "sweep.md", "--out"), StagedFile(out / "sweep.json", "--out")]
-    for file, text in zip(staged, (markdown, json.dumps(document, indent=1) + "\n"),
-                          strict=True):
-        with file.open() as handle:
-            handle.write(text)
-    commit_all(staged)
+    written = _write_together({out / "sweep.md": markdown,
+                               out / "sweep.json": json.dumps(document, indent=1) + "\n"})
     click.echo(markdown, nl=False)
-    for file in staged:
-        click.echo(f"{PROG}: wrote {file.path}", err=True)
+    for path in written:
+        click.echo(f"{PROG}: wrote {path}", err=True)
+
+
+def _write_together(texts: dict[Path, str]) -> list[Path]:
+    """Every file staged, then all renamed: never a new table beside an old JSON."""
+    staged: list[StagedFile] = []
+    try:
+        for path, text in texts.items():
+            staged.append(StagedFile(path, "--out"))
+            with staged[-1].open() as handle:
+                handle.write(text)
+    except BaseException as exc:
+        for file in staged:
+            file.discard()
+        if isinstance(exc, OSError):
+            raise staged[-1].error(exc) from None
+        raise
+    commit_all(staged)
+    return list(texts)
 
 
 def _note_other_results(folder: Path, dataset: Dataset) -> None:

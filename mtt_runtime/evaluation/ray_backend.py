@@ -69,8 +69,11 @@ def _track(factory: TrackerFactory, key: str, bundle: tuple[str, list[Any]] | No
            task: Task, sink: Any) -> tuple[str, Any]:
     """One task on a Ray worker: ("done", SequenceRun) or ("user_error", MttError); any other
     exception is raised for Ray to retry."""
+    import cv2
     import ray
 
+    # One CPU per task, as a pool worker: so the FPS it reports is one core's.
+    cv2.setNumThreads(1)
     source = Path(task.sequence.source)
     if not source.exists():
         return ("user_error", InputError(
