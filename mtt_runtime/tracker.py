@@ -16,12 +16,13 @@ import io
 import os
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from .constants import TUNABLE_CONSTANTS
 from .crop import box_to_center, center_to_box, channel_mean, crop_into, crop_sides, search_side
 from .engine import Engine, StateBatch
 from .engine_factory import make_engine
@@ -150,16 +151,25 @@ class Tracker:
         optimization: str = "all",
         memory_update: bool = True,
         precision: str = "fp32",
+        constants: Mapping[str, float] | None = None,
     ) -> None:
         """``tau`` overrides the model's threshold; ``memory_update=False`` turns the tau rule
         off (the template memory keeps the first frame's descriptor: the paper's ablation).
         ``precision`` (fp32 | bf16 | int8) and ``threads`` pick the engine of a model folder
-        (``make_engine``); both raise ValueError when out of range."""
+        (``make_engine``); both raise ValueError when out of range. ``constants`` overrides
+        tunable tracking constants (``TUNABLE_CONSTANTS``) of the manifest for this tracker
+        only; ValueError names a constant that is not tunable or a value out of its bounds."""
         if isinstance(model, (str, os.PathLike)):
             model = make_engine(model, precision=precision, threads=threads,
                                 provider=tuple(providers), optimization=optimization)
         self.engine: Engine = model
-        self.constants = model.constants if tau is None else model.constants.replace(tau=tau)
+        overrides = dict(constants or {})
+        if tau is not None:
+            overrides["tau"] = tau
+        fixed = sorted(set(overrides) - set(TUNABLE_CONSTANTS))
+        if fixed:  # the network's own constants follow from its graphs
+            raise ValueError(f"not a tunable constant: {', '.join(fixed)}")
+        self.constants = model.constants.replace(**overrides) if overrides else model.constants
         self.memory_update = memory_update
         self.window = hanning_window(self.constants.score_size)
         self._scratch = _Scratch()

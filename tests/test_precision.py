@@ -183,7 +183,7 @@ def test_bf16_needs_openvino_in_one_line(small_model_dir):
             make_engine({str(small_model_dir)!r}, precision="bf16")
         except MissingExtraError as exc:
             print("MESSAGE", exc)
-        from mtt_runtime.cli import run_main
+        from mtt_runtime.frontends.run_cli import run_main
         run_main(["x.mp4", "--init", "1,1,4,4", "--model", {str(small_model_dir)!r},
                   "--precision", "bf16"])
     ''')
@@ -244,7 +244,7 @@ def test_thread_counts_in_range_pass():
 
 
 def _run_main():
-    from mtt_runtime.cli import run_main
+    from mtt_runtime.frontends.run_cli import run_main
 
     return run_main
 
@@ -358,7 +358,7 @@ def test_int8_boxes_stay_with_fp32_over_a_clip(demo_int8_dir, drift_clip):
 def test_export_writes_int8_graphs_from_the_command_line(tmp_path, small_checkpoint):
     """``mtt-export --precision int8 --calibrate DATA`` on a video; its errors in one line."""
     from mtt_export.cli import export_main
-    from mtt_runtime.synthetic import write_video
+    from mtt_runtime.synthetic.clips import write_video
 
     video = tmp_path / "calib.mp4"
     write_video(generate_clip(ClipSpec(frames=8, seed=3)), video)
