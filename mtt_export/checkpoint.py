@@ -6,11 +6,12 @@ import math
 import os
 import pickle
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
+from torch import nn
 
 from mtt_runtime.errors import MttError
 
@@ -55,6 +56,10 @@ def save_checkpoint(model: MTTrack, path: str | os.PathLike) -> Path:
         "config": model.config.to_dict(),
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
     }
+    return _atomic_save(payload, path)
+
+
+def _atomic_save(payload: dict, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
@@ -149,9 +154,28 @@ def load_checkpoint(
     """
     path = Path(path)
     state, config = _state_dict_of(_read(path), path)
-    model = MTTrack(config).eval()
-    expected = model.state_dict()
+    model, report = _load_mttrack(path, state, config, allow_partial)
+    return (model, report) if allow_partial else model
 
+
+def _load_mttrack(
+    path: Path, state: dict[str, torch.Tensor], config: ModelConfig, allow_partial: bool
+) -> tuple[MTTrack, LoadReport]:
+    model = MTTrack(config).eval()
+    report = _load_into(model, state, path, MTTRACK_ONLY_PREFIXES if allow_partial else None)
+    return model, report
+
+
+def _load_into(
+    model: nn.Module, state: dict[str, torch.Tensor], path: Path,
+    partial_prefixes: tuple[str, ...] | None = None,
+) -> LoadReport:
+    """Check ``state`` against ``model`` key by key (one-line errors naming the keys), then load.
+
+    ``partial_prefixes``: keys under these may be missing (they keep their initial values) and
+    unexpected keys are ignored; the report lists both. None loads strictly.
+    """
+    expected = model.state_dict()
     report = LoadReport()
     unexpected = [k for k in state if k not in expected]
     missing = [k for k in expected if k not in state]
@@ -160,10 +184,10 @@ def load_checkpoint(
         for k in state
         if k in expected and state[k].shape != expected[k].shape
     ]
-    if allow_partial:
+    if partial_prefixes is not None:
         report.ignored = unexpected
-        report.initialised = [k for k in missing if k.startswith(MTTRACK_ONLY_PREFIXES)]
-        missing = [k for k in missing if not k.startswith(MTTRACK_ONLY_PREFIXES)]
+        report.initialised = [k for k in missing if k.startswith(partial_prefixes)]
+        missing = [k for k in missing if not k.startswith(partial_prefixes)]
         unexpected = []
     if missing:
         raise CheckpointError(
@@ -186,8 +210,91 @@ def load_checkpoint(
             f"checkpoint {path} has NaN or Inf in {len(not_finite)} weights: {_names(not_finite)}"
         )
     loadable = {k: v for k, v in state.items() if k in expected}
-    model.load_state_dict(loadable, strict=not allow_partial)
-    return (model, report) if allow_partial else model
+    model.load_state_dict(loadable, strict=partial_prefixes is None)
+    return report
+
+
+# ---- which network a checkpoint holds -------------------------------------------------------
+ARCHITECTURES = ("mtt", "tctrack")
+ARCHITECTURE_NAMES = {"mtt": "MT-Track", "tctrack": "TCTrack"}
+# Keys only one of the two networks has (their shared parts: backbone, conv2, heads, and the
+# transformer's final encoder norm). TCTrack's conv1 makes its first context; its transformer
+# nests layers under encoder.layers / decoder.layers, MT-Track's does not.
+_MARKERS = {
+    "mtt": ("grader.mtf.", "grader.transformer.encoder.attn.", "grader.transformer.decoder.0."),
+    "tctrack": ("grader.conv1.", "grader.transformer.encoder.layers.",
+                "grader.transformer.decoder.layers."),
+}
+
+
+def architecture_evidence(keys: Iterable[str]) -> dict[str, str]:
+    """For each architecture whose own keys occur, the first such key."""
+    found: dict[str, str] = {}
+    for key in keys:
+        for arch, prefixes in _MARKERS.items():
+            if arch not in found and key.startswith(prefixes):
+                found[arch] = key
+    return found
+
+
+def detect_architecture(keys: Iterable[str]) -> str | None:
+    """``"mtt"`` or ``"tctrack"`` from a state dict's keys; None if they show neither or both."""
+    found = architecture_evidence(keys)
+    return next(iter(found)) if len(found) == 1 else None
+
+
+@dataclass
+class LoadedCheckpoint:
+    """A loaded network, which architecture it is, and whether the keys said so themselves."""
+
+    architecture: str
+    detected: str | None
+    model: nn.Module
+    report: LoadReport = field(default_factory=LoadReport)
+
+
+def load_model(
+    path: str | os.PathLike, arch: str | None = None, allow_partial: bool = False
+) -> LoadedCheckpoint:
+    """Load a checkpoint of either architecture; ``arch=None`` takes the one its keys show.
+
+    Layouts as :func:`load_checkpoint`. A checkpoint whose keys show the other architecture
+    than ``arch`` is refused in one line; one whose keys show neither loads as ``arch``
+    (MT-Track by default), and the key comparison then names what does not fit.
+    ``allow_partial`` is MT-Track's partial load of a TCTrack-lineage checkpoint (the shared
+    parts only), so it implies ``arch="mtt"`` and does not combine with ``"tctrack"``.
+    """
+    if arch is not None and arch not in ARCHITECTURES:
+        raise CheckpointError(f"unknown architecture {arch!r} (one of {', '.join(ARCHITECTURES)})")
+    if allow_partial and arch == "tctrack":
+        raise CheckpointError("a partial load fills MT-Track's own parts: it does not apply to "
+                              "TCTrack, whose checkpoints load whole")
+    path = Path(path)
+    state, config = _state_dict_of(_read(path), path)
+    evidence = architecture_evidence(state)
+    detected = next(iter(evidence)) if len(evidence) == 1 else None
+    chosen = arch or ("mtt" if allow_partial else detected or "mtt")
+    if detected is not None and detected != chosen and not allow_partial:
+        raise CheckpointError(
+            f"checkpoint {path} holds {ARCHITECTURE_NAMES[detected]}, not "
+            f"{ARCHITECTURE_NAMES[chosen]} (it has {evidence[detected]}): its architecture is "
+            f"{detected!r}"
+        )
+    if chosen == "tctrack":
+        from .tctrack.model import TCTrack
+
+        model: nn.Module = TCTrack().eval()
+        return LoadedCheckpoint(chosen, detected, model, _load_into(model, state, path))
+    mtt, report = _load_mttrack(path, state, config, allow_partial)
+    return LoadedCheckpoint(chosen, detected, mtt, report)
+
+
+def save_state_dict(model: nn.Module, path: str | os.PathLike, **extra: object) -> Path:
+    """Write ``{"state_dict": ..., **extra}`` atomically: the layout TCTrack's training saves
+    (with ``epoch`` and ``optimizer`` beside it), which every loader here accepts."""
+    path = Path(path)
+    payload = {**extra, "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}}
+    return _atomic_save(payload, path)
 
 
 def exercise_weights(model: MTTrack, seed: int = 0, scale: float = 0.05) -> MTTrack:

@@ -11,7 +11,15 @@ import click
 from mtt_runtime.cli_support import parse_box_option, user_errors
 from mtt_runtime.errors import InputError, finite_number
 
-from .checkpoint import CheckpointError, LoadReport, load_checkpoint, save_checkpoint
+from .checkpoint import (
+    ARCHITECTURE_NAMES,
+    CheckpointError,
+    LoadedCheckpoint,
+    LoadReport,
+    load_checkpoint,
+    load_model,
+    save_checkpoint,
+)
 from .config import ModelConfig
 from .reference import tracking_constants
 
@@ -112,6 +120,9 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
               help="Skip the comparison of the graphs against PyTorch (not recommended).")
 @click.option("--allow-partial", is_flag=True,
               help="Accept a TCTrack-lineage checkpoint holding only the shared parts.")
+@click.option("--arch", type=click.Choice(["mtt", "tctrack"]), default=None,
+              help="The checkpoint's network: MT-Track or TCTrack (default: the one its keys "
+                   "show; a checkpoint of the other one is refused).")
 @click.option("--check-frames", default=30, show_default=True,
               help="Frames of the generated clip the verification tracks.")
 @click.option("--constant", "constants", multiple=True, metavar="NAME=VALUE",
@@ -122,7 +133,7 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
                    "max_search_widening (... and at most this many times the usual side; 2).")
 @user_errors("mtt-export")
 def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
-                check_frames: int, constants: tuple[str, ...]) -> None:
+                arch: str | None, check_frames: int, constants: tuple[str, ...]) -> None:
     """Export checkpoint CKPT to three ONNX graphs and manifest.json in folder OUT.
 
     \b
@@ -131,6 +142,10 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     OUT/mutual_transformer.onnx    (correlation map, history) -> heads, history
     OUT/manifest.json              tensors, state bindings, constants, hashes, FLOPs
 
+    A TCTrack checkpoint (vision4robotics/TCTrack, as its training saves it) exports to the
+    same three slots: the third holds TCTrack's temporal transformer and heads, and the
+    manifest carries TCTrack's tracking constants and rules (its config.yaml).
+
     After writing, every graph is run in onnxruntime against the PyTorch model on random
     inputs and along a generated clip; the export fails (and leaves nothing) if any output
     differs by more than 1e-4 of its scale.
@@ -138,6 +153,7 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     \b
     Example:
       mtt-checkpoint random ckpt.pt && mtt-export ckpt.pt model/
+      mtt-export tctrack.pth tctrack-model/ --arch tctrack
       mtt-export weights/demo.pt model/ --constant window_influence=0.2 \\
           --constant penalty_k=1 --constant lr=0.08 --constant motion_lead=0.5 \\
           --constant search_per_step=4  # the demo's constants
@@ -148,7 +164,17 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     prepare_destination(out, force)  # refuse early, before the slow checkpoint load
     if check_frames < 2:
         raise InputError("--check-frames must be at least 2")
-    model = _load(ckpt, allow_partial)
+    if allow_partial and arch == "tctrack":
+        raise InputError("--allow-partial fills MT-Track's own parts; it does not apply to "
+                         "--arch tctrack")
+    loaded = load_model(ckpt, arch, allow_partial)
+    _print_architecture(loaded, arch, allow_partial)
+    if allow_partial:
+        _print_partial(loaded.report)
+    model = loaded.model
+    if loaded.architecture == "tctrack":
+        _export_tctrack(model, out, force, no_check, check_frames, overrides)
+        return
     try:  # validated like a manifest's, before any tracing
         tracking_constants(model, **overrides)
     except (TypeError, ValueError) as exc:
@@ -165,11 +191,52 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
             except ValueError as exc:
                 raise ExportError(f"verification failed: {exc}") from None
 
-    def progress(message: str) -> None:
-        click.echo(f"  {message} ...", err=True)
-
-    manifest = export_model(model, out, force=force, verify=verify, progress=progress,
+    manifest = export_model(model, out, force=force, verify=verify, progress=_progress,
                             constants=overrides)
+    _print_summary(manifest, result.get("diffs"), out)
+
+
+def _progress(message: str) -> None:
+    click.echo(f"  {message} ...", err=True)
+
+
+def _print_architecture(loaded: LoadedCheckpoint, asked: str | None, partial: bool) -> None:
+    name = ARCHITECTURE_NAMES[loaded.architecture]
+    if asked is not None:
+        how = "as asked"
+    elif partial:
+        how = "--allow-partial loads into MT-Track"
+    elif loaded.detected is not None:
+        how = "detected from its keys"
+    else:
+        how = "not recognisable from its keys; --arch chooses"
+    click.echo(f"architecture: {loaded.architecture} ({name}, {how})", err=True)
+
+
+def _export_tctrack(model, out: Path, force: bool, no_check: bool, check_frames: int,
+                    overrides: dict[str, float]) -> None:
+    from .export import ExportError
+    from .tctrack.export import export_tctrack
+    from .tctrack.settings import tctrack_constants
+
+    try:
+        tctrack_constants(model, **overrides)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"--constant: {exc}") from None
+    result: dict = {}
+    verify = None
+    if not no_check:
+        def verify(model, folder):  # noqa: F811 - the export calls this before renaming
+            from .tctrack.verify import verify_tctrack_export
+
+            frames, box = _check_clip(check_frames)
+            try:
+                result["diffs"] = verify_tctrack_export(model, folder, frames, box)
+            except ValueError as exc:
+                raise ExportError(f"verification failed: {exc}") from None
+
+    manifest = export_tctrack(model, out, force=force, verify=verify, progress=_progress,
+                              constants=overrides)
     _print_summary(manifest, result.get("diffs"), out)
 
 
