@@ -486,3 +486,176 @@ def test_counts_reproduce_the_papers_tctrack_row(tmp_path: Path) -> None:
     assert abs(macs - TCTRACK_THOP_MACS) / TCTRACK_THOP_MACS < 2e-4
     assert report["architecture"] == "tctrack" and report["true"]["params"] == 10_396_426
     assert tctrack_constants().penalty_k == 0.0595
+
+
+# ---- the runtime's pieces for TCTrack's rules ---------------------------------------------------
+def test_subwindow_gives_pysots_crop() -> None:
+    from mtt_runtime.subwindow import crop_subwindow_into, subwindow_side
+
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
+    fill = frame.mean(axis=(0, 1)) + 0.7  # fractional: the padding truncates it
+    out = np.empty((3, 31, 31), np.float32)
+    for _ in range(60):
+        center = (float(rng.uniform(-40, 120)), float(rng.uniform(-40, 100)))
+        side = subwindow_side(float(rng.choice([31.0, rng.uniform(5, 140)])))
+        crop_subwindow_into(frame, center, side, 31, fill, out)
+        assert np.array_equal(out, get_subwindow(frame, center, 31, side, fill)), (center, side)
+    assert subwindow_side(406.5) == 406 and subwindow_side(407.5) == 408  # half to even
+
+
+def test_head_rules_default_to_todays_geometry() -> None:
+    from mtt_runtime import geometry
+    from mtt_runtime.constants import TrackingConstants
+    from mtt_runtime.head_rules import (
+        cell_scores,
+        decode_boxes,
+        first_context,
+        report_box,
+        search_context,
+        select_cell,
+    )
+
+    rng = np.random.default_rng(1)
+    c, rules = TrackingConstants(), TrackingRules()
+    window = geometry.hanning_window(c.score_size)
+    for _ in range(20):
+        cls = rng.normal(size=(1, 2, 11, 11)).astype(np.float32)
+        quality = rng.normal(size=(1, 1, 11, 11)).astype(np.float32)
+        loc = rng.uniform(-1.2, 1.2, size=(1, 4, 11, 11)).astype(np.float32)
+        score, boxes = geometry.decode_heads(cls, quality, loc, c)
+        assert np.array_equal(cell_scores(cls, quality, rules), score)
+        assert np.array_equal(decode_boxes(loc, c, rules), boxes)
+        size, scale = (float(rng.uniform(10, 80)), float(rng.uniform(10, 80))), 1.3
+        assert select_cell(score[0], boxes[0], size, scale, window, c, rules) == \
+            geometry.select_box(score[0], boxes[0], size, scale, window, c)
+    assert first_context(40.0, 30.0, c, rules) == geometry.context_size(40.0, 30.0, 0.5)
+    assert search_context((300.0, 200.0), (240, 320), 1.0, c, rules) == \
+        geometry.context_size(300.0, 200.0, 0.5)
+    assert report_box(10.0, 20.0, 4.0, 6.0, rules) == geometry.center_to_box(10.0, 20.0, 4.0, 6.0)
+
+
+class RandomHeads(FixedHeads):
+    """Seeded random head maps each frame (some loc values past 0.99 and past 1)."""
+
+    def __init__(self, seed: int) -> None:
+        super().__init__(np.zeros((4, 11, 11)))
+        self.rng = np.random.default_rng(seed)
+
+    def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if graph == REFINE:
+            self.cls = self.rng.normal(0, 2, (1, 2, 11, 11)).astype(np.float32)
+            self.quality = self.rng.normal(0, 1, (1, 1, 11, 11)).astype(np.float32)
+            loc = self.rng.uniform(-0.2, 0.5, (1, 4, 11, 11))
+            loc.reshape(-1)[self.rng.integers(0, loc.size, 40)] = [0.995, 1.05] * 20
+            self.loc = loc.astype(np.float32)
+        return super().run(graph, feeds)
+
+
+def _runtime_tracking(run, manifest, frames, box) -> list[tuple[tuple[float, ...], float]]:
+    """One target tracked by the runtime's manifest-driven pieces alone: how the tracker is to
+    call them (crop by the rules, graphs wired by StateWiring, boxes by head_rules)."""
+    from mtt_runtime.geometry import box_to_center, channel_mean, hanning_window, update_target
+    from mtt_runtime.head_rules import (
+        cell_scores,
+        decode_boxes,
+        first_context,
+        report_box,
+        search_context,
+        select_cell,
+    )
+    from mtt_runtime.manifest import GRAPH_NAMES
+    from mtt_runtime.state_wiring import StateWiring
+    from mtt_runtime.subwindow import crop_subwindow_into, subwindow_side
+
+    c, rules, wiring = manifest.constants, rules_of(manifest.extra), StateWiring(manifest)
+    assert rules.crop == "subwindow" and not wiring.runtime_owned()  # TCTrack: no tau rule
+    window = hanning_window(c.score_size)
+    ratio = c.search_size / c.template_size
+
+    def cut(frame, center, s, size, fill):
+        out = np.empty((1, 3, size, size), np.float32)
+        crop_subwindow_into(frame, center, subwindow_side(s), size, fill, out[0])
+        return out
+
+    cx, cy, w, h = box_to_center(box)
+    center, size = (cx, cy), (w, h)
+    # pysot's mean is np.mean's; cv2.mean's can differ in the last bits, so the truncated
+    # padding could differ by one where a mean is within 1e-12 of an integer.
+    first_fill = np.mean(frames[0], axis=(0, 1))
+    s_z0 = first_context(w, h, c, rules)
+    state = wiring.initial(run(GRAPH_NAMES[0], wiring.embed_feeds(
+        cut(frames[0], center, s_z0, c.template_size, first_fill),
+        cut(frames[0], center, s_z0 * ratio, c.search_size, first_fill))))
+    results = []
+    for frame in frames[1:]:
+        fill = first_fill if rules.crop_fill == "first_frame_mean" else channel_mean(frame)
+        s_z = search_context(size, frame.shape, s_z0, c, rules)
+        scale = c.template_size / s_z
+        search = cut(frame, center, s_z * ratio, c.search_size, fill)
+        outputs: dict[str, dict[str, np.ndarray]] = {}
+        for graph in GRAPH_NAMES[1:]:
+            outputs[graph] = run(graph, wiring.feeds(graph, state, outputs, search))
+        state = wiring.advance(state, outputs)
+        score = cell_scores(wiring.output("cls", outputs), wiring.output("quality", outputs), rules)
+        boxes = decode_boxes(wiring.output("loc", outputs), c, rules)
+        sel = select_cell(score[0], boxes[0], size, scale, window, c, rules)
+        center, size = update_target(center, size, sel, scale, (frame.shape[1], frame.shape[0]), c)
+        results.append((report_box(*center, *size, rules), sel.confidence))
+    return results
+
+
+def _reference_tracking(engine, constants, frames, box) -> list[tuple[tuple[float, ...], float]]:
+    tracker = ReferenceTCTrack(engine, constants)
+    tracker.init(frames[0], box)
+    return [(r.box, r.score) for r in (tracker.track(f) for f in frames[1:])]
+
+
+def _worst(a, b) -> tuple[float, float]:
+    boxes = max(float(np.max(np.abs(np.subtract(x[0], y[0])))) for x, y in zip(a, b, strict=True))
+    return boxes, max(abs(x[1] - y[1]) for x, y in zip(a, b, strict=True))
+
+
+def test_runtime_pieces_track_as_tctrack_on_any_heads(tctrack_export) -> None:
+    manifest = load_manifest(tctrack_export[0])
+    rng = np.random.default_rng(3)
+    frames = [rng.integers(0, 256, (120, 160, 3), dtype=np.uint8) for _ in range(40)]
+    # Inside, across the border, and larger than half the frame (the large-target rule).
+    for seed, box in enumerate([(60.0, 40.0, 30.0, 20.0), (-10.0, 90.0, 40.0, 40.0),
+                                (5.0, 5.0, 140.0, 100.0)]):
+        ours = _runtime_tracking(RandomHeads(seed).run, manifest, frames, box)
+        theirs = _reference_tracking(RandomHeads(seed), manifest.constants, frames, box)
+        worst_box, worst_score = _worst(ours, theirs)
+        # The same cells every frame; what is left is TCTrack's float32 decoding (the reference
+        # keeps it, the runtime decodes in float64): 3e-5 px here, 1e-13 px when both use float64.
+        assert worst_box < 1e-4 and worst_score < 1e-6, (box, worst_box, worst_score)
+
+
+def test_runtime_pieces_track_as_the_reference_on_the_export(tctrack: TCTrack,
+                                                             tctrack_export) -> None:
+    from mtt_runtime.synthetic import ClipSpec, generate_clip
+
+    clip = generate_clip(ClipSpec(frames=5, scale_change=0.2, seed=9))
+    box = tuple(float(v) for v in clip.boxes[0])
+    runner = GraphRunner(tctrack_export[0])
+    ours = _runtime_tracking(runner.run, runner.manifest, clip.frames, box)
+    theirs = _reference_tracking(runner, runner.manifest.constants, clip.frames, box)
+    worst_box, worst_score = _worst(ours, theirs)
+    assert worst_box < 1e-4 and worst_score < 1e-6, (worst_box, worst_score)  # float32 decode
+
+
+def test_the_runtime_pieces_need_no_torch() -> None:
+    from torchless import run_without_torch
+
+    proc = run_without_torch('''
+        import numpy as np
+        from mtt_runtime.graph_runner import GraphRunner
+        from mtt_runtime.head_rules import cell_scores, select_cell
+        from mtt_runtime.state_wiring import StateWiring
+        from mtt_runtime.subwindow import crop_subwindow_into
+        from mtt_runtime.tracking_rules import TrackingRules
+        out = np.empty((3, 8, 8), np.float32)
+        crop_subwindow_into(np.zeros((5, 5, 3), np.uint8), (1.0, 1.0), 4, 8, (1, 2, 3), out)
+        rules = TrackingRules(crop="subwindow", lr_clip=False)
+    ''')
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr
