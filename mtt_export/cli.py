@@ -168,17 +168,22 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
         raise InputError("--allow-partial fills MT-Track's own parts; it does not apply to "
                          "--arch tctrack")
     loaded = load_model(ckpt, arch, allow_partial)
+    model = loaded.model
+    try:  # validated like a manifest's, before any tracing or output
+        if loaded.architecture == "tctrack":
+            from .tctrack.settings import tctrack_constants
+
+            tctrack_constants(model, **overrides)
+        else:
+            tracking_constants(model, **overrides)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"--constant: {exc}") from None
     _print_architecture(loaded, arch, allow_partial)
     if allow_partial:
         _print_partial(loaded.report)
-    model = loaded.model
     if loaded.architecture == "tctrack":
         _export_tctrack(model, out, force, no_check, check_frames, overrides)
         return
-    try:  # validated like a manifest's, before any tracing
-        tracking_constants(model, **overrides)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"--constant: {exc}") from None
     verify = None
     result: dict = {}
     if not no_check:
@@ -217,12 +222,7 @@ def _export_tctrack(model, out: Path, force: bool, no_check: bool, check_frames:
                     overrides: dict[str, float]) -> None:
     from .export import ExportError
     from .tctrack.export import export_tctrack
-    from .tctrack.settings import tctrack_constants
 
-    try:
-        tctrack_constants(model, **overrides)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"--constant: {exc}") from None
     result: dict = {}
     verify = None
     if not no_check:
