@@ -279,6 +279,14 @@ def test_wrong_architecture_is_refused_in_one_line(
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 
+def test_constants_tctrack_does_not_use_are_refused(tctrack_checkpoint: Path,
+                                                     tmp_path: Path) -> None:
+    proc = subprocess.run([*_tool("mtt-export"), str(tctrack_checkpoint), str(tmp_path / "m"),
+                           "--constant", "tau=1"], capture_output=True, text=True, timeout=300)
+    line = _one_line_error(proc)
+    assert "not tunable for TCTrack: tau" in line and not (tmp_path / "m").exists()
+
+
 # ---- the export --------------------------------------------------------------------------------
 def test_export_detects_tctrack_and_writes_its_manifest(tctrack_export) -> None:
     out, proc = tctrack_export
