@@ -12,7 +12,15 @@ from mtt_runtime.constants import TUNABLE_CONSTANTS
 from mtt_runtime.errors import InputError, finite_number
 from mtt_runtime.frontends.cli_support import parse_box_option, user_errors
 
-from .checkpoint import CheckpointError, LoadReport, load_checkpoint, save_checkpoint
+from .checkpoint import (
+    ARCHITECTURE_NAMES,
+    CheckpointError,
+    LoadedCheckpoint,
+    LoadReport,
+    load_checkpoint,
+    load_model,
+    save_checkpoint,
+)
 from .config import ModelConfig
 from .model import tracking_constants
 
@@ -111,6 +119,9 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
               help="Skip the comparison of the graphs against PyTorch (not recommended).")
 @click.option("--allow-partial", is_flag=True,
               help="Accept a TCTrack-lineage checkpoint holding only the shared parts.")
+@click.option("--arch", type=click.Choice(["mtt", "tctrack"]), default=None,
+              help="The checkpoint's network: MT-Track or TCTrack (default: the one its keys "
+                   "show; a checkpoint of the other one is refused).")
 @click.option("--check-frames", default=30, show_default=True,
               help="Frames of the generated clip the verification tracks.")
 @click.option("--precision", default="fp32", show_default=True,
@@ -129,7 +140,7 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
                    "max_search_widening (... and at most this many times the usual side; 2).")
 @user_errors("mtt-export")
 def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
-                check_frames: int, precision: str, calibrate: Path | None,
+                arch: str | None, check_frames: int, precision: str, calibrate: Path | None,
                 calibrate_frames: int, constants: tuple[str, ...]) -> None:
     """Export checkpoint CKPT to three ONNX graphs and manifest.json in folder OUT.
 
@@ -141,6 +152,10 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     OUT/*.int8.onnx                with --precision int8: the per-frame graphs quantized,
                                    listed with their hashes under the manifest's variants
 
+    A TCTrack checkpoint (vision4robotics/TCTrack, as its training saves it) exports to the
+    same three slots: the third holds TCTrack's temporal transformer and heads, and the
+    manifest carries TCTrack's tracking constants and rules (its config.yaml).
+
     After writing, every graph is run in onnxruntime against the PyTorch model on random
     inputs and along a generated clip; the export fails (and leaves nothing) if any output
     differs by more than 1e-4 of its scale.
@@ -148,6 +163,7 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     \b
     Example:
       mtt-checkpoint random ckpt.pt && mtt-export ckpt.pt model/
+      mtt-export tctrack.pth tctrack-model/ --arch tctrack
       mtt-export weights/demo.pt model/ --constant window_influence=0.2 \\
           --constant penalty_k=1 --constant lr=0.08 --constant motion_lead=0.5 \\
           --constant search_per_step=4  # the demo's constants
@@ -159,11 +175,26 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     prepare_destination(out, force)  # refuse early, before the slow checkpoint load
     if check_frames < 2:
         raise InputError("--check-frames must be at least 2")
-    model = _load(ckpt, allow_partial)
-    try:  # validated like a manifest's, before any tracing
-        tracking_constants(model, **overrides)
+    if allow_partial and arch == "tctrack":
+        raise InputError("--allow-partial fills MT-Track's own parts; it does not apply to "
+                         "--arch tctrack")
+    loaded = load_model(ckpt, arch, allow_partial)
+    model = loaded.model
+    try:  # validated like a manifest's, before any tracing or output
+        if loaded.architecture == "tctrack":
+            from .tctrack.settings import tctrack_constants
+
+            tctrack_constants(model, **overrides)
+        else:
+            tracking_constants(model, **overrides)
     except (TypeError, ValueError) as exc:
         raise InputError(f"--constant: {exc}") from None
+    _print_architecture(loaded, arch, allow_partial)
+    if allow_partial:
+        _print_partial(loaded.report)
+    if loaded.architecture == "tctrack":
+        _export_tctrack(model, out, force, no_check, check_frames, overrides)
+        return
     verify = None
     result: dict = {}
     if not no_check:
@@ -176,9 +207,6 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
             except ValueError as exc:
                 raise ExportError(f"verification failed: {exc}") from None
 
-    def progress(message: str) -> None:
-        click.echo(f"  {message} ...", err=True)
-
     finish = verify
     if calibration is not None:
         def finish(model, folder):  # noqa: F811 - verified first, then quantized, then renamed
@@ -186,10 +214,10 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
 
             if verify is not None:
                 verify(model, folder)
-            result["int8"] = quantize_model(folder, calibration, progress=progress,
+            result["int8"] = quantize_model(folder, calibration, progress=_progress,
                                             source=str(calibrate))
 
-    manifest = export_model(model, out, force=force, verify=finish, progress=progress,
+    manifest = export_model(model, out, force=force, verify=finish, progress=_progress,
                             constants=overrides)
     _print_summary(manifest, result.get("diffs"), out)
     if "int8" in result:
@@ -225,6 +253,45 @@ def _print_int8(report) -> None:
         kept = ", ".join(report.fp32_nodes[name]) or "none"
         click.echo(f"  {name:<22}{file}: worst output {worst[0]} {worst[1]:.2e}; "
                    f"fp32 nodes: {kept}")
+
+
+def _progress(message: str) -> None:
+    click.echo(f"  {message} ...", err=True)
+
+
+def _print_architecture(loaded: LoadedCheckpoint, asked: str | None, partial: bool) -> None:
+    name = ARCHITECTURE_NAMES[loaded.architecture]
+    if asked is not None:
+        how = "as asked"
+    elif partial:
+        how = "--allow-partial loads into MT-Track"
+    elif loaded.detected is not None:
+        how = "detected from its keys"
+    else:
+        how = "not recognisable from its keys; --arch chooses"
+    click.echo(f"architecture: {loaded.architecture} ({name}, {how})", err=True)
+
+
+def _export_tctrack(model, out: Path, force: bool, no_check: bool, check_frames: int,
+                    overrides: dict[str, float]) -> None:
+    from .export import ExportError
+    from .tctrack.export import export_tctrack
+
+    result: dict = {}
+    verify = None
+    if not no_check:
+        def verify(model, folder):  # noqa: F811 - the export calls this before renaming
+            from .tctrack.verify import verify_tctrack_export
+
+            frames, box = _check_clip(check_frames)
+            try:
+                result["diffs"] = verify_tctrack_export(model, folder, frames, box)
+            except ValueError as exc:
+                raise ExportError(f"verification failed: {exc}") from None
+
+    manifest = export_tctrack(model, out, force=force, verify=verify, progress=_progress,
+                              constants=overrides)
+    _print_summary(manifest, result.get("diffs"), out)
 
 
 def _check_clip(frames: int):
