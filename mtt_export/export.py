@@ -16,10 +16,11 @@ from __future__ import annotations
 import contextlib
 import os
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import Any
 
 import onnx
 import torch
@@ -285,25 +286,36 @@ def export_model(
 
     ``constants`` overrides tracking constants in the manifest (the names in
     ``mtt_runtime.constants.TUNABLE_CONSTANTS``)."""
+    model = model.eval()
+    return write_export(out, force, lambda tmp: write_graphs(
+        model, tmp, PLANS, example_inputs(model, n=1),
+        lambda folder: build_manifest(model, folder, **(constants or {})), verify, progress))
+
+
+def write_export(out: str | Path, force: bool, write: Callable[[Path], Manifest]) -> Manifest:
+    """Run ``write`` on a staging folder beside ``out`` that replaces ``out`` only when it
+    returns: a failure anywhere (verification included) leaves ``out`` as it was."""
     out = Path(out)
     prepare_destination(out, force)
-    model = model.eval()
     try:
         with staged_folder(out) as tmp:
-            return _write_model(model, tmp, verify, progress, constants)
+            return write(tmp)
     except OSError as exc:
         raise ExportError(f"{out}: cannot write ({exc.strerror or exc})") from None
 
 
-def _write_model(model: MTTrack, tmp: Path, verify: Callable[[MTTrack, Path], object] | None,
-                 progress: Callable[[str], None], constants: dict[str, float] | None) -> Manifest:
-    inputs = example_inputs(model, n=1)
-    for plan in PLANS:
+def write_graphs(model: nn.Module, tmp: Path, plans: Sequence[GraphPlan],
+                 inputs: dict[str, tuple], build: Callable[[Path], Manifest],
+                 verify: Callable[[Any, Path], object] | None,
+                 progress: Callable[[str], None]) -> Manifest:
+    """Trace and check each planned graph into ``tmp``, write the manifest ``build`` makes of
+    them, then run ``verify`` on the folder (all before anything is renamed into place)."""
+    for plan in plans:
         progress(f"tracing {plan.name}")
         path = tmp / f"{plan.name}.onnx"
         export_graph(model, plan, inputs[plan.name], path)
         check_graph(path)
-    manifest = build_manifest(model, tmp, **(constants or {}))
+    manifest = build(tmp)
     (tmp / MANIFEST_NAME).write_text(manifest.to_json())
     if verify is not None:
         progress("verifying against PyTorch")

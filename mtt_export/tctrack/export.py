@@ -13,9 +13,6 @@ and no tau rule. What differs from MT-Track's way of tracking is in its ``tracki
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -23,18 +20,16 @@ import onnx
 import torch
 from torch import nn
 
-from mtt_runtime.manifest import MANIFEST_NAME, GraphSpec, Manifest, StateSpec, sha256_of
+from mtt_runtime.manifest import GraphSpec, Manifest, StateSpec, sha256_of
 from mtt_runtime.tracking_rules import SECTION
 
 from ..export import (
     OPSET,
     GraphPlan,
-    _move_into_place,
     _package_version,
     _tensor_specs,
-    check_graph,
-    export_graph,
-    prepare_destination,
+    write_export,
+    write_graphs,
 )
 from ..graph_stats import count_graph
 from .model import ARCHITECTURE, SEARCH_SIZE, TEMPLATE_SIZE, TCTrack
@@ -170,28 +165,8 @@ def export_tctrack(
 ) -> Manifest:
     """Write the three graphs and the manifest into ``out``; ``verify`` runs before the rename,
     and a failure anywhere leaves nothing behind (as ``mtt_export.export.export_model``)."""
-    out = Path(out)
-    prepare_destination(out, force)
     model = model.eval()
-    tmp = Path(tempfile.mkdtemp(dir=out.parent if str(out.parent) else ".",
-                                prefix=f".{out.name}.partial-"))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes it private; the export is an ordinary folder
-    try:
-        inputs = example_inputs(model, n=1)
-        for plan in PLANS:
-            progress(f"tracing {plan.name}")
-            path = tmp / f"{plan.name}.onnx"
-            export_graph(model, plan, inputs[plan.name], path)  # type: ignore[arg-type]
-            check_graph(path)
-        manifest = build_manifest(model, tmp, **(constants or {}))
-        (tmp / MANIFEST_NAME).write_text(manifest.to_json())
-        if verify is not None:
-            progress("verifying against PyTorch")
-            verify(model, tmp)
-        _move_into_place(tmp, out)
-        return manifest
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+
+    return write_export(out, force, lambda tmp: write_graphs(
+        model, tmp, PLANS, example_inputs(model, n=1),
+        lambda folder: build_manifest(model, folder, **(constants or {})), verify, progress))
