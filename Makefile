@@ -54,7 +54,7 @@ lint: install
 # The committed demo weights, exported, and run on a held-out generated clip (its seed is
 # outside the training range), with the accuracy against the clip's ground truth.
 demo: install
-	mkdir -p $(DEMO_DIR)
+	mkdir -p $(DEMO_DIR) $(MTT_HOME)
 	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force $(DEMO_CONSTANTS)
 	$(BIN)/mtt-clip $(DEMO_DIR)/clip.mp4 --frames 150 --seed 900002 > $(DEMO_DIR)/init.txt
 	$(BIN)/mtt-run $(DEMO_DIR)/clip.mp4 --init "$$(cat $(DEMO_DIR)/init.txt)" \
@@ -81,6 +81,7 @@ $(BENCH_STAMP): pyproject.toml
 bench-env: $(BENCH_STAMP)
 
 $(DEMO_MODEL)/manifest.json: $(DEMO_WEIGHTS) Makefile | $(STAMP)
+	mkdir -p $(MTT_HOME)
 	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force $(DEMO_CONSTANTS)
 
 # The two held-out benchmarks (seeds in mtt_runtime/evaluation/suite.py): `uav` (12 sequences)
