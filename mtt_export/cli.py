@@ -10,7 +10,12 @@ import click
 
 from mtt_runtime.constants import TUNABLE_CONSTANTS
 from mtt_runtime.errors import InputError, finite_number
-from mtt_runtime.frontends.cli_support import parse_box_option, user_errors
+from mtt_runtime.frontends.cli_support import (
+    MttCommand,
+    MttGroup,
+    parse_box_option,
+    user_errors,
+)
 
 from .checkpoint import CheckpointError, LoadReport, load_checkpoint, save_checkpoint
 from .config import ModelConfig
@@ -57,7 +62,8 @@ def _print_partial(report: LoadReport) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-@click.group(help="Make and inspect MT-Track checkpoints.")
+@click.group("mtt-checkpoint", cls=MttGroup,
+             help="Make and inspect MT-Track checkpoints.")
 def checkpoint_main() -> None:
     pass
 
@@ -103,7 +109,7 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-@click.command()
+@click.command("mtt-export", cls=MttCommand)
 @click.argument("ckpt", type=click.Path(path_type=Path))
 @click.argument("out", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--force", is_flag=True, help="Replace OUT if it exists and is not empty.")
@@ -202,7 +208,7 @@ def _print_summary(manifest, diffs, out: Path) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-@click.command()
+@click.command("mtt-verify", cls=MttCommand)
 @click.argument("ckpt", type=click.Path(path_type=Path))
 @click.argument("model_dir", type=click.Path(path_type=Path))
 @click.argument("video")
@@ -249,7 +255,7 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
 
 
 # ---------------------------------------------------------------------------------------------
-@click.command()
+@click.command("mtt-train", cls=MttCommand)
 @click.argument("out", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--steps", default=2000, show_default=True, help="SGD steps.")
 @click.option("--batch", default=16, show_default=True, help="Samples per step.")

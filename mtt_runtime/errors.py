@@ -23,11 +23,19 @@ class ModelError(MttError):
     """Bad model folder: missing or unreadable files, wrong format, mismatching metadata."""
 
 
+def plain_float(text: str) -> float:
+    """``float(text)``, except that digit separators (``1_0``, which ``float`` reads as 10) are a
+    ValueError: in a box or an option they are a typo far more often than a number."""
+    if "_" in text:
+        raise ValueError(f"could not convert string to float: {text!r}")
+    return float(text)
+
+
 def finite_number(text: str, what: str) -> float:
     """``float(text)`` for a number the user typed; ``what`` names it in the one-line error
     (``"<what>='abc' is not a number"``, ``"<what> must be a finite number"``)."""
     try:
-        value = float(text)
+        value = plain_float(text)
     except ValueError:
         raise InputError(f"{what}={text!r} is not a number") from None
     if not math.isfinite(value):

@@ -44,6 +44,7 @@ from mtt_runtime.synthetic.clips import (
     OUT_OF_VIEW,
     ClipSpec,
     generate_clip,
+    write_otb_sequence,
 )
 
 NAN = [math.nan] * 4
@@ -475,6 +476,26 @@ def test_mtt_eval_user_errors_are_one_line(tmp_path: Path) -> None:
         assert done.returncode == 2, done.stderr
         lines = done.stderr.strip().splitlines()
         assert lines[-1].startswith("mtt-eval: error:") and message in lines[-1]
+
+
+@pytest.mark.parametrize("tau", ["nan", "inf", "1_0"])
+def test_mtt_eval_bad_tau_is_one_line_and_creates_nothing(tmp_path: Path, tau: str) -> None:
+    from click.testing import CliRunner
+
+    from mtt_runtime.evaluation.cli import eval_main
+
+    model = tmp_path / "model"
+    model.mkdir()
+    (model / "manifest.json").write_text("{}")  # refused later, at load: --tau must fail first
+    dataset = tmp_path / "seq"
+    write_otb_sequence(generate_clip(ClipSpec(frames=3, width=64, height=48,
+                                              target_size=(16, 12))), dataset)
+    result = CliRunner().invoke(eval_main, [str(dataset), "--model", str(model), "--tau", tau,
+                                            "--out", str(tmp_path / "out"), "--workers", "1"])
+    assert result.exit_code == 2
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mtt-eval: error: ") and "--tau" in lines[0]
+    assert not (tmp_path / "out").exists()
 
 
 # -- rivals (benchmarks/rivals.py) ------------------------------------------------------------

@@ -312,6 +312,7 @@ def test_parse_box_keeps_fractions_and_negative_position() -> None:
         ("10,20,30,40,50", "4 numbers"),
         ("", "4 numbers"),
         ("a,20,30,40", "not a number"),
+        ("1_0,20,30,40", "not a number"),  # float() reads it as 10
         ("10,,30,40", "empty"),
         ("nan,20,30,40", "finite"),
         ("10,20,inf,40", "finite"),
@@ -358,6 +359,7 @@ def test_read_boxes_keeps_nan_rows(tmp_path: Path) -> None:
         ("1,2,3,4\n1,2,3\n", ":2: expected x,y,w,h"),
         ("1,2,3,4\n\n5,6,7,8\n", ":2: expected x,y,w,h, got empty line"),
         ("1,2,x,4\n", ":1: not a number"),
+        ("1,2,3_0,4\n", ":1: not a number"),
         ("", "no boxes"),
     ],
 )

@@ -26,7 +26,7 @@ import numpy as np
 from mtt_runtime.atomic_output import write_text
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import InputError
-from mtt_runtime.frontends.cli_support import user_errors
+from mtt_runtime.frontends.cli_support import NUMBER, MttCommand, user_errors
 from mtt_runtime.manifest import MANIFEST_NAME
 
 from .datasets import LAYOUT_ALIASES, LAYOUTS, Dataset, load_dataset
@@ -96,7 +96,7 @@ def write_outputs(
     return written
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.command(PROG, cls=MttCommand)
 @click.argument("dataset_dir", required=False, type=click.Path(path_type=Path))
 @click.option("--suite", help=f"Evaluate a generated suite instead ({', '.join(suite_names())}).")
 @click.option("--cache", type=click.Path(path_type=Path),
@@ -106,7 +106,7 @@ def write_outputs(
 @click.option("--sequences", help="Only these sequences (comma-separated names).")
 @click.option("--model", type=click.Path(path_type=Path),
               help="Exported model folder (default $MTT_MODEL, else the demo model).")
-@click.option("--tau", type=float, help="Override the model's memory-update threshold.")
+@click.option("--tau", type=NUMBER, help="Override the model's memory-update threshold.")
 @click.option("--name", "tracker_name", default="MT-Track", show_default=True,
               help="Our tracker's name in tables and plots.")
 @click.option("--out", type=click.Path(path_type=Path), default=DEFAULT_OUT, show_default=True,

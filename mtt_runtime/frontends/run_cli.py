@@ -27,7 +27,7 @@ from mtt_runtime.atomic_output import StagedFile, check_writable, commit_all
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import InputError
 from mtt_runtime.evaluation.scoring import PRECISION_PX, score_sequence
-from mtt_runtime.frontends.cli_support import parse_box_option, user_errors
+from mtt_runtime.frontends.cli_support import NUMBER, MttCommand, parse_box_option, user_errors
 from mtt_runtime.frontends.video import (
     VIDEO_FOURCC,
     FrameSource,
@@ -468,7 +468,7 @@ def _on_bad_frame(index: int, reason: str) -> None:
     click.echo(f"{PROG}: warning: frame {index} skipped: {reason}", err=True)
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.command(PROG, cls=MttCommand)
 @click.argument("video")
 @click.option("--init", "init_text", required=True, metavar="X,Y,W,H",
               help="Target box in the first frame, 0-based pixels (OTB/pysot convention).")
@@ -482,7 +482,7 @@ def _on_bad_frame(index: int, reason: str) -> None:
               help="Write the frames with the box drawn (.mp4 or .avi).")
 @click.option("--gt", type=click.Path(path_type=Path), default=None, metavar="FILE",
               help="Ground-truth boxes (one x,y,w,h per frame): print precision and AUC.")
-@click.option("--tau", type=float, default=None,
+@click.option("--tau", type=NUMBER, default=None,
               help="Memory-update threshold [default: the model manifest's].")
 @click.option("--threads", type=int, default=0, show_default=True,
               help="onnxruntime intra-op threads (0: onnxruntime chooses).")

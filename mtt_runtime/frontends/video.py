@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from mtt_runtime.atomic_output import check_writable
-from mtt_runtime.errors import InputError, finite_number
+from mtt_runtime.errors import InputError, finite_number, plain_float
 
 # FFmpeg writes its own diagnostics (e.g. "moov atom not found" for a text file named .mp4)
 # straight to stderr, which breaks the CLI's one-line error contract; our InputError already says
@@ -588,7 +588,7 @@ def read_boxes(path: str | os.PathLike[str]) -> np.ndarray:
             what = "empty line" if not fields else f"{len(fields)} fields"
             raise InputError(f"{file}:{number}: expected x,y,w,h, got {what}")
         try:
-            values = [float(field) for field in fields]
+            values = [plain_float(field) for field in fields]
         except ValueError:
             raise InputError(f"{file}:{number}: not a number in {line.strip()!r}") from None
         if any(math.isinf(v) for v in values):

@@ -15,7 +15,7 @@ import onnxruntime as ort
 from mtt_runtime.atomic_output import check_writable, write_text
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import InputError
-from mtt_runtime.frontends.cli_support import user_errors
+from mtt_runtime.frontends.cli_support import MttCommand, user_errors
 from mtt_runtime.manifest import load_manifest
 from mtt_runtime.profiler.bench import format_table, run_benchmark
 
@@ -46,7 +46,7 @@ def resolve_provider(name: str) -> str:
 
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.command(PROG, cls=MttCommand)
 @click.argument("model_dir", type=click.Path(path_type=Path), metavar="[MODEL_DIR]",
                 required=False)
 @click.option("--frames", type=int, default=50, show_default=True, metavar="N",

@@ -8,11 +8,11 @@ import click
 
 from mtt_runtime.atomic_output import write_text
 from mtt_runtime.errors import InputError
-from mtt_runtime.frontends.cli_support import user_errors
+from mtt_runtime.frontends.cli_support import MttCommand, user_errors
 from mtt_runtime.synthetic.clips import ClipSpec, generate_clip, write_otb_sequence, write_video
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.command("mtt-clip", cls=MttCommand)
 @click.argument("out", type=click.Path(path_type=Path))
 @click.option("--frames", default=120, show_default=True, help="Number of frames.")
 @click.option("--seed", default=0, show_default=True, help="Seed: the same seed, the same clip.")
