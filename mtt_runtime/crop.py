@@ -17,6 +17,7 @@ import numpy as np
 from .constants import TrackingConstants
 
 __all__ = [
+    "box_problem",
     "box_to_center",
     "center_to_box",
     "channel_mean",
@@ -24,8 +25,16 @@ __all__ = [
     "crop",
     "crop_into",
     "crop_sides",
+    "frame_problem",
     "search_side",
 ]
+
+# A box side below one pixel holds no image of its target; one over ten frame sides is no target
+# in this frame. Between the two, every side and product the crop computes stays finite.
+MIN_BOX_SIDE = 1.0
+MAX_BOX_FRAMES = 10.0
+# What crop_into reads without converting values (float frames are taken as 0..255, like uint8).
+FRAME_DTYPES = (np.dtype(np.uint8), np.dtype(np.float32), np.dtype(np.float64))
 
 # --------------------------------------------------------------------------------------------
 # Boxes and crop sizes
@@ -71,6 +80,46 @@ def search_side(
     if not wanted > spec_side:
         return spec_side, spec_scale, False
     return wanted, constants.search_size / wanted, True
+
+
+def box_problem(box: tuple[float, float, float, float] | np.ndarray,
+                frame_shape: tuple[int, ...]) -> str | None:
+    """Why ``box`` (x, y, w, h) cannot start a track in a frame of shape (H, W[, C]), or None.
+
+    A box partly outside the frame is accepted: targets entering the view are legitimate.
+    """
+    height, width = int(frame_shape[0]), int(frame_shape[1])
+    try:
+        x, y, w, h = (float(v) for v in box)
+    except (TypeError, ValueError):
+        return f"invalid box {box!r}: expected four numbers x, y, w, h"
+    shown = f"{x:g},{y:g},{w:g},{h:g}"
+    # NaN passes every comparison below, so finiteness is checked first.
+    if not all(math.isfinite(v) for v in (x, y, w, h)) or w <= 0 or h <= 0:
+        return f"invalid box {shown}: needs finite values and positive width/height"
+    if w < MIN_BOX_SIDE or h < MIN_BOX_SIDE:
+        return f"invalid box {shown}: width and height must be at least {MIN_BOX_SIDE:g} pixel"
+    if w > MAX_BOX_FRAMES * width or h > MAX_BOX_FRAMES * height:
+        return (f"invalid box {shown}: more than {MAX_BOX_FRAMES:g} times the size of the "
+                f"{width}x{height} frame")
+    if x >= width or y >= height or x + w <= 0 or y + h <= 0:
+        return f"box {shown} lies entirely outside the {width}x{height} frame"
+    return None
+
+
+def frame_problem(frame: object) -> str | None:
+    """Why ``frame`` is not an image the tracker reads (HxWx3 BGR, uint8 or float32/float64 in
+    0..255), or None. Only its type, dtype and shape: the values are the caller's to check
+    (:class:`~mtt_runtime.tracker.Tracker` checks finiteness on the frame mean it needs anyway).
+    """
+    if not isinstance(frame, np.ndarray):
+        return f"frame must be a NumPy array (HxWx3 BGR), got {type(frame).__name__}"
+    if frame.dtype not in FRAME_DTYPES:
+        return (f"frame dtype {frame.dtype} is not supported: pass uint8, or float32/float64 "
+                "with values in 0..255")
+    if frame.ndim != 3 or frame.shape[2] != 3 or frame.shape[0] == 0 or frame.shape[1] == 0:
+        return f"expected an HxWx3 frame (H, W >= 1), got shape {frame.shape}"
+    return None
 
 
 def box_to_center(box: tuple[float, float, float, float]) -> tuple[float, float, float, float]:

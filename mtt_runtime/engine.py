@@ -17,7 +17,7 @@ import onnxruntime as ort
 
 from .constants import TrackingConstants
 from .errors import ModelError
-from .manifest import GRAPH_NAMES, Manifest, load_manifest, split_binding
+from .manifest import GRAPH_NAMES, GraphSpec, Manifest, load_manifest, split_binding
 from .memory import roi_windows
 
 
@@ -113,6 +113,7 @@ class OnnxEngine:
                 )
             except Exception as exc:  # onnxruntime raises its own exception types
                 raise ModelError(f"onnxruntime cannot load {path}: {exc}") from None
+            _check_signature(path, self.sessions[name], self.manifest.graphs[name])
         self._bind()
 
     def _bind(self) -> None:
@@ -123,6 +124,9 @@ class OnnxEngine:
             g, t = split_binding(binding)
             if g != graph:
                 raise ModelError(f"manifest binds {binding} where {graph} was expected")
+            session = self.sessions[graph]
+            if t not in {v.name for v in (*session.get_inputs(), *session.get_outputs())}:
+                raise ModelError(f"manifest binds {binding}, which {graph} does not have")
             return t
 
         backbone = m.states("backbone")
@@ -184,3 +188,36 @@ class OnnxEngine:
 
     def roi(self, feature: np.ndarray, centers: np.ndarray) -> np.ndarray:
         return roi_windows(feature, centers, self.constants)
+
+
+# The manifest's dtype names as onnxruntime spells tensor types.
+_ORT_TYPES = {"float32": "tensor(float)", "float64": "tensor(double)", "int64": "tensor(int64)",
+              "int32": "tensor(int32)"}
+
+
+def _check_signature(path: Path, session: ort.InferenceSession, spec: GraphSpec) -> None:
+    """ModelError unless the graph's inputs and outputs are the manifest's: the same names,
+    ranks, static sizes and types. A graph file swapped for another (its hash updated) would
+    otherwise fail on the first frame with onnxruntime's own message."""
+    for kind, actual, expected in (("inputs", session.get_inputs(), spec.inputs),
+                                   ("outputs", session.get_outputs(), spec.outputs)):
+        names = sorted(v.name for v in actual)
+        if names != sorted(t.name for t in expected):
+            raise ModelError(
+                f"{path}: graph {kind} {', '.join(names)} are not the manifest's "
+                f"{', '.join(sorted(t.name for t in expected))} (graph file replaced?)"
+            )
+        by_name = {v.name: v for v in actual}
+        for want in expected:
+            got = by_name[want.name]
+            shape = list(got.shape)
+            fits = len(shape) == len(want.shape) and all(
+                not isinstance(w, int) or not isinstance(g, int) or g == w
+                for g, w in zip(shape, want.shape, strict=True)
+            )
+            type_fits = _ORT_TYPES.get(want.dtype, got.type) == got.type
+            if not (fits and type_fits):
+                raise ModelError(
+                    f"{path}: {kind[:-1]} {want.name} is {got.type} {shape}, the manifest says "
+                    f"{want.dtype} {list(want.shape)} (graph file replaced?)"
+                )

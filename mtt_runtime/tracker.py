@@ -12,7 +12,6 @@ Several targets in one frame run through each graph as one batch. The functional
 
 from __future__ import annotations
 
-import io
 import os
 import threading
 import time
@@ -22,14 +21,26 @@ from pathlib import Path
 
 import numpy as np
 
-from .crop import box_to_center, center_to_box, channel_mean, crop_into, crop_sides, search_side
+from . import snapshot
+from .crop import (
+    box_problem,
+    box_to_center,
+    center_to_box,
+    channel_mean,
+    crop_into,
+    crop_sides,
+    frame_problem,
+    search_side,
+)
 from .engine import Engine, OnnxEngine, SessionConfig, StateBatch
 from .heads import decode_heads, hanning_window, select_box, update_target
 from .memory import push_memory, should_update
+from .snapshot import SnapshotError
+
+__all__ = ["STAGES", "Box", "SnapshotError", "TargetState", "TrackResult", "Tracker"]
 
 Box = tuple[float, float, float, float]
 STAGES = ("crop", "temporal_correlation", "mutual_transformer", "decode_update")
-_SNAPSHOT_FORMAT = "mtt-target-state-1"
 
 
 @dataclass
@@ -66,9 +77,8 @@ class TargetState:
         )
 
     def to_bytes(self) -> bytes:
-        """A self-contained snapshot (NumPy's .npz, no pickle); ``from_bytes`` restores it."""
+        """A self-contained, checksummed snapshot (no pickle); ``from_bytes`` restores it."""
         arrays = {
-            "format": np.array(_SNAPSHOT_FORMAT),
             "center": self.center,
             "size": self.size,
             "template": self.template,
@@ -79,37 +89,25 @@ class TargetState:
             "velocity": self.velocity,
         }
         arrays.update({f"backbone{i}": b for i, b in enumerate(self.backbone)})
-        buffer = io.BytesIO()
-        np.savez(buffer, **arrays)
-        return buffer.getvalue()
+        return snapshot.encode(arrays)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> TargetState:
-        try:
-            with np.load(io.BytesIO(data), allow_pickle=False) as z:
-                if str(z["format"]) != _SNAPSHOT_FORMAT:
-                    raise ValueError(f"not a target-state snapshot ({z['format']})")
-                n_backbone = sum(1 for k in z.files if k.startswith("backbone"))
-                return cls(
-                    center=z["center"],
-                    size=z["size"],
-                    backbone=tuple(z[f"backbone{i}"] for i in range(n_backbone)),
-                    template=z["template"],
-                    memory=z["memory"],
-                    previous=z["previous"],
-                    history=z["history"],
-                    frames=int(z["frames"]),
-                    # Snapshots from before the motion lead carry no velocity.
-                    velocity=_velocity(z["velocity"]) if "velocity" in z.files else np.zeros(2),
-                )
-        except (OSError, KeyError, EOFError) as exc:
-            raise ValueError(f"not a target-state snapshot: {exc}") from None
-
-
-def _velocity(value: np.ndarray) -> np.ndarray:
-    if value.shape != (2,) or not np.isfinite(value).all():
-        raise ValueError(f"not a target-state snapshot: velocity {value!r}")
-    return value
+        """The state ``to_bytes`` wrote; :class:`SnapshotError` (a ValueError) for bytes that
+        are damaged, truncated or not a snapshot."""
+        z = snapshot.decode(data)
+        n_backbone = sum(1 for k in z if k.startswith("backbone"))
+        return cls(
+            center=z["center"],
+            size=z["size"],
+            backbone=tuple(z[f"backbone{i}"] for i in range(n_backbone)),
+            template=z["template"],
+            memory=z["memory"],
+            previous=z["previous"],
+            history=z["history"],
+            frames=int(z["frames"]),
+            velocity=z["velocity"],
+        )
 
 
 @dataclass(frozen=True)
@@ -188,7 +186,11 @@ class Tracker:
         n = len(boxes)
         if n == 0:
             raise ValueError("no boxes to track")
-        fill = channel_mean(frame)
+        fill = _frame_fill(frame)
+        for box in boxes:
+            problem = box_problem(box, frame.shape)
+            if problem:
+                raise ValueError(problem)
         templates = self._scratch.get(n, c.template_size)
         searches = self._scratch.get(n, c.search_size)
         targets = []
@@ -211,7 +213,7 @@ class Tracker:
         c = self.constants
         n = len(states)
         t0 = time.perf_counter()
-        fill = channel_mean(frame)
+        fill = _frame_fill(frame)
         searches = self._scratch.get(n, c.search_size)
         scales = np.empty(n)
         widened = np.zeros(n, dtype=bool)
@@ -276,6 +278,19 @@ class Tracker:
                             bool(update[i]), dict(timings))
             )
         return new_states, results
+
+
+def _frame_fill(frame: np.ndarray) -> np.ndarray:
+    """The frame's per-channel mean (the crops' fill value), or ValueError for a frame the
+    tracker cannot read. A NaN or infinite pixel makes the mean non-finite, so the mean the crop
+    needs anyway is the finiteness check, at no cost per frame."""
+    problem = frame_problem(frame)
+    if problem:
+        raise ValueError(problem)
+    fill = channel_mean(frame)
+    if frame.dtype != np.uint8 and not np.isfinite(fill).all():
+        raise ValueError("frame has NaN or infinite pixels")
+    return fill
 
 
 def _row(batch: StateBatch, i: int) -> tuple:

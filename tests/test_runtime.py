@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import threading
@@ -14,7 +15,10 @@ from torchless import run_without_torch
 
 from mtt_runtime.crop import channel_mean, crop, crop_sides, search_side
 from mtt_runtime.engine import OnnxEngine
+from mtt_runtime.errors import InputError, ModelError
+from mtt_runtime.frontends.video import check_box_in_frame
 from mtt_runtime.heads import decode_heads, select_box
+from mtt_runtime.manifest import sha256_of
 from mtt_runtime.synthetic.clips import write_video
 from mtt_runtime.tracker import TargetState, Tracker
 
@@ -240,32 +244,6 @@ def test_a_manifest_names_a_newer_constant_only_when_it_is_used(small_model_dir,
     assert TrackingConstants.from_dict(plain.to_dict()) == plain
 
 
-def test_a_snapshot_without_a_velocity_restores_a_resting_target(small_model_dir,
-                                                                 parity_clip) -> None:
-    import io
-
-    tracker = Tracker(small_model_dir)
-    tracker.init(parity_clip.frames[0], tuple(parity_clip.boxes[0]))
-    tracker.update(parity_clip.frames[1])
-    with np.load(io.BytesIO(tracker.states[0].to_bytes())) as z:
-        arrays = {k: z[k] for k in z.files if k != "velocity"}
-    older = io.BytesIO()
-    np.savez(older, **arrays)  # as a snapshot from before the motion lead
-    restored = TargetState.from_bytes(older.getvalue())
-    assert restored.velocity.shape == (2,) and not restored.velocity.any()
-    np.testing.assert_array_equal(restored.center, tracker.states[0].center)
-    arrays["velocity"] = np.array([np.nan, 0.0])
-    broken = io.BytesIO()
-    np.savez(broken, **arrays)
-    with pytest.raises(ValueError, match="velocity"):
-        TargetState.from_bytes(broken.getvalue())
-
-
-def test_a_snapshot_is_not_confused_with_other_bytes() -> None:
-    with pytest.raises(ValueError):
-        TargetState.from_bytes(b"not a snapshot")
-
-
 def _three_boxes(clip):
     b = clip.boxes[0]
     d = clip.distractor_boxes[0]
@@ -346,6 +324,109 @@ def test_a_target_outside_the_frame_or_tiny_stays_finite(small_model_dir, parity
         r = tracker.update(frame)
         assert np.isfinite(r.box).all() and np.isfinite(r.confidence)
         assert r.box[2] >= 10 and r.box[3] >= 10  # clipped to min_size
+
+
+def _bad_frames() -> list[tuple[object, str]]:
+    nan = np.full((48, 64, 3), 100.0, np.float32)
+    nan[5, 7, 1] = np.nan
+    inf = np.full((48, 64, 3), 100.0, np.float64)
+    inf[0, 0, 0] = np.inf
+    return [
+        (np.zeros((48, 64, 3), np.uint16), "uint16"),
+        (np.zeros((48, 64, 3), bool), "bool"),
+        (np.zeros((48, 64, 3), object), "object"),
+        (np.zeros((48, 64, 3), np.float16), "float16"),
+        (None, "NoneType"),
+        ([[[0, 0, 0]]], "list"),
+        (np.zeros((0, 0, 3), np.uint8), r"\(0, 0, 3\)"),
+        (np.zeros((48, 64), np.uint8), r"\(48, 64\)"),
+        (np.zeros((48, 64, 4), np.uint8), r"\(48, 64, 4\)"),
+        (nan, "NaN or infinite"),
+        (inf, "NaN or infinite"),
+    ]
+
+
+def test_init_and_update_refuse_frames_they_cannot_read(small_model_dir) -> None:
+    tracker = Tracker(small_model_dir)
+    good = np.full((48, 64, 3), 120, np.uint8)
+    box = (20.0, 14.0, 16.0, 12.0)
+    for frame, problem in _bad_frames():
+        with pytest.raises(ValueError, match=problem):
+            tracker.init(frame, box)  # type: ignore[arg-type]
+        tracker.init(good, box)
+        with pytest.raises(ValueError, match=problem):
+            tracker.update(frame)  # type: ignore[arg-type]
+    # What it reads: uint8, and float32/float64 in 0..255, the same boxes from each.
+    boxes = []
+    for dtype in (np.uint8, np.float32, np.float64):
+        tracker.init(good.astype(dtype), box)
+        boxes.append(tracker.update(good.astype(dtype)).box)
+    assert boxes[1] == pytest.approx(boxes[0], abs=1e-3)
+    assert boxes[2] == pytest.approx(boxes[0], abs=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("box", "problem"),
+    [
+        ((100.0, 10.0, 16.0, 12.0), "outside the 64x48 frame"),
+        ((-30.0, 10.0, 16.0, 12.0), "outside the 64x48 frame"),
+        ((20.0, 14.0, -16.0, 12.0), "positive width"),
+        ((20.0, 14.0, 16.0, float("nan")), "finite"),
+        ((10.0, 10.0, 1e308, 1e308), "times the size"),
+        ((10.0, 10.0, 1e154, 1e154), "times the size"),
+        ((10.0, 10.0, 1e-300, 1e-300), "at least 1 pixel"),
+        ((10.0, 10.0, 5e-324, 5e-324), "at least 1 pixel"),
+    ],
+)
+def test_init_refuses_boxes_mtt_run_refuses(small_model_dir, box, problem: str) -> None:
+    frame = np.full((48, 64, 3), 120, np.uint8)
+    with pytest.raises(ValueError, match=problem):
+        Tracker(small_model_dir).init(frame, box)
+    with pytest.raises(InputError, match=problem):  # the CLI's check is the same rule
+        check_box_in_frame(box, frame.shape)
+
+
+def _edited_model(source: Path, folder: Path, edit) -> Path:
+    shutil.copytree(source, folder)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    edit(folder, manifest)
+    for graph in manifest["graphs"].values():  # hashes that fit the files as they are now
+        graph["sha256"] = sha256_of(folder / graph["file"])
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    return folder
+
+
+def _swap_files(folder: Path, manifest: dict) -> None:
+    a, b = folder / "template_embed.onnx", folder / "mutual_transformer.onnx"
+    a.rename(folder / "swap.onnx")
+    b.rename(a)
+    (folder / "swap.onnx").rename(b)
+
+
+def _resize_input(folder: Path, manifest: dict) -> None:
+    manifest["graphs"]["template_embed"]["inputs"][0]["shape"][2] = 255
+
+
+def _drop_axis(folder: Path, manifest: dict) -> None:
+    manifest["graphs"]["mutual_transformer"]["outputs"][0]["shape"].pop()
+
+
+@pytest.mark.parametrize(
+    ("edit", "problem"),
+    [
+        (_swap_files, "template_embed.onnx: graph inputs correlation_map, history are not the "
+                      "manifest's search_crop, template_crop"),
+        (_resize_input, r"input template_crop is tensor\(float\) \['N', 3, 127, 127\], the "
+                        r"manifest says float32 \['N', 3, 255, 127\]"),
+        (_drop_axis, "output cls is"),
+    ],
+)
+def test_graphs_that_do_not_fit_the_manifest_are_a_model_error(small_model_dir, tmp_path,
+                                                               edit, problem: str) -> None:
+    folder = _edited_model(small_model_dir, tmp_path / "model", edit)
+    with pytest.raises(ModelError, match=problem) as info:
+        Tracker(folder)
+    assert "\n" not in str(info.value)
 
 
 def test_update_before_init_is_a_clear_error(small_model_dir) -> None:

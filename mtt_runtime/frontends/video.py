@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from mtt_runtime.atomic_output import check_writable
+from mtt_runtime.crop import box_problem
 from mtt_runtime.errors import InputError, finite_number, plain_float
 
 # FFmpeg writes its own diagnostics (e.g. "moov atom not found" for a text file named .mp4)
@@ -548,18 +549,14 @@ def parse_box(text: str) -> tuple[float, float, float, float]:
 def check_box_in_frame(
     box: tuple[float, float, float, float] | np.ndarray, frame_shape: tuple[int, ...]
 ) -> None:
-    """Raise InputError unless ``box`` (x,y,w,h) overlaps a frame of shape (H, W[, C]).
+    """Raise InputError unless ``box`` (x,y,w,h) can start a track in a frame of shape
+    (H, W[, C]): the tracker's own rule (:func:`mtt_runtime.crop.box_problem`), in one line.
 
     A box partly outside the frame is accepted: targets entering the view are legitimate.
     """
-    height, width = int(frame_shape[0]), int(frame_shape[1])
-    x, y, w, h = (float(v) for v in box)
-    shown = f"{x:g},{y:g},{w:g},{h:g}"
-    # Checked here too: NaN would pass every comparison below and slip through.
-    if not all(math.isfinite(v) for v in (x, y, w, h)) or w <= 0 or h <= 0:
-        raise InputError(f"invalid box {shown}: needs finite values and positive width/height")
-    if x >= width or y >= height or x + w <= 0 or y + h <= 0:
-        raise InputError(f"box {shown} lies entirely outside the {width}x{height} frame")
+    problem = box_problem(box, frame_shape)
+    if problem:
+        raise InputError(problem)
 
 
 def read_boxes(path: str | os.PathLike[str]) -> np.ndarray:
