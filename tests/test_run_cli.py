@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner, Result
+from diskfull import file_size_limit, no_space_error
 
 from mtt_runtime.frontends import run_cli as cli
 from mtt_runtime.frontends.run_cli import format_box, run_main
@@ -284,7 +285,7 @@ def _bad_inputs(data: Path, model_dir: Path, tmp: Path) -> list[tuple[list[Any],
          "unsupported extension '.mkv'"),
         ([video, "--init", box, *model, "-o", video], "--output and VIDEO name the same file"),
         ([video, "--init", box, *model, "--gt", tmp / "missing.txt"], "--gt:"),
-        ([video, "--init", box, *model, "--tau", "nan"], "--tau must be a finite number"),
+        ([video, "--init", box, *model, "--tau", "nan"], "'nan' is not a finite number"),
         ([video, "--init", box, *model, "--frames", "0"], "--frames must be at least 1"),
         ([video, "--init", box, "--model", tmp / "not_a_model"], "no manifest.json"),
         ([video, "--init", box, "--model", bad_hash], "does not match the SHA-256"),
@@ -356,6 +357,187 @@ def test_permission_errors_simulated(
                       "-o", locked / "b.txt"])
     assert result.exit_code == 2
     assert "cannot write in folder" in result.stderr and not list(locked.iterdir())
+
+
+def test_bad_init_boxes_are_one_line(model_dir: Path, data: Path, tmp_path: Path) -> None:
+    for box, message in (("100,100,1e308,1e308", "times the size"),
+                         ("100,100,1e154,1e154", "times the size"),
+                         ("100,100,1e-300,1e-300", "at least 1 pixel"),
+                         ("100,100,5e-324,5e-324", "at least 1 pixel"),
+                         ("1_0,1,20,20", "x='1_0' is not a number")):
+        result = _invoke([data / "clip.mp4", "--init", box, "--model", model_dir,
+                          "-o", tmp_path / "b.txt", "-q"])
+        assert result.exit_code == 2, (box, result.output)
+        lines = result.stderr.splitlines()
+        assert len(lines) == 1 and lines[0].startswith("mtt-run: error: --init: "), lines
+        assert message in lines[0], lines[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- what an output may replace ----------------------------------------------------------------
+
+
+def test_outputs_never_replace_the_inputs(model_dir: Path, data: Path, tmp_path: Path) -> None:
+    seq = tmp_path / "seq"
+    shutil.copytree(data / "seq", seq)
+    video = tmp_path / "clip.mp4"
+    shutil.copy(data / "clip.mp4", video)
+    (tmp_path / "clip.mp4.gt.txt").write_text((data / "gt.txt").read_text())
+    (tmp_path / "link.jpg").symlink_to(seq / "img" / "0002.jpg")
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    for args, message in (
+        ([seq, "-o", seq / "img" / "0005.jpg"], "--output and a frame of VIDEO"),
+        ([seq, "--json", seq / "groundtruth_rect.txt"], "--json and VIDEO's ground truth"),
+        ([seq / "img", "-o", seq / "groundtruth_rect.txt"], "--output and VIDEO's ground truth"),
+        ([seq, "--save-video", tmp_path / "link.jpg"], "unsupported extension"),
+        ([seq, "-o", tmp_path / "link.jpg"], "--output and a frame of VIDEO"),
+        ([video, "-o", tmp_path / "clip.mp4.gt.txt"], "--output and VIDEO's ground truth"),
+        ([video, "--gt", data / "gt.txt", "--json", data / "gt.txt"], "--json and --gt"),
+    ):
+        result = _invoke([args[0], "--init", "100,80,40,30", "--model", model_dir, *args[1:]])
+        assert result.exit_code == 2, (args, result.output)
+        lines = result.stderr.splitlines()
+        assert len(lines) == 1 and message in lines[0], (args, lines)
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
+
+
+def test_devices_fifos_and_symlinks_as_outputs(model_dir: Path, clip: Clip, data: Path,
+                                               tmp_path: Path) -> None:
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    for device in (Path("/dev/full"), Path("/dev/null"), fifo):
+        if not device.exists():
+            continue
+        mode = device.stat().st_mode
+        result = _invoke([data / "clip.mp4", "--init", _init(clip), "--model", model_dir,
+                          "-o", device, "-q"])
+        assert result.exit_code == 2 and "is a device, FIFO or socket" in result.stderr
+        assert device.stat().st_mode == mode  # never replaced by a regular file
+    # A symlink is written through: its target gets the boxes, the link stays a link.
+    real, link = tmp_path / "real.txt", tmp_path / "link.txt"
+    real.write_text("old\n")
+    link.symlink_to(real)
+    (tmp_path / "json").mkdir()
+    dangling = tmp_path / "doc.json"
+    dangling.symlink_to(tmp_path / "json" / "r.json")
+    result = _invoke([data / "clip.mp4", "--init", _init(clip), "--model", model_dir,
+                      "-o", link, "--json", dangling, "--frames", 2, "-q"])
+    assert result.exit_code == 0, result.output
+    assert link.is_symlink() and dangling.is_symlink()
+    assert len(_lines(real)) == 2 and _lines(real)[0] == _init(clip)
+    assert len(json.loads((tmp_path / "json" / "r.json").read_text())["frames"]) == 2
+
+
+def _fsync_fails_for(monkeypatch: pytest.MonkeyPatch, name: str) -> None:
+    """fsync of any file whose name holds ``name`` fails as on a full disk."""
+    real = os.fsync
+
+    def fsync(fd: int) -> None:
+        if name in os.readlink(f"/proc/self/fd/{fd}"):
+            raise no_space_error()
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc/self/fd")
+def test_a_failed_json_leaves_every_output_as_it_was(
+    model_dir: Path, clip: Clip, data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out, doc = tmp_path / "b.txt", tmp_path / "r.json"
+    out.write_text("old boxes\n")
+    doc.write_text("old json\n")
+    # Files of the user's that look like temporaries: no run may touch them.
+    mine = {tmp_path / n: f"mine {n}\n" for n in ("b.txt.tmp", ".b.txt.tmp", "r.json.tmp",
+                                                   ".r.json.tmp", ".b.txt.1234.tmp")}
+    for path, text in mine.items():
+        path.write_text(text)
+    args = [data / "clip.mp4", "--init", _init(clip), "--model", model_dir, "-o", out,
+            "--json", doc, "--frames", 2, "-q"]
+    with monkeypatch.context() as patch:
+        _fsync_fails_for(patch, "r.json")
+        result = _invoke(args)
+    assert result.exit_code == 2, result.output
+    assert result.stderr.splitlines() == [
+        f"mtt-run: error: --json {doc}: cannot write (No space left on device)"
+    ]
+    assert out.read_text() == "old boxes\n" and doc.read_text() == "old json\n"
+    assert {p for p in tmp_path.iterdir()} == {out, doc, *mine}
+    assert all(p.read_text() == t for p, t in mine.items())
+    result = _invoke(args)
+    assert result.exit_code == 0, result.output
+    assert len(_lines(out)) == 2 and len(json.loads(doc.read_text())["frames"]) == 2
+    assert {p for p in tmp_path.iterdir()} == {out, doc, *mine}
+    assert all(p.read_text() == t for p, t in mine.items())
+
+
+def test_a_saved_video_that_does_not_read_back_keeps_nothing(
+    model_dir: Path, clip: Clip, data: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "b.txt"
+    out.write_text("old\n")
+    command = [str(_SCRIPT)] if _SCRIPT.exists() else [
+        sys.executable, "-c", "from mtt_runtime.frontends.run_cli import run_main; run_main()"
+    ]
+    # Room for the boxes but not for the video: OpenCV's writer fails without a word.
+    proc = subprocess.run(
+        [*command, str(data / "clip.mp4"), "--init", _init(clip), "--model", str(model_dir),
+         "-o", str(out), "--save-video", str(tmp_path / "v.mp4"), "-q"],
+        capture_output=True, text=True, timeout=120, preexec_fn=file_size_limit(8192),
+    )
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        f"mtt-run: error: --save-video {tmp_path / 'v.mp4'}: wrote {FRAMES} frames but "
+    ), lines
+    assert list(tmp_path.iterdir()) == [out] and out.read_text() == "old\n"
+
+
+# -- frames that fail: line i stays frame i ----------------------------------------------------
+
+
+def _truncated_avi(clip: Clip, path: Path, keep: int) -> Path:
+    """An MJPG .avi of ``clip`` cut off inside frame ``keep`` (its header still counts all)."""
+    write_video(clip, path)
+    data = path.read_bytes()
+    chunks, start = [], 0
+    while (pos := data.find(b"00dc", start)) >= 0:
+        if data[pos + 8 : pos + 10] == b"\xff\xd8":
+            chunks.append(pos)
+        start = pos + 4
+    path.write_bytes(data[: chunks[keep] + 100])
+    return path
+
+
+def test_frames_that_fail_at_the_end_keep_their_lines(
+    model_dir: Path, clip: Clip, data: Path, tmp_path: Path
+) -> None:
+    last = tmp_path / "last"
+    shutil.copytree(data / "seq", last)
+    (last / "img" / f"{FRAMES:04d}.jpg").write_bytes(b"not a jpeg")
+    resized = tmp_path / "resized"
+    shutil.copytree(data / "seq", resized)
+    for path in sorted((resized / "img").iterdir())[3:]:
+        cv2.imwrite(str(path), cv2.resize(cv2.imread(str(path)), (160, 120)))
+    truncated = _truncated_avi(clip, tmp_path / "cut.avi", keep=3)
+    for source, skipped, warning in (
+        (last, [5], "frame 5 skipped: 0006.jpg: not a decodable image"),
+        (resized, [3, 4, 5], "frame 3 skipped: 0004.jpg: size 160x120 differs"),
+        (truncated, [3, 4, 5], "frame 3 skipped: no frame could be read from frame 3 on"),
+    ):
+        out, doc = tmp_path / "b.txt", tmp_path / "r.json"
+        result = _invoke([source, "--init", _init(clip), "--model", model_dir, "-o", out,
+                          "--json", doc])
+        assert result.exit_code == 0, result.output
+        assert warning in result.stderr
+        lines = _lines(out)
+        assert len(lines) == FRAMES, source
+        frames = json.loads(doc.read_text())
+        assert [f["frame"] for f in frames["frames"]] == list(range(FRAMES))
+        assert [f["frame"] for f in frames["frames"] if f["skipped"]] == skipped
+        assert all(lines[i] == lines[skipped[0] - 1] for i in skipped)  # the last box held
+        assert frames["summary"]["skipped"] == len(skipped)
+        assert f"frames: {FRAMES} ({len(skipped)} undecodable, skipped)" in result.stdout
 
 
 # -- Ctrl-C ------------------------------------------------------------------------------------

@@ -38,7 +38,12 @@ from pathlib import Path
 import numpy as np
 
 from mtt_runtime.errors import InputError, MttError
-from mtt_runtime.frontends.video import IMAGE_EXTENSIONS, VIDEO_FOURCC, read_boxes
+from mtt_runtime.frontends.video import (
+    IMAGE_EXTENSIONS,
+    OTB_GROUND_TRUTH,
+    VIDEO_FOURCC,
+    read_boxes,
+)
 
 LAYOUTS: tuple[str, ...] = ("otb", "uav123", "uavtrack112", "video")
 # The datasets' own names, accepted by --layout, to the layout that reads them.
@@ -53,7 +58,7 @@ LAYOUT_ALIASES: dict[str, str] = {
 # The UAV123 subset each alias means (``uav123`` alone: the one that is there).
 _ALIAS_SUBSET = {"uav123_10fps": "UAV123_10fps", "uav123@10fps": "UAV123_10fps", "uav20l": "UAV20L"}
 
-GT_FILE = "groundtruth_rect.txt"
+GT_FILE = OTB_GROUND_TRUTH
 ATTRIBUTES_FILE = "attributes.txt"
 
 # UAV123's 12 attribute flags, in the order of its att/<seq>.txt files (paper names; the same

@@ -23,19 +23,22 @@ import click
 import cv2
 import numpy as np
 
-from mtt_runtime.atomic_output import StagedFile, check_writable, commit_all
+from mtt_runtime.atomic_output import OutputError, StagedFile, check_writable, commit_all
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import InputError
 from mtt_runtime.evaluation.scoring import PRECISION_PX, score_sequence
 from mtt_runtime.frontends.cli_support import NUMBER, MttCommand, parse_box_option, user_errors
 from mtt_runtime.frontends.video import (
+    IMAGE_EXTENSIONS,
     VIDEO_FOURCC,
     FrameSource,
     VideoWriter,
     check_box_in_frame,
+    count_video_frames,
     open_source,
     open_writer,
     read_boxes,
+    source_files,
 )
 from mtt_runtime.tracker import STAGES, Box, Tracker
 
@@ -98,8 +101,15 @@ def format_box(box: Box) -> str:
 # -- output paths ------------------------------------------------------------------------------
 
 
-def _check_outputs(outputs: dict[str, Path | None], inputs: dict[str, Path | None]) -> None:
+def _check_outputs(outputs: dict[str, Path | None], inputs: dict[str, Path | None],
+                   video: str) -> None:
+    """Every output writable, and none of them an input: VIDEO, --gt, a frame of a folder, or
+    the ground truth that comes with VIDEO (an output replaces its file when the run ends)."""
     seen: dict[Path, str] = {}
+    for path in source_files(video):
+        if path.is_file():
+            is_frame = path.suffix.lower() in IMAGE_EXTENSIONS and Path(video).is_dir()
+            seen[path.resolve()] = "a frame of VIDEO" if is_frame else "VIDEO's ground truth"
     for option, path in inputs.items():
         if path is not None and path.exists():
             seen[path.resolve()] = option
@@ -195,10 +205,22 @@ class _Outputs:
             written.append(("json", self.json.path))
         if self.video is not None and self.video_file is not None:
             self.video.close()
+            self._check_video(self.video, self.video_file)
             staged.append(self.video_file)
             written.append(("video", self.video_file.path))
         commit_all(staged)
         return written
+
+    @staticmethod
+    def _check_video(video: VideoWriter, staged: StagedFile) -> None:
+        # OpenCV's writer drops frames it cannot write (a full disk) without a word: only
+        # reading the file back tells a whole video from a truncated one.
+        readable = count_video_frames(staged.tmp)
+        if readable != video.frames_written:
+            raise OutputError(
+                f"--save-video {staged.path}: wrote {video.frames_written} frames but "
+                f"{readable} read back (full disk?); nothing written"
+            )
 
     def discard(self) -> None:
         for out in (self.boxes, self.json):
@@ -315,7 +337,7 @@ def _track(
             if frame.index <= first.index:  # iteration starts over with the first frame
                 continue
             if not fill_gap(frame.index):
-                break
+                return run
             start = time.perf_counter()
             result = tracker.update(frame.image)
             latency = time.perf_counter() - start
@@ -324,7 +346,9 @@ def _track(
             more = record(entry, frame.image)
             tick(len(run.entries))
             if not more:
-                break
+                return run
+        # Frames that failed after the last good one (a corrupt last image, a truncated file).
+        fill_gap(source.positions)
     except KeyboardInterrupt:
         run.interrupted = True
     return run
@@ -500,9 +524,12 @@ def run_main(
     VIDEO is a video file, a folder of frames (sorted by name; an OTB sequence folder with
     img/ works too) or a camera index (0, 1, ...; write ./0 for a file named 0).
 
-    A frame that cannot be decoded is reported on stderr and skipped: the tracker does not
-    see it, its --output line repeats the previous box (so line i is always frame i) and its
-    --json entry says "skipped": true; --save-video leaves it out.
+    \b
+    A frame that cannot be decoded (or differs in size from the first) is
+    reported on stderr and skipped: the tracker does not see it, its --output
+    line repeats the previous box (so line i is always frame i, also for the
+    frames missing at the end of a truncated file) and its --json entry says
+    "skipped": true; --save-video leaves it out.
 
     \b
     --json FILE holds one object with keys video, model, tau, init, summary,
@@ -517,8 +544,10 @@ def run_main(
     left out of both.
 
     Outputs are written under hidden temporary names beside them and renamed onto
-    them only when all are complete, so a failed run leaves earlier files as they were;
-    a symlink is written through, a device or FIFO is refused. Ctrl-C stops the run
+    them only when all are complete (--save-video once it reads back whole), so a failed
+    run leaves earlier files as they were; a symlink is written through, a device or
+    FIFO is refused, and no output may name VIDEO, --gt, a frame of the folder or its
+    ground truth. Ctrl-C stops the run
     but keeps the frames tracked so far: outputs and summary are written, and the exit
     code is 130. Errors exit with code 2.
 
@@ -536,7 +565,7 @@ def run_main(
     video_path = None if re.fullmatch(r"[0-9]+", video) else Path(video).expanduser()
     _check_outputs(
         {"--output": output, "--json": json_path, "--save-video": save_video},
-        {"VIDEO": video_path, "--gt": gt},
+        {"VIDEO": video_path, "--gt": gt}, video,
     )
     model_dir = resolve_model_dir(model)
     gt_boxes = _read_gt(gt)

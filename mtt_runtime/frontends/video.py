@@ -34,6 +34,8 @@ from mtt_runtime.errors import InputError, finite_number, plain_float
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
 IMAGE_EXTENSIONS: tuple[str, ...] = (".jpg", ".jpeg", ".png", ".bmp")
+# An OTB sequence folder's ground truth, beside its img/ folder (or its frames).
+OTB_GROUND_TRUTH = "groundtruth_rect.txt"
 DEFAULT_FPS = 30.0
 VIDEO_FOURCC: dict[str, str] = {".mp4": "mp4v", ".avi": "MJPG"}
 
@@ -175,7 +177,8 @@ class FrameSource(_ClosedOnExit):
     Attributes: ``name`` (file stem, sequence folder name or ``camera<N>``), ``kind``
     (``"video"``, ``"folder"`` or ``"camera"``), ``fps`` (30.0 when unknown), ``frame_count``
     (source positions, bad frames included; None when unknown, e.g. a camera; a video's count is
-    what its header announces).
+    what its header announces), ``positions`` (positions passed so far, skipped ones included:
+    after iteration, the frame count as read).
 
     Iterating a file or folder again starts over at frame 0; a camera just goes on. Use as a
     context manager (or call :meth:`close`) to release the capture.
@@ -195,6 +198,7 @@ class FrameSource(_ClosedOnExit):
         self.fps = fps
         self.frame_count = frame_count
         self._on_bad_frame = on_bad_frame or _default_bad_frame_callback(name)
+        self.positions = 0
         self._rewindable = rewindable
         self._stream: Iterator[Frame] | None = None
         # Frames pulled from the stream (by first_frame) that iteration has not handed out yet.
@@ -294,6 +298,7 @@ class FrameSource(_ClosedOnExit):
             ok, raw = capture.read()
             image = _to_bgr(raw) if ok else None
             if image is not None:
+                self.positions = index + 1
                 for bad in failed:
                     self._report(bad, "could not be decoded")
                 failed.clear()
@@ -305,6 +310,8 @@ class FrameSource(_ClosedOnExit):
                 break
             failed.append(index)
             index += 1
+            # Failed reads are positions too: a truncated file's last frames are skipped frames.
+            self.positions = index
         if failed and yielded:
             self._report(failed[0], ended_early(failed[0]))
 
@@ -393,6 +400,7 @@ class _FolderSource(FrameSource):
     def _generate(self) -> Iterator[Frame]:
         shape: tuple[int, ...] | None = None
         for index, path in enumerate(self.image_paths):
+            self.positions = index + 1
             image, reason = _read_image(path)
             if image is None:
                 self._report(index, f"{path.name}: {reason}")
@@ -493,6 +501,25 @@ def open_source(
         source.close()
         raise
     return source
+
+
+def source_files(spec: str | os.PathLike[str]) -> list[Path]:
+    """The files a source reads and the ground truth that comes with it: a folder's frames and
+    OTB ground truth (beside them, or beside their img/ folder), a video's ``.gt.txt``. None of
+    them may be an output. Empty for a camera or a path that does not exist."""
+    text = os.fspath(spec)
+    path = Path(text).expanduser()
+    if re.fullmatch(r"[0-9]+", text) or not path.exists():
+        return []
+    if not path.is_dir():
+        return [path, path.with_name(path.name + ".gt.txt")]
+    try:
+        images = _list_images(path)
+        if not images and (path / "img").is_dir():
+            images = _list_images(path / "img")
+    except InputError:  # unreadable: open_source says so
+        images = []
+    return [*images, path / OTB_GROUND_TRUTH, path.parent / OTB_GROUND_TRUTH]
 
 
 def _open_folder(folder: Path, on_bad_frame: BadFrameCallback | None) -> _FolderSource:
