@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import pickle
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import torch
 
-from mtt_runtime.atomic_output import atomic_open
+from mtt_runtime.atomic_output import write_bytes
 from mtt_runtime.errors import MttError
 
 from .config import ModelConfig
@@ -59,8 +60,11 @@ def save_checkpoint(model: MTTrack, path: str | os.PathLike) -> Path:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CheckpointError(f"{path}: cannot create its folder ({exc.strerror or exc})") from None
-    with atomic_open(path, mode="wb") as handle:
-        torch.save(payload, handle)
+    # Serialised in memory first: torch.save turns a failed write into a RuntimeError of its
+    # own, while a plain write's OSError becomes atomic_open's one-line OutputError.
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    write_bytes(path, buffer.getvalue(), "checkpoint")
     return path
 
 
@@ -99,9 +103,16 @@ def _first_line(exc: BaseException) -> str:
     return (text[0] if text else type(exc).__name__)[:160]
 
 
-def _state_dict_of(obj: object, path: Path) -> tuple[dict[str, torch.Tensor], ModelConfig]:
-    config = ModelConfig()
-    if isinstance(obj, Mapping) and "config" in obj and isinstance(obj["config"], Mapping):
+def _state_dict_of(
+    obj: object, path: Path
+) -> tuple[dict[str, torch.Tensor], ModelConfig | None]:
+    """The state dict and the config saved with it (None: the checkpoint has none)."""
+    config = None
+    if isinstance(obj, Mapping) and "config" in obj and not isinstance(obj["config"],
+                                                                        torch.Tensor):
+        if not isinstance(obj["config"], Mapping):
+            raise CheckpointError(f"checkpoint {path} has a bad model config: not a mapping "
+                                  f"but {type(obj['config']).__name__}")
         try:
             config = ModelConfig.from_dict(dict(obj["config"]))
         except (TypeError, ValueError) as exc:
@@ -126,6 +137,47 @@ def _state_dict_of(obj: object, path: Path) -> tuple[dict[str, torch.Tensor], Mo
     return state, config
 
 
+def infer_config(state: Mapping[str, torch.Tensor]) -> ModelConfig | None:
+    """The config whose tensor shapes ``state`` has, read off the layers that fix each count
+    (the head count, which no shape shows, kept at its default); None where they say nothing
+    consistent. For state dicts saved without their config, such as a reduced-width model's."""
+    def out_channels(key: str, axis: int = 0) -> int:
+        return int(state[key].shape[axis])
+
+    try:
+        backbone = (out_channels("backbone.block1.0.weight"),
+                    out_channels("backbone.block2.0.weight"),
+                    out_channels("backbone.block3.0.weight"),
+                    out_channels("backbone.temporalconv1.weight", 2),
+                    out_channels("backbone.temporalconv2.weight", 2))
+        corr = out_channels("grader.conv2.0.weight")
+        reduce = out_channels("grader.transformer.decoder.0.filter.reduce.weight")
+        # A TCTrack-lineage checkpoint has no memory fusion: the default length then.
+        fused = (out_channels("grader.mtf.linear.weight", 1) if "grader.mtf.linear.weight" in state
+                 else ModelConfig.memory_length * backbone[-1])
+    except (KeyError, IndexError):
+        return None
+    layers = {k.split(".")[3] for k in state if k.startswith("grader.transformer.decoder.")}
+    heads = [k for k in state if k.startswith("grader.convcls.") and k.endswith(".weight")
+             and state[k].ndim == 4]
+    try:
+        return ModelConfig(backbone_channels=backbone, corr_channels=corr,
+                           filter_reduction=max(1, corr // max(reduce, 1)),
+                           decoder_layers=len(layers), head_convs=len(heads),
+                           memory_length=fused // backbone[-1])
+    except ValueError:
+        return None
+
+
+def _shape_problems(state: Mapping[str, torch.Tensor],
+                    expected: Mapping[str, torch.Tensor]) -> list[str]:
+    return [
+        f"{k} {tuple(state[k].shape)} != {tuple(expected[k].shape)}"
+        for k in state
+        if k in expected and state[k].shape != expected[k].shape
+    ]
+
+
 def _names(keys: list[str]) -> str:
     shown = ", ".join(keys[:_SHOWN])
     return shown + (f" and {len(keys) - _SHOWN} more" if len(keys) > _SHOWN else "")
@@ -145,15 +197,20 @@ def load_checkpoint(
     state, config = _state_dict_of(_read(path), path)
     model = MTTrack(config).eval()
     expected = model.state_dict()
+    if config is None and _shape_problems(state, expected):
+        # No config saved with it: the shapes say which network it is (a reduced width), and
+        # any key that still does not fit is reported against that network.
+        inferred = infer_config(state)
+        if inferred is not None and inferred != model.config:
+            candidate = MTTrack(inferred).eval()
+            fitted = candidate.state_dict()
+            if len(_shape_problems(state, fitted)) < len(_shape_problems(state, expected)):
+                model, expected = candidate, fitted
 
     report = LoadReport()
     unexpected = [k for k in state if k not in expected]
     missing = [k for k in expected if k not in state]
-    wrong_shape = [
-        f"{k} {tuple(state[k].shape)} != {tuple(expected[k].shape)}"
-        for k in state
-        if k in expected and state[k].shape != expected[k].shape
-    ]
+    wrong_shape = _shape_problems(state, expected)
     if allow_partial:
         report.ignored = unexpected
         report.initialised = [k for k in missing if k.startswith(MTTRACK_ONLY_PREFIXES)]
@@ -170,6 +227,17 @@ def load_checkpoint(
     if wrong_shape:
         raise CheckpointError(
             f"checkpoint {path} has {len(wrong_shape)} wrongly shaped keys: {_names(wrong_shape)}"
+        )
+    wrong_type = [
+        f"{k} ({str(state[k].dtype).removeprefix('torch.')})"
+        for k in state
+        if k in expected and expected[k].is_floating_point() and not state[k].is_floating_point()
+    ]
+    if wrong_type:
+        # load_state_dict would cast them: an int32 tensor of small weights becomes all zeros.
+        raise CheckpointError(
+            f"checkpoint {path} has {len(wrong_type)} weights that are not floating point: "
+            f"{_names(wrong_type)}"
         )
     not_finite = [
         k for k, v in state.items()

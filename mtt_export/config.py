@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
+# Beyond any MT-Track: a larger count in a config is damage, and building it would exhaust memory.
+MAX_SIZE = 16384
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -20,6 +23,30 @@ class ModelConfig:
     decoder_layers: int = 2
     head_convs: int = 4
     memory_length: int = 3
+
+    def __post_init__(self) -> None:
+        # A config comes from a checkpoint file, so anything may be in it; torch would fail
+        # deep inside a layer (an AssertionError for 5 heads of 192 channels) or build nonsense.
+        channels = self.backbone_channels
+        if not isinstance(channels, tuple) or len(channels) != 5:
+            raise ValueError(f"backbone_channels must be 5 channel counts, got {channels!r}")
+        for name, value, low in (
+            *((f"backbone_channels[{i}]", c, 1) for i, c in enumerate(channels)),
+            ("corr_channels", self.corr_channels, 1), ("num_heads", self.num_heads, 1),
+            ("filter_reduction", self.filter_reduction, 1),
+            ("decoder_layers", self.decoder_layers, 1), ("head_convs", self.head_convs, 0),
+            ("memory_length", self.memory_length, 1),
+        ):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{name} must be an integer, got {value!r}")
+            if not low <= value <= MAX_SIZE:
+                raise ValueError(f"{name} must lie in {low}..{MAX_SIZE}, got {value}")
+        if self.corr_channels % self.num_heads:
+            raise ValueError(f"corr_channels {self.corr_channels} is not divisible by "
+                             f"num_heads {self.num_heads}")
+        if self.filter_reduction > self.corr_channels:
+            raise ValueError(f"filter_reduction {self.filter_reduction} is larger than "
+                             f"corr_channels {self.corr_channels}")
 
     @classmethod
     def scaled(cls, width: float) -> ModelConfig:
@@ -49,5 +76,8 @@ class ModelConfig:
             raise ValueError(f"unknown model config keys: {', '.join(unknown)}")
         d = dict(d)
         if "backbone_channels" in d:
-            d["backbone_channels"] = tuple(int(c) for c in d["backbone_channels"])
+            channels = d["backbone_channels"]
+            if not isinstance(channels, list | tuple):
+                raise ValueError(f"backbone_channels must be a list, got {channels!r}")
+            d["backbone_channels"] = tuple(channels)
         return cls(**d)

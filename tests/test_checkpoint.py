@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from diskfull import file_size_limit
 
 from mtt_export.checkpoint import (
     MTTRACK_ONLY_PREFIXES,
@@ -206,6 +207,35 @@ BAD = {
 }
 
 
+def _int_weights(state: dict) -> None:
+    # Small weights as int32 would load as an all-zero conv.
+    state["grader.cls2.weight"] = state["grader.cls2.weight"].to(torch.int32)
+
+
+def _with_config(config: object) -> Callable[[Path, dict[str, torch.Tensor]], Path]:
+    def make(folder: Path, state: dict[str, torch.Tensor]) -> Path:
+        torch.save({"config": config, "state_dict": state}, folder / "config.pt")
+        return folder / "config.pt"
+
+    return make
+
+
+BAD["int_weights"] = (_edited(_int_weights),
+                      ["not floating point", "grader.cls2.weight (int32)"])
+BAD["five_heads"] = (_with_config({**SMALL.to_dict(), "num_heads": 5}),
+                     ["bad model config", "corr_channels 48 is not divisible by num_heads 5"])
+# Cases the Python API checks (their command line is the same code as BAD's).
+BAD_CONFIGS = {
+    "not_a_dict": ("notadict", "not a mapping but str"),
+    "negative_heads": ({**SMALL.to_dict(), "num_heads": -1}, "num_heads must lie in 1.."),
+    "bool_heads": ({**SMALL.to_dict(), "num_heads": True}, "num_heads must be an integer"),
+    "three_channels": ({**SMALL.to_dict(), "backbone_channels": [24, 64, 96]},
+                       "backbone_channels must be 5 channel counts"),
+    "zero_memory": ({**SMALL.to_dict(), "memory_length": 0}, "memory_length must lie in"),
+    "huge": ({**SMALL.to_dict(), "corr_channels": 10**9}, "corr_channels must lie in"),
+}
+
+
 def _expected(fragments: list[str], path: Path) -> list[str]:
     system = f"{os.system.__module__}.{os.system.__name__}"
     return [f.replace("{path}", str(path)).replace("{system}", system) for f in fragments]
@@ -300,6 +330,31 @@ def test_bad_checkpoint_raises_one_line_error(
     assert not _sentinel(tmp_path).exists()
 
 
+@pytest.mark.parametrize("case", sorted(BAD_CONFIGS))
+def test_bad_model_config_is_a_checkpoint_error(
+    case: str, small_state: dict[str, torch.Tensor], tmp_path: Path
+) -> None:
+    config, fragment = BAD_CONFIGS[case]
+    with pytest.raises(CheckpointError, match="bad model config") as info:
+        load_checkpoint(_with_config(config)(tmp_path, small_state))
+    assert fragment in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_raw_state_dict_of_another_width_loads_at_that_width(
+    small_state: dict[str, torch.Tensor], tmp_path: Path
+) -> None:
+    torch.save(small_state, tmp_path / "raw.pt")  # no config saved with it
+    model = load_checkpoint(tmp_path / "raw.pt")
+    assert model.config == SMALL
+    _assert_same_weights(model, small_state)
+    # A key that fits no width is still named, against the width the others fit.
+    bad = dict(small_state)
+    _reshape(bad)
+    torch.save(bad, tmp_path / "raw_bad.pt")
+    with pytest.raises(CheckpointError, match=r"has 1 wrongly shaped keys: grader.cls1.weight"):
+        load_checkpoint(tmp_path / "raw_bad.pt")
+
+
 def test_other_non_checkpoints_are_refused(tmp_path: Path) -> None:
     torch.save([1, 2, 3], tmp_path / "list.pt")
     with pytest.raises(CheckpointError, match="holds no state dict"):
@@ -352,6 +407,18 @@ def test_export_refuses_bad_checkpoint_and_writes_nothing(
     assert not out.exists()
     assert not _sentinel(tmp_path).exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # not even a temp folder
+
+
+def test_random_on_a_full_disk_is_one_line_and_keeps_the_old_file(tmp_path: Path) -> None:
+    old = tmp_path / "ckpt.pt"
+    old.write_bytes(b"an earlier checkpoint")
+    proc = subprocess.run(
+        [*_tool("mtt-checkpoint"), "random", str(old), "--width", "0.05"], cwd=tmp_path,
+        capture_output=True, text=True, timeout=300, preexec_fn=file_size_limit(16384),
+    )
+    line = _assert_one_line_error(proc, "mtt-checkpoint")
+    assert line == f"mtt-checkpoint: error: checkpoint {old}: cannot write (File too large)"
+    assert list(tmp_path.iterdir()) == [old] and old.read_bytes() == b"an earlier checkpoint"
 
 
 # ---- a TCTrack-lineage checkpoint ------------------------------------------------------------
