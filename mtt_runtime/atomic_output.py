@@ -184,6 +184,27 @@ def write_bytes(path: str | os.PathLike[str], data: bytes, what: str = "") -> Pa
     return Path(path)
 
 
+def write_all(files: Sequence[tuple[str | os.PathLike[str], str | bytes]],
+              what: str = "") -> list[Path]:
+    """Write several files as one output (text as UTF-8): every one is complete on disk before
+    any replaces its target, so a failure (a full disk) leaves all of them as they were."""
+    staged: list[StagedFile] = []
+    try:
+        for path, data in files:
+            staged.append(StagedFile(path, what))
+            try:
+                with staged[-1].open("wb") as handle:
+                    handle.write(data.encode("utf-8") if isinstance(data, str) else data)
+            except OSError as exc:
+                raise staged[-1].error(exc) from None
+        commit_all(staged)
+    except BaseException:
+        for done in staged:
+            done.discard()
+        raise
+    return [Path(path) for path, _ in files]
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)

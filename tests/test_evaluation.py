@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 import textwrap
@@ -496,6 +497,48 @@ def test_mtt_eval_bad_tau_is_one_line_and_creates_nothing(tmp_path: Path, tau: s
     lines = result.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("mtt-eval: error: ") and "--tau" in lines[0]
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc/self/fd")
+@pytest.mark.parametrize("failing", ["table.md", "success.png"])
+def test_a_full_disk_leaves_the_previous_outputs_whole(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, failing: str
+) -> None:
+    pytest.importorskip("matplotlib")
+    from click.testing import CliRunner
+    from diskfull import no_space_error
+
+    from mtt_runtime.evaluation.cli import eval_main
+
+    dataset = tmp_path / "seq"
+    write_otb_sequence(generate_clip(ClipSpec(frames=4, width=64, height=48,
+                                              target_size=(16, 12))), dataset)
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "seq.txt").write_text((dataset / "groundtruth_rect.txt").read_text())
+    out = tmp_path / "out"
+
+    def run(name: str):
+        return CliRunner().invoke(eval_main, [str(dataset), "--no-track", "--out", str(out),
+                                              "--compare", f"{name}={results}"])
+
+    assert run("First").exit_code == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert {"summary.json", "table.md", "success.png"} <= set(before)
+    real = os.fsync
+
+    def fsync(fd: int) -> None:
+        if failing in os.readlink(f"/proc/self/fd/{fd}"):
+            raise no_space_error()
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    result = run("Second")  # another name: every file would change
+    assert result.exit_code == 2
+    lines = result.stderr.splitlines()
+    assert lines[-1] == f"mtt-eval: error: {out / failing}: cannot write (No space left on device)"
+    assert "Traceback" not in result.output
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
 # -- rivals (benchmarks/rivals.py) ------------------------------------------------------------

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +14,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+from diskfull import file_size_limit
 
 from mtt_export.export import PLANS, ExportError, example_inputs, export_model
 from mtt_export.graph_stats import count_graph
@@ -176,6 +178,66 @@ def test_force_replaces_an_existing_export(small_model, tmp_path: Path) -> None:
     assert not (out / "old.txt").exists()
     assert (out / MANIFEST_NAME).is_file()
     assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def _dead_pid() -> int:
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait()
+    return child.pid
+
+
+def test_an_export_removes_staging_folders_of_killed_exports(small_model, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    # What a SIGKILL or SIGTERM during an export of the same output leaves behind.
+    stale = tmp_path / f".out.partial-{_dead_pid()}-x1y2"
+    stale.mkdir()
+    (stale / "template_embed.onnx").write_bytes(b"half a graph")
+    live = tmp_path / f".out.partial-{os.getpid()}-a1b2"  # a writer still at work
+    live.mkdir()
+    other = tmp_path / f".other.partial-{_dead_pid()}-c3d4"  # another output's
+    other.mkdir()
+    export_model(small_model, out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["out", live.name, other.name])
+
+
+def test_a_failed_manifest_write_leaves_the_old_export(small_model, small_model_dir, tmp_path,
+                                                       monkeypatch) -> None:
+    from diskfull import no_space_error
+
+    out = tmp_path / "out"
+    shutil.copytree(small_model_dir, out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    real = Path.write_text
+
+    def write_text(self: Path, *args, **kwargs):
+        if self.name == MANIFEST_NAME:
+            raise no_space_error()
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "write_text", write_text)
+    with pytest.raises(ExportError, match="cannot write .No space left on device.") as info:
+        export_model(small_model, out, force=True)
+    assert "\n" not in str(info.value)
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_cli_on_a_full_disk_is_one_line_and_keeps_the_old_export(small_checkpoint,
+                                                                small_model_dir, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(small_model_dir, out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    result = subprocess.run(
+        [str(BIN / "mtt-export"), str(small_checkpoint), str(out), "--force", "--no-check"],
+        capture_output=True, text=True, timeout=600, preexec_fn=file_size_limit(65536),
+    )
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.splitlines()[-1] == (
+        f"mtt-export: error: {out}: cannot write (File too large)"
+    )
+    assert "Traceback" not in result.stderr
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:

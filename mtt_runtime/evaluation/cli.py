@@ -23,7 +23,7 @@ from typing import Any
 import click
 import numpy as np
 
-from mtt_runtime.atomic_output import write_text
+from mtt_runtime.atomic_output import write_all
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import InputError
 from mtt_runtime.frontends.cli_support import NUMBER, MttCommand, user_errors
@@ -57,8 +57,8 @@ def run_fps(runs: dict[str, SequenceRun]) -> float | None:
     return sum(r.tracked for r in runs.values()) / seconds if seconds > 0 else None
 
 
-def write_json(path: Path, document: dict[str, Any]) -> None:
-    write_text(path, json.dumps(document, indent=1, allow_nan=False) + "\n")
+def json_text(document: dict[str, Any]) -> str:
+    return json.dumps(document, indent=1, allow_nan=False) + "\n"
 
 
 def write_outputs(
@@ -69,7 +69,8 @@ def write_outputs(
     plots: bool,
     prefix: str = "",
 ) -> list[Path]:
-    """summary.json, table.md and the plots for ``evaluations`` (the first is the primary)."""
+    """summary.json, table.md and the plots for ``evaluations`` (the first is the primary),
+    written together: a failure (a full disk) leaves the previous set whole."""
     primary, others = evaluations[0], evaluations[1:]
     document = {
         **primary.to_json(),
@@ -81,19 +82,18 @@ def write_outputs(
         **extra,
         "compared": {e.tracker: e.to_json() for e in others},
     }
-    written = [out / f"{prefix}summary.json", out / f"{prefix}table.md"]
-    write_json(written[0], document)
     table = markdown_table(evaluations, f"OPE on {dataset.name} ({len(dataset)} sequences)")
-    written[1].write_text(table, encoding="utf-8")
+    files: list[tuple[Path, str | bytes]] = [(out / f"{prefix}summary.json", json_text(document)),
+                                             (out / f"{prefix}table.md", table)]
     if plots:
-        from .plots import missing_hint, save_ope_plots
+        from .plots import missing_hint, ope_plots
 
         hint = missing_hint()
         if hint:
             click.echo(f"{PROG}: {hint}", err=True)
         else:
-            written += save_ope_plots(evaluations, out, dataset.name, prefix=prefix)
-    return written
+            files += ope_plots(evaluations, out, dataset.name, prefix=prefix)
+    return write_all(files)
 
 
 @click.command(PROG, cls=MttCommand)

@@ -13,6 +13,7 @@ thicker.
 
 from __future__ import annotations
 
+import io
 import math
 import os
 from collections.abc import Sequence
@@ -21,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from mtt_runtime.atomic_output import atomic_open
+from mtt_runtime.atomic_output import write_all, write_bytes
 from mtt_runtime.evaluation.scoring import (
     NORM_PRECISION_AT,
     NORM_PRECISION_THRESHOLDS,
@@ -138,15 +139,35 @@ def ope_figure(
     return figure
 
 
-def save_figure(figure: Any, path: str | os.PathLike[str]) -> Path:
-    """Render on an Agg canvas and write a PNG atomically (temp name, then rename)."""
+def png_bytes(figure: Any) -> bytes:
+    """The figure rendered as PNG on an Agg canvas."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    target = Path(path)
     FigureCanvasAgg(figure)
-    with atomic_open(target, mode="wb") as handle:
-        figure.savefig(handle, format="png")
-    return target
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png")
+    return buffer.getvalue()
+
+
+def save_figure(figure: Any, path: str | os.PathLike[str]) -> Path:
+    """Write the figure as a PNG atomically (temp name, then rename)."""
+    return write_bytes(path, png_bytes(figure))
+
+
+def ope_plots(
+    evaluations: Sequence[TrackerEvaluation],
+    out_dir: str | os.PathLike[str],
+    dataset: str,
+    prefix: str = "",
+    kinds: Sequence[str] = ("success", "precision", "norm_precision"),
+) -> list[tuple[Path, bytes]]:
+    """``(path, PNG)`` of ``<prefix>success.png``, ``<prefix>precision.png`` (and the normalised
+    precision plot) for the trackers' overall curves in ``out_dir``; ours is ``evaluations[0]``.
+    Rendered in memory, so the caller writes them together with its other outputs."""
+    curves = [(e.tracker, e.overall) for e in evaluations]
+    subtitle = _subtitle(evaluations)
+    return [(Path(out_dir) / f"{prefix}{PLOT_FILES[kind]}",
+             png_bytes(ope_figure(kind, curves, dataset, subtitle))) for kind in kinds]
 
 
 def save_ope_plots(
@@ -156,15 +177,8 @@ def save_ope_plots(
     prefix: str = "",
     kinds: Sequence[str] = ("success", "precision", "norm_precision"),
 ) -> list[Path]:
-    """Write ``<prefix>success.png``, ``<prefix>precision.png`` (and the normalised precision
-    plot) for the trackers' overall curves into ``out_dir``; ours is ``evaluations[0]``."""
-    curves = [(e.tracker, e.overall) for e in evaluations]
-    subtitle = _subtitle(evaluations)
-    written = []
-    for kind in kinds:
-        figure = ope_figure(kind, curves, dataset, subtitle)
-        written.append(save_figure(figure, Path(out_dir) / f"{prefix}{PLOT_FILES[kind]}"))
-    return written
+    """Write :func:`ope_plots`' files, all or none."""
+    return write_all(ope_plots(evaluations, out_dir, dataset, prefix, kinds))
 
 
 def _subtitle(evaluations: Sequence[TrackerEvaluation]) -> str | None:
