@@ -285,3 +285,24 @@ def test_write_video_reads_back(tmp_path: Path, ext: str) -> None:
 def test_write_video_bad_path(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="does not exist"):
         write_video(generate_clip(SMALL), tmp_path / "no" / "clip.mp4")
+
+
+def test_mtt_clip_on_a_full_disk_keeps_nothing_new(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from diskfull import file_size_limit
+
+    old = tmp_path / "c.mp4"
+    old.write_bytes(b"an earlier clip")
+    script = Path(sys.executable).with_name("mtt-clip")
+    command = [str(script)] if script.is_file() else [
+        sys.executable, "-c", "from mtt_runtime.synthetic.cli import clip_main; clip_main()"]
+    # Room for a few frames only: OpenCV's writer then fails without a word.
+    proc = subprocess.run([*command, str(old), "--frames", "20"], capture_output=True,
+                          text=True, timeout=120, preexec_fn=file_size_limit(4096))
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.splitlines() == [
+        f"mtt-clip: error: {old}: wrote 20 frames but 0 read back (codec problem or full disk?)"
+    ]
+    assert list(tmp_path.iterdir()) == [old] and old.read_bytes() == b"an earlier clip"
