@@ -171,3 +171,33 @@ def test_sequence_filter_and_errors(tmp_path: Path) -> None:
     assert [s.name for s in load_dataset(tmp_path, names=["b"]).sequences] == ["b"]
     with pytest.raises(InputError, match="no sequence named zzz"):
         load_dataset(tmp_path, names=["zzz"])
+
+
+def test_unreadable_or_missing_ground_truth_skips_only_that_sequence(tmp_path: Path) -> None:
+    for name in ("good", "empty", "binary", "no_gt"):
+        _frames(tmp_path / name / "img", 3, 4)
+    _gt(tmp_path / "good" / "groundtruth_rect.txt", [BOX] * 3)
+    (tmp_path / "empty" / "groundtruth_rect.txt").write_text("")
+    (tmp_path / "binary" / "groundtruth_rect.txt").write_bytes(bytes(range(256)))
+    (tmp_path / "results").mkdir()  # no frames: not a sequence, not mentioned
+    (tmp_path / "results" / "good.txt").write_text(f"{BOX}\n")
+    data = load_dataset(tmp_path)
+    assert [s.name for s in data.sequences] == ["good"]
+    assert set(data.skipped) == {"empty", "binary", "no_gt"}
+    assert "contains no boxes" in data.skipped["empty"]
+    assert "cannot read boxes (not a text file)" in data.skipped["binary"]
+    assert "no ground truth" in data.skipped["no_gt"] and "groundtruth_rect.txt" in \
+        data.skipped["no_gt"]
+
+
+def test_video_layout_skips_a_video_with_unreadable_ground_truth(tmp_path: Path) -> None:
+    from mtt_runtime.synthetic.clips import ClipSpec, generate_clip, write_video
+
+    clip = generate_clip(ClipSpec(frames=3, width=64, height=48, target_size=(12, 10), seed=3))
+    for name in ("good", "empty"):
+        write_video(clip, tmp_path / f"{name}.avi")
+    _gt(tmp_path / "good.avi.gt.txt", [",".join(f"{v:.3f}" for v in b) for b in clip.boxes])
+    (tmp_path / "empty.avi.gt.txt").write_text("\n\n")
+    data = load_dataset(tmp_path)
+    assert [s.name for s in data.sequences] == ["good"]
+    assert "contains no boxes" in data.skipped["empty"]

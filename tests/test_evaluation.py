@@ -37,15 +37,18 @@ from mtt_runtime.evaluation.scoring import (
     precision_at,
 )
 from mtt_runtime.evaluation.suite import SUITES, ensure_suite
+from mtt_runtime.frontends.video import read_boxes
 from mtt_runtime.synthetic.clips import (
     ASPECT_RATIO_CHANGE,
     FULL_OCCLUSION,
     LOW_RESOLUTION,
     MOTION_BLUR,
     OUT_OF_VIEW,
+    Clip,
     ClipSpec,
     generate_clip,
     write_otb_sequence,
+    write_video,
 )
 
 NAN = [math.nan] * 4
@@ -315,6 +318,105 @@ def test_truncated_source_holds_the_last_box(tmp_path: Path) -> None:
     run = track_sequence(_Echo(), Sequence("a", seq_dir / "img", longer, 7))
     assert isinstance(run, SequenceRun) and run.boxes.shape == (7, 4) and run.bad_frames == 2
     np.testing.assert_array_equal(run.boxes[5], run.boxes[4])
+
+
+def test_runner_goes_on_past_a_sequence_it_cannot_track(tmp_path: Path) -> None:
+    data = load_dataset(ensure_suite("tiny", tmp_path / "cache"))
+    text = tmp_path / "notes.mp4"
+    text.write_text("not a video\n" * 20)
+    broken = Sequence("broken", text, data.sequences[0].gt_path, data.sequences[0].frames)
+    data = replace(data, sequences=(data.sequences[0], broken, data.sequences[1]))
+    failed: dict[str, str] = {}
+    runs = run_dataset(data, _EchoFactory(), tmp_path / "res", workers=1, progress=False,
+                       failed=failed)
+    assert set(runs) == {data.sequences[0].name, data.sequences[2].name}
+    assert set(failed) == {"broken"} and "not a video OpenCV can read" in failed["broken"]
+    assert sorted(p.stem for p in (tmp_path / "res").iterdir()) == sorted(runs)
+    with pytest.raises(InputError, match="not a video"):  # without failed=: as before
+        run_dataset(data, _EchoFactory(), tmp_path / "res2", workers=1, progress=False)
+
+
+def _truncated_avi(clip: Clip, path: Path, keep: int) -> Path:
+    """An MJPG .avi of ``clip`` cut off inside frame ``keep`` (its header still counts all)."""
+    write_video(clip, path)
+    data = path.read_bytes()
+    chunks, start = [], 0
+    while (pos := data.find(b"00dc", start)) >= 0:
+        if data[pos + 8 : pos + 10] == b"\xff\xd8":
+            chunks.append(pos)
+        start = pos + 4
+    path.write_bytes(data[: chunks[keep] + 100])
+    return path
+
+
+def test_mtt_eval_skips_what_it_cannot_read_and_scores_the_rest(small_model_dir: Path,
+                                                               tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from mtt_runtime.evaluation.cli import eval_main
+
+    clip = generate_clip(ClipSpec(frames=6, width=96, height=72, target_size=(20, 16), seed=4))
+    root = tmp_path / "videos"
+    root.mkdir()
+    gt = "".join(",".join(f"{v:.3f}" for v in b) + "\n" for b in clip.boxes)
+    write_video(clip, root / "good.avi")
+    _truncated_avi(clip, root / "cut.avi", keep=3)
+    (root / "text.mp4").write_text("not a video\n" * 20)
+    write_video(clip, root / "nogt.avi")
+    (root / "nogt.avi.gt.txt").write_bytes(b"\x00\xff" * 50)
+    for name in ("good.avi", "cut.avi", "text.mp4"):
+        (root / f"{name}.gt.txt").write_text(gt)
+    out = tmp_path / "out"
+    result = CliRunner().invoke(eval_main, [str(root), "--model", str(small_model_dir),
+                                            "--out", str(out), "--workers", "1", "--no-plots",
+                                            "--quiet"])
+    assert result.exit_code == 0, result.output
+    warnings = [line for line in result.stderr.splitlines() if "warning:" in line]
+    assert len(warnings) == 3, warnings
+    assert any("sequence nogt skipped" in w and "not a text file" in w for w in warnings)
+    assert any("sequence text skipped" in w and "not a video OpenCV can read" in w
+               for w in warnings)
+    assert any("sequence cut: 3 of 6 frames could not be decoded" in w for w in warnings)
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["sequences"]) == {"good", "cut"}
+    assert set(summary["skipped"]) == {"nogt", "text"}
+    assert summary["bad_frames"] == {"cut": 3} and summary["protocol"] == "got10k"
+    assert sorted(p.name for p in (out / "results").iterdir()) == ["cut.txt", "good.txt"]
+    cut = read_boxes(out / "results" / "cut.txt")
+    assert len(cut) == 6 and (cut[3:] == cut[2]).all()
+
+
+def test_mtt_eval_protocol_reaches_the_scores(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from mtt_runtime.evaluation.cli import eval_main
+
+    dataset = tmp_path / "seq"
+    write_otb_sequence(generate_clip(ClipSpec(frames=4, width=64, height=48,
+                                              target_size=(16, 12))), dataset)
+    truth = (dataset / "groundtruth_rect.txt").read_text().splitlines()
+    truth[2] = "NaN,NaN,NaN,NaN"  # the target absent on frame 2
+    (dataset / "groundtruth_rect.txt").write_text("\n".join(truth) + "\n")
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "seq.txt").write_text("\n".join(truth) + "\n")  # the truth itself
+    scores = {}
+    for protocol in ("got10k", "pysot"):
+        out = tmp_path / protocol
+        result = CliRunner().invoke(eval_main, [str(dataset), "--no-track", "--no-plots",
+                                                "--out", str(out), "--compare",
+                                                f"Oracle={results}", "--protocol", protocol])
+        assert result.exit_code == 0, result.output
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["protocol"] == protocol
+        scores[protocol] = summary["overall"]
+    # got10k leaves frame 2 out: a perfect 20/21 on 3 frames. pysot counts it: a miss for
+    # success (3 of 4 frames pass t < 1), a hit for precision.
+    assert scores["got10k"]["frames"] == 3 and scores["pysot"]["frames"] == 4
+    assert scores["got10k"]["success_auc"] == pytest.approx(20 / 21, abs=1e-6)
+    assert scores["pysot"]["success_auc"] == pytest.approx(20 * 0.75 / 21, abs=1e-6)
+    assert scores["got10k"]["precision"] == scores["pysot"]["precision"] == 1.0
+    assert "pysot protocol" in (tmp_path / "pysot" / "table.md").read_text()
 
 
 # -- suites -----------------------------------------------------------------------------------

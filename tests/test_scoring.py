@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from mtt_runtime.evaluation.ope import sequence_curves
 from mtt_runtime.evaluation.scoring import (
     SUCCESS_THRESHOLDS,
     center_errors,
@@ -132,3 +133,57 @@ def test_shapes_are_checked() -> None:
         score_sequence([GT, GT], [GT])
     with pytest.raises(ValueError, match=r"shape \(F, 4\)"):
         ious([[0, 0, 1]], [[0, 0, 1]])
+
+
+# -- the two protocols on frames without usable ground truth -----------------------------------
+# Five frames worked by hand; centres are x + (w-1)/2.
+P_GT = [
+    [10.0, 10.0, 20.0, 20.0],  # 0: usable, centre (19.5, 19.5)
+    [math.nan] * 4,  # 1: absent
+    [5.0, 5.0, 0.0, 10.0],  # 2: no area; centre (4.5, 9.5), both > 0
+    [-30.0, -30.0, 20.0, 20.0],  # 3: usable, centre (-20.5, -20.5), not > 0
+    [0.0, 0.0, 10.0, 10.0],  # 4: usable, centre (4.5, 4.5)
+]
+P_PRED = [
+    [10.0, 10.0, 20.0, 20.0],  # 0: exact: error 0, IoU 1
+    [10.0, 10.0, 20.0, 20.0],  # 1
+    [5.0, 5.0, 10.0, 10.0],  # 2: centre (9.5, 9.5): 5 px from the truth's
+    [-30.0, -30.0, 20.0, 20.0],  # 3: exact
+    [50.0, 50.0, 10.0, 10.0],  # 4: centre (54.5, 54.5): 50 sqrt 2 = 70.7 px off, IoU 0
+]
+
+
+def test_got10k_protocol_leaves_unusable_frames_out() -> None:
+    # Scored: 0, 3, 4. Precision@20: 0 and 3 -> 2/3. Success at t < 1: 0 and 3 -> 2/3, at
+    # t = 1 none: AUC = 20 * (2/3) / 21 = 40/63. Normalised: errors 0, 0, 7.07 -> 2/3.
+    curves = sequence_curves(P_PRED, P_GT, "got10k")
+    assert curves.frames == 3
+    assert curves.precision_score == pytest.approx(2 / 3)
+    assert curves.success_auc == pytest.approx(40 / 63)
+    assert curves.norm_precision_score == pytest.approx(2 / 3)
+    assert sequence_curves(P_PRED, P_GT).scores() == curves.scores()  # the default
+
+
+def test_pysot_protocol_keeps_every_frame() -> None:
+    # All 5 frames count. Precision: 0 hit (0 px); 1 hit (NaN truth); 2 scored by its centre,
+    # 5 px: hit; 3 hit (centre not > 0); 4 miss -> 4/5. Success: only w, h > 0 are scored:
+    # 0 (IoU 1) and 3 (IoU 1) pass every t < 1; 1, 2 are misses, 4 has IoU 0 -> 2/5 for
+    # t < 1, 0 at t = 1: AUC = 20 * (2/5) / 21 = 8/21. Normalised precision: 0 hit; 1 hit;
+    # 2 divides by a width of 1e-16: a miss; 3 hit; 4 is (5, 5) sizes off, a miss -> 3/5.
+    curves = sequence_curves(P_PRED, P_GT, "pysot")
+    assert curves.frames == 5
+    assert curves.precision_score == pytest.approx(4 / 5)
+    assert curves.success_auc == pytest.approx(8 / 21)
+    assert curves.norm_precision_score == pytest.approx(3 / 5)
+    np.testing.assert_array_equal(center_errors(P_PRED, P_GT, "pysot")[[1, 3]], [0.0, 0.0])
+    np.testing.assert_array_equal(ious(P_PRED, P_GT, "pysot")[[1, 2]], [0.0, 0.0])
+
+
+def test_protocols_agree_where_every_truth_is_usable() -> None:
+    assert sequence_curves(PRED, _gt(5), "pysot").scores() == pytest.approx(
+        sequence_curves(PRED, _gt(5), "got10k").scores())
+
+
+def test_unknown_protocol_is_refused() -> None:
+    with pytest.raises(ValueError, match="got10k, pysot"):
+        center_errors(PRED, _gt(5), "otb")

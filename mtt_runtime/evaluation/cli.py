@@ -32,6 +32,7 @@ from mtt_runtime.manifest import MANIFEST_NAME
 from .datasets import LAYOUT_ALIASES, LAYOUTS, Dataset, load_dataset
 from .ope import TrackerEvaluation, evaluate, load_results, markdown_table, results_fps
 from .runner import MttFactory, SequenceRun, default_workers, memory_update_rate, run_dataset
+from .scoring import PROTOCOLS
 from .suite import ensure_suite, suite_names
 
 PROG = "mtt-eval"
@@ -82,7 +83,10 @@ def write_outputs(
         **extra,
         "compared": {e.tracker: e.to_json() for e in others},
     }
-    table = markdown_table(evaluations, f"OPE on {dataset.name} ({len(dataset)} sequences)")
+    protocol = extra.get("protocol", PROTOCOLS[0])
+    shown = "" if protocol == PROTOCOLS[0] else f", {protocol} protocol"
+    table = markdown_table(evaluations,
+                           f"OPE on {dataset.name} ({len(dataset)} sequences{shown})")
     files: list[tuple[Path, str | bytes]] = [(out / f"{prefix}summary.json", json_text(document)),
                                              (out / f"{prefix}table.md", table)]
     if plots:
@@ -119,6 +123,12 @@ def write_outputs(
                    "repeatable.")
 @click.option("--no-track", is_flag=True,
               help="Do not run MT-Track: only score the --compare folders (the first is primary).")
+@click.option("--protocol", type=click.Choice(PROTOCOLS), default=PROTOCOLS[0], show_default=True,
+              help="How frames whose ground truth is NaN or has no area are scored: got10k "
+                   "leaves them out of every score (the GOT-10k toolkit's UAV123 experiment); "
+                   "pysot keeps every frame, as pysot's OPE benchmark does: such a frame is a "
+                   "miss for success and a hit for precision (and precision scores a frame "
+                   "by its centre only where the truth's centre has x and y > 0).")
 @click.option("--no-plots", is_flag=True, help="Do not draw the PNG plots.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @user_errors(PROG)
@@ -135,6 +145,7 @@ def eval_main(
     workers: int | None,
     compare: tuple[str, ...],
     no_track: bool,
+    protocol: str,
     no_plots: bool,
     quiet: bool,
 ) -> None:
@@ -161,12 +172,14 @@ def eval_main(
         raise InputError(f"--out {out}: cannot create folder ({exc.strerror or exc})") from None
 
     evaluations: list[TrackerEvaluation] = []
-    extra: dict[str, Any] = {}
+    extra: dict[str, Any] = {"protocol": protocol}
     if model_dir is not None:
-        ours, extra = _track_dataset(dataset, model_dir, tau, tracker_name, out, workers, quiet)
+        ours, tracked, dataset = _track_dataset(dataset, model_dir, tau, tracker_name, out,
+                                                workers, quiet, protocol)
         evaluations.append(ours)
+        extra.update(tracked)
     for name, predictions, fps in others:
-        evaluations.append(evaluate(name, dataset, predictions, fps=fps))
+        evaluations.append(evaluate(name, dataset, predictions, fps=fps, protocol=protocol))
 
     written = write_outputs(out, dataset, evaluations, extra, plots=not no_plots)
     click.echo((out / "table.md").read_text(encoding="utf-8"), nl=False)
@@ -218,23 +231,35 @@ def _check_model(model: Path | None) -> Path:
     return model_dir
 
 
-def _track_dataset(dataset: Dataset, model_dir: Path, tau: float | None, tracker_name: str,
-                   out: Path, workers: int | None,
-                   quiet: bool) -> tuple[TrackerEvaluation, dict[str, Any]]:
-    """Track every sequence into ``out/results`` and score MT-Track from those files."""
+def _track_dataset(
+    dataset: Dataset, model_dir: Path, tau: float | None, tracker_name: str, out: Path,
+    workers: int | None, quiet: bool, protocol: str,
+) -> tuple[TrackerEvaluation, dict[str, Any], Dataset]:
+    """Track every sequence into ``out/results`` and score MT-Track from those files; returns
+    the dataset without the sequences that could not be tracked (listed in its skipped)."""
     count = workers or default_workers()
+    failed: dict[str, str] = {}
     runs = run_dataset(
         dataset,
         MttFactory(str(model_dir), tau, tracker_name),
         out / "results",
         workers=count,
         progress=not quiet,
+        failed=failed,
     )
+    dataset = _without_failed(dataset, failed)
+    for name, run in runs.items():
+        if run.bad_frames:
+            click.echo(
+                f"{PROG}: warning: sequence {name}: {run.bad_frames} of {len(run.boxes)} frames "
+                "could not be decoded; each is scored with the last box before it",
+                err=True,
+            )
     # Scored from the files as written, so the summary is what anyone re-scoring the
     # results folder gets (the files round boxes to 1e-4 px).
     predictions = load_results(out / "results", dataset)
     _note_other_results(out / "results", dataset)
-    ours = evaluate(tracker_name, dataset, predictions, fps=run_fps(runs))
+    ours = evaluate(tracker_name, dataset, predictions, fps=run_fps(runs), protocol=protocol)
     extra = {
         "model": str(model_dir),
         "workers": min(count, len(dataset)),
@@ -243,7 +268,20 @@ def _track_dataset(dataset: Dataset, model_dir: Path, tau: float | None, tracker
         "bad_frames": {n: r.bad_frames for n, r in runs.items() if r.bad_frames},
         "memory_update_rate": memory_update_rate(runs),
     }
-    return ours, extra
+    return ours, extra, dataset
+
+
+def _without_failed(dataset: Dataset, failed: dict[str, str]) -> Dataset:
+    """``dataset`` less the sequences tracking could not read, each reported in one line."""
+    for name, reason in failed.items():
+        click.echo(f"{PROG}: warning: sequence {name} skipped: {reason}", err=True)
+    if not failed:
+        return dataset
+    kept = tuple(s for s in dataset.sequences if s.name not in failed)
+    if not kept:
+        name, reason = next(iter(failed.items()))
+        raise InputError(f"no sequence could be tracked ({name}: {reason})")
+    return dataclasses.replace(dataset, sequences=kept, skipped={**dataset.skipped, **failed})
 
 
 def _note_other_results(folder: Path, dataset: Dataset) -> None:

@@ -172,6 +172,16 @@ def _check_first_box(boxes: np.ndarray) -> str | None:
     return None
 
 
+def _ground_truth(name: str, gt: Path, skipped: dict[str, str]) -> np.ndarray | None:
+    """The sequence's boxes, or None with the reason in ``skipped`` (an empty, binary or
+    malformed file costs that sequence, not the whole dataset)."""
+    try:
+        return read_boxes(gt)
+    except InputError as exc:
+        skipped[name] = str(exc)
+        return None
+
+
 def _folder_sequence(
     name: str, frames: Path, gt: Path, attributes: tuple[str, ...], skipped: dict[str, str]
 ) -> Sequence | None:
@@ -183,7 +193,9 @@ def _folder_sequence(
     if images == 0:
         skipped[name] = f"no images in {frames}"
         return None
-    boxes = read_boxes(gt)
+    boxes = _ground_truth(name, gt, skipped)
+    if boxes is None:
+        return None
     rows = len(boxes)
     if rows != images:
         # OPE needs frame i <-> row i; a folder with more or fewer frames cannot be aligned
@@ -213,6 +225,11 @@ def _read_otb(root: Path) -> tuple[str, list[Sequence], dict[str, str]]:
         folders = [root]
     else:
         folders = [d for d in _dirs(root) if (d / GT_FILE).is_file()]
+        # A folder of frames without ground truth is a sequence that cannot be scored: said, not
+        # passed over (a folder without images, results/ say, is no sequence at all).
+        for d in _dirs(root):
+            if d not in folders and (_count_images(d) or _count_images(d / "img")):
+                skipped[d.name] = f"no ground truth {d / GT_FILE}"
     sequences = []
     for folder in folders:
         frames = folder / "img" if (folder / "img").is_dir() else folder
@@ -291,7 +308,9 @@ def _read_videos(root: Path) -> tuple[str, list[Sequence], dict[str, str]]:
         if gt is None:
             skipped[video.stem] = f"no ground truth {video.name}.gt.txt or {video.stem}.txt"
             continue
-        boxes = read_boxes(gt)
+        boxes = _ground_truth(video.stem, gt, skipped)
+        if boxes is None:
+            continue
         reason = _check_first_box(boxes)
         if reason:
             skipped[video.stem] = reason
@@ -342,9 +361,9 @@ def load_dataset(
 ) -> Dataset:
     """Read a dataset folder (layout detected unless given; ``names`` keeps those sequences).
 
-    Sequences that cannot be evaluated (no frames, frame count != ground-truth rows, no usable
-    first box) are left out and listed in ``Dataset.skipped``; a folder with none left is an
-    InputError.
+    Sequences that cannot be evaluated (no frames, no or unreadable ground truth, frame count !=
+    ground-truth rows, no usable first box) are left out and listed in ``Dataset.skipped``; a
+    folder with none left is an InputError.
     """
     folder = Path(root)
     if not folder.is_dir():

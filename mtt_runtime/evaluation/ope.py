@@ -2,8 +2,9 @@
 per sequence, per attribute and overall, for one tracker or several side by side.
 
 Per frame the quantities are :mod:`mtt_runtime.evaluation.scoring`'s (centre error,
-normalised centre error, IoU; frames without usable ground truth excluded). Per sequence, a
-curve is the share of its scored frames under each threshold:
+normalised centre error, IoU), under one of its ``PROTOCOLS``: frames without usable ground
+truth excluded (``got10k``, the default) or scored as pysot scores them (``pysot``). Per
+sequence, a curve is the share of its scored frames under each threshold:
 
 * precision: ``PRECISION_THRESHOLDS`` 0..50 px, score = the value at 20 px;
 * normalised precision: ``NORM_PRECISION_THRESHOLDS`` 0..0.5, score = the value at 0.2;
@@ -87,15 +88,16 @@ class Curves:
         }
 
 
-def sequence_curves(pred: np.ndarray | list, gt: np.ndarray | list) -> Curves:
+def sequence_curves(pred: np.ndarray | list, gt: np.ndarray | list,
+                    protocol: str = "got10k") -> Curves:
     """OPE curves of one sequence: ``pred`` and ``gt`` are (F, 4) x,y,w,h, row i = frame i."""
-    errors = center_errors(pred, gt)
+    errors = center_errors(pred, gt, protocol)
     return Curves(
         precision=precision_curve(errors, PRECISION_THRESHOLDS),
         norm_precision=precision_curve(
-            normalized_center_errors(pred, gt), NORM_PRECISION_THRESHOLDS
+            normalized_center_errors(pred, gt, protocol), NORM_PRECISION_THRESHOLDS
         ),
-        success=success_curve(ious(pred, gt)),
+        success=success_curve(ious(pred, gt, protocol)),
         frames=int(np.count_nonzero(~np.isnan(errors))),
     )
 
@@ -157,8 +159,10 @@ def evaluate(
     dataset: Dataset,
     predictions: Mapping[str, np.ndarray],
     fps: float | None = None,
+    protocol: str = "got10k",
 ) -> TrackerEvaluation:
-    """Score ``predictions`` (sequence name -> (F, 4) boxes) on every sequence of ``dataset``.
+    """Score ``predictions`` (sequence name -> (F, 4) boxes) on every sequence of ``dataset``
+    under ``protocol`` (see :mod:`~mtt_runtime.evaluation.scoring`).
 
     Every sequence must have a prediction with exactly as many rows as its ground truth.
     """
@@ -172,7 +176,7 @@ def evaluate(
             raise InputError(
                 f"{tracker}: {seq.name} has {len(pred)} result boxes for {len(gt)} frames"
             )
-        per_sequence[seq.name] = sequence_curves(pred, gt)
+        per_sequence[seq.name] = sequence_curves(pred, gt, protocol)
     groups: dict[str, list[Curves]] = {}
     for seq in dataset.sequences:
         for attribute in seq.attributes:

@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from mtt_runtime.atomic_output import write_text
+from mtt_runtime.crop import box_problem
 from mtt_runtime.errors import InputError, MttError
 from mtt_runtime.frontends.video import open_source
 
@@ -142,11 +143,10 @@ def track_sequence(
     gt = seq.ground_truth()
     n = len(gt)
     boxes = np.empty((n, 4), dtype=np.float64)
-    bad = 0
+    bad: set[int] = set()
 
     def skipped(index: int, reason: str) -> None:
-        nonlocal bad
-        bad += 1
+        bad.add(index)
 
     seconds = 0.0
     tracked = 0
@@ -158,6 +158,9 @@ def track_sequence(
                 break
             if last < 0:
                 init = tuple(float(v) for v in gt[0])
+                problem = box_problem(init, frame.image.shape)
+                if problem:
+                    raise InputError(f"first ground-truth box: {problem}")
                 tracker.init(frame.image, init)  # type: ignore[arg-type]
                 # Normally frame 0; if the first frames were undecodable, the init box stands
                 # for them too.
@@ -176,10 +179,10 @@ def track_sequence(
                 unreported = 0
     if last < n - 1:  # the source ended early (truncated video): hold the last box
         boxes[last + 1 :] = boxes[last]
-        bad += n - 1 - last
+        bad.update(range(last + 1, n))
     if report is not None:
         report((seq.name, unreported + max(n - 1 - last, 0)))
-    return SequenceRun(seq.name, boxes, seconds, tracked, bad,
+    return SequenceRun(seq.name, boxes, seconds, tracked, len({i for i in bad if i < n}),
                        getattr(tracker, "memory_updates", None))
 
 
@@ -269,11 +272,15 @@ def run_dataset(
     results_dir: str | os.PathLike[str],
     workers: int | None = None,
     progress: bool | TextIO = True,
+    failed: dict[str, str] | None = None,
 ) -> dict[str, SequenceRun]:
     """Track every sequence of ``dataset``; write ``results_dir/<sequence>.txt`` for each.
 
     ``workers``: processes (default: one per core; 1 runs in this process). The factory is
     called once here first, so a bad model fails at once with its own one-line error.
+    ``failed``: where given, a sequence that cannot be tracked (an unreadable video, a first
+    box outside its frame: an MttError) is recorded there, name -> message, and the others
+    go on; otherwise its error ends the run.
     """
     out = Path(results_dir)
     try:
@@ -289,9 +296,16 @@ def run_dataset(
         bar = Progress(f"{factory.name}", len(sequences), total, stream)
     runs: dict[str, SequenceRun] = {}
 
-    def done(run: SequenceRun) -> None:
-        write_result(out / f"{run.name}.txt", run.boxes)
-        runs[run.name] = run
+    def done(name: str, result: Callable[[], SequenceRun]) -> None:
+        try:
+            run = result()
+        except MttError as exc:
+            if failed is None:
+                raise
+            failed[name] = str(exc)
+        else:
+            write_result(out / f"{run.name}.txt", run.boxes)
+            runs[run.name] = run
         if bar:
             bar.finish_sequence()
 
@@ -303,9 +317,11 @@ def run_dataset(
         previous = cv2.getNumThreads()
         try:
             _init_worker(factory, None)
+            if "error" in _WORKER:  # the tracker itself, not one sequence
+                raise _WORKER["error"]
             _WORKER["report"] = frames
             for seq in sequences:
-                done(_run_one(seq))
+                done(seq.name, lambda seq=seq: _run_one(seq))
         finally:
             _WORKER.clear()
             cv2.setNumThreads(previous)
@@ -323,7 +339,7 @@ def run_dataset(
                 except queue_module.Empty:
                     pass
                 for name in [k for k, r in pending.items() if r.ready()]:
-                    done(pending.pop(name).get())
+                    done(name, pending.pop(name).get)
             while True:  # counts sent just before the last sequence ended
                 try:
                     frames(reports.get_nowait())

@@ -16,13 +16,22 @@ Conventions (those of the pysot toolkit, so numbers compare with the pysot/TCTra
   frames whose IoU is > t; the AUC is the mean of those 21 rates. (With ">" at t = 1 no frame
   passes, so a perfect tracker scores 20/21; this is the published convention.)
 
-Frames without usable ground truth -- a NaN row (target absent, as UAV123 marks it) or a
-non-positive width or height -- are *excluded from both scores*: ``center_errors`` and ``ious``
-give NaN for them and the score functions skip NaN. pysot instead keeps them in the frame count
-and counts them as hits for precision and misses for success, which makes both scores depend on
-how a dataset marks absence; excluding them does not. A *prediction* that is NaN or has a
-non-positive size is a tracker failure, not a missing frame: its centre error is +inf and its
-IoU is 0, so it counts against the tracker.
+Frames without usable ground truth (a NaN row: target absent, as UAV123 marks it; or a box
+without area) follow one of two protocols (``PROTOCOLS``):
+
+* ``"got10k"`` (the default; the GOT-10k toolkit's UAV123 experiment): such frames are
+  *excluded from every score*. The per-frame functions give NaN for them and the score
+  functions skip NaN, so the scores do not depend on how a dataset marks absence.
+* ``"pysot"`` (pysot's ``OPEBenchmark`` with ``toolkit/utils/statistics.py``): every frame
+  counts. Success scores a frame only where the ground truth's width and height are > 0,
+  any other frame is a miss (IoU 0); precision scores a frame only where the ground truth's
+  centre has x > 0 and y > 0 (a box without area there is scored by its centre), any other
+  frame (NaN, or a centre at or left of / above the frame's corner) is a hit (error 0); the
+  normalised precision divides by the ground truth's size + 1e-16, with the same rule on the
+  divided centre.
+
+A *prediction* that is NaN or has a non-positive size is a tracker failure, not a missing
+frame, under both: its centre error is +inf and its IoU is 0, so it counts against the tracker.
 """
 
 from __future__ import annotations
@@ -35,6 +44,9 @@ PRECISION_THRESHOLDS = np.arange(51, dtype=np.float64)
 NORM_PRECISION_AT = 0.2
 # Written as k/100, not k*0.01: the score's threshold, 20/100, is then exactly 0.2.
 NORM_PRECISION_THRESHOLDS = np.arange(51, dtype=np.float64) / 100.0
+PROTOCOLS: tuple[str, ...] = ("got10k", "pysot")
+# pysot's guard against a zero ground-truth size in the normalised centre.
+_PYSOT_EPS = 1e-16
 
 
 def _boxes(name: str, boxes: np.ndarray | list) -> np.ndarray:
@@ -61,32 +73,57 @@ def box_centers(boxes: np.ndarray) -> np.ndarray:
     return boxes[:, :2] + (boxes[:, 2:] - 1.0) / 2.0
 
 
-def center_errors(pred: np.ndarray | list, gt: np.ndarray | list) -> np.ndarray:
-    """Euclidean distance (px) between centres per frame; NaN where gt is unusable."""
+def _check_protocol(protocol: str) -> None:
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+
+
+def _centre_rule(errors: np.ndarray, p: np.ndarray, g_centres: np.ndarray,
+                 g: np.ndarray, protocol: str) -> np.ndarray:
+    errors[~usable_boxes(p)] = np.inf
+    if protocol == "pysot":
+        with np.errstate(invalid="ignore"):
+            errors[~(g_centres > 0).all(axis=1)] = 0.0  # counted as a hit
+    else:
+        errors[~usable_boxes(g)] = np.nan
+    return errors
+
+
+def center_errors(pred: np.ndarray | list, gt: np.ndarray | list,
+                  protocol: str = "got10k") -> np.ndarray:
+    """Euclidean distance (px) between centres per frame; where gt is unusable NaN (got10k) or
+    pysot's rule (see the module docstring)."""
+    _check_protocol(protocol)
     p, g = _pair(pred, gt)
     with np.errstate(invalid="ignore"):
         errors = np.linalg.norm(box_centers(p) - box_centers(g), axis=1)
-    errors[~usable_boxes(p)] = np.inf
-    errors[~usable_boxes(g)] = np.nan
-    return errors
+    return _centre_rule(errors, p, box_centers(g), g, protocol)
 
 
-def normalized_center_errors(pred: np.ndarray | list, gt: np.ndarray | list) -> np.ndarray:
+def normalized_center_errors(pred: np.ndarray | list, gt: np.ndarray | list,
+                             protocol: str = "got10k") -> np.ndarray:
     """Centre distance in ground-truth sizes per frame: ||((dx / gt_w), (dy / gt_h))||.
 
-    Same conventions as :func:`center_errors`: NaN where gt is unusable (its size is then no
-    unit either), +inf where the prediction is unusable.
+    Same conventions as :func:`center_errors` (got10k: NaN where gt is unusable, its size is
+    then no unit either); +inf where the prediction is unusable.
     """
+    _check_protocol(protocol)
     p, g = _pair(pred, gt)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        errors = np.linalg.norm((box_centers(p) - box_centers(g)) / g[:, 2:], axis=1)
-    errors[~usable_boxes(p)] = np.inf
-    errors[~usable_boxes(g)] = np.nan
-    return errors
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        if protocol == "pysot":  # as pysot computes it: each centre divided, then the distance
+            size = g[:, 2:] + _PYSOT_EPS
+            g_centres = box_centers(g) / size
+            errors = np.linalg.norm(box_centers(p) / size - g_centres, axis=1)
+        else:
+            g_centres = box_centers(g)
+            errors = np.linalg.norm((box_centers(p) - g_centres) / g[:, 2:], axis=1)
+    return _centre_rule(errors, p, g_centres, g, protocol)
 
 
-def ious(pred: np.ndarray | list, gt: np.ndarray | list) -> np.ndarray:
-    """Intersection over union per frame, in [0, 1]; NaN where gt is unusable."""
+def ious(pred: np.ndarray | list, gt: np.ndarray | list, protocol: str = "got10k") -> np.ndarray:
+    """Intersection over union per frame, in [0, 1]; where gt is unusable NaN (got10k) or 0,
+    a miss (pysot)."""
+    _check_protocol(protocol)
     p, g = _pair(pred, gt)
     with np.errstate(invalid="ignore", divide="ignore"):
         left = np.maximum(p[:, 0], g[:, 0])
@@ -97,7 +134,7 @@ def ious(pred: np.ndarray | list, gt: np.ndarray | list) -> np.ndarray:
         union = p[:, 2] * p[:, 3] + g[:, 2] * g[:, 3] - inter
         result = np.clip(inter / union, 0.0, 1.0)
     result[~usable_boxes(p)] = 0.0
-    result[~usable_boxes(g)] = np.nan
+    result[~usable_boxes(g)] = 0.0 if protocol == "pysot" else np.nan
     return result
 
 
@@ -138,14 +175,15 @@ def success_auc(overlaps: np.ndarray | list) -> float:
     return float(np.mean(success_curve(overlaps)))
 
 
-def score_sequence(pred: np.ndarray | list, gt: np.ndarray | list) -> dict[str, float | int]:
+def score_sequence(pred: np.ndarray | list, gt: np.ndarray | list,
+                   protocol: str = "got10k") -> dict[str, float | int]:
     """``{"precision": P@20px, "success_auc": S, "frames": F}``, F = frames scored.
 
     ``pred`` and ``gt`` must have the same number of rows; P and S are NaN when F is 0.
     """
-    errors = center_errors(pred, gt)
+    errors = center_errors(pred, gt, protocol)
     return {
         "precision": precision_at(errors),
-        "success_auc": success_auc(ious(pred, gt)),
+        "success_auc": success_auc(ious(pred, gt, protocol)),
         "frames": int(np.count_nonzero(~np.isnan(errors))),
     }
