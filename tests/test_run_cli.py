@@ -13,6 +13,7 @@ import os
 import re
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -401,11 +402,23 @@ def test_outputs_never_replace_the_inputs(model_dir: Path, data: Path, tmp_path:
     assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
 
 
+def _device(tmp_path: Path, name: str, minor: int) -> Path:
+    """A twin of /dev/<name> in tmp_path where one can be made (as root), so that a regression
+    replaces the twin, not the machine's device; elsewhere the real one, which only root could
+    replace."""
+    twin = tmp_path / name
+    try:
+        os.mknod(twin, 0o666 | stat.S_IFCHR, os.makedev(1, minor))
+    except (OSError, AttributeError):
+        return Path("/dev") / name
+    return twin
+
+
 def test_devices_fifos_and_symlinks_as_outputs(model_dir: Path, clip: Clip, data: Path,
                                                tmp_path: Path) -> None:
     fifo = tmp_path / "fifo"
     os.mkfifo(fifo)
-    for device in (Path("/dev/full"), Path("/dev/null"), fifo):
+    for device in (_device(tmp_path, "full", 7), _device(tmp_path, "null", 3), fifo):
         if not device.exists():
             continue
         mode = device.stat().st_mode

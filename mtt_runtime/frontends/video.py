@@ -519,7 +519,10 @@ def source_files(spec: str | os.PathLike[str]) -> list[Path]:
             images = _list_images(path / "img")
     except InputError:  # unreadable: open_source says so
         images = []
-    return [*images, path / OTB_GROUND_TRUTH, path.parent / OTB_GROUND_TRUTH]
+    beside = [path / OTB_GROUND_TRUTH]
+    if path.name == "img":  # an OTB sequence's frame folder: its ground truth is one up
+        beside.append(path.parent / OTB_GROUND_TRUTH)
+    return [*images, *beside]
 
 
 def _open_folder(folder: Path, on_bad_frame: BadFrameCallback | None) -> _FolderSource:
