@@ -5,10 +5,11 @@
 
 Writes into OUT: ``results/<sequence>.txt`` (pysot layout, one x,y,w,h line a frame),
 ``summary.json`` (``{"overall": {"precision", "norm_precision", "success_auc", ...},
-"sequences": {NAME: {...}}, "attributes": {...}, "compared": {...}, ...}``), ``table.md`` (the
-trackers side by side, overall and per attribute) and, with matplotlib, ``success.png``,
-``precision.png`` and ``norm_precision.png``. Everything the user controls is checked before
-the first frame is tracked.
+"sequences": {NAME: {...}}, "attributes": {...}, "compared": {...}, "protocol": ...,
+"skipped": {NAME: reason}, ...}``), ``table.md`` (the trackers side by side, overall and per
+attribute) and, with matplotlib, ``success.png``, ``precision.png`` and ``norm_precision.png``;
+the last four as one set, all or none. Everything the user controls is checked before the first
+frame is tracked; a sequence that cannot be read is skipped (with its reason), not fatal.
 """
 
 from __future__ import annotations
