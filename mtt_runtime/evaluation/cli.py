@@ -6,11 +6,13 @@
 
 Writes into OUT: ``results/<sequence>.txt`` (pysot layout, one x,y,w,h line a frame),
 ``summary.json`` (``{"overall": {"precision", "norm_precision", "success_auc", ...},
-"sequences": {NAME: {...}}, "attributes": {...}, "compared": {...}, ...}``), ``table.md`` (the
-trackers side by side, overall and per attribute) and, with matplotlib, ``success.png``,
-``precision.png`` and ``norm_precision.png``. Everything the user controls is checked before
-the first frame is tracked. With ``--sweep``: ``OUT/<setting>/results/`` per setting and one
-table, ``sweep.md`` and ``sweep.json`` (:mod:`.sweep`).
+"sequences": {NAME: {...}}, "attributes": {...}, "compared": {...}, "protocol": ...,
+"skipped": {NAME: reason}, ...}``), ``table.md`` (the trackers side by side, overall and per
+attribute) and, with matplotlib, ``success.png``, ``precision.png`` and ``norm_precision.png``;
+the last four as one set, all or none. Everything the user controls is checked before the first
+frame is tracked; a sequence that cannot be read is skipped (with its reason), not fatal.
+With ``--sweep``: ``OUT/<setting>/results/`` per setting and one table, ``sweep.md`` and
+``sweep.json`` (:mod:`.sweep`).
 """
 
 from __future__ import annotations
@@ -25,11 +27,11 @@ from typing import Any
 import click
 import numpy as np
 
-from mtt_runtime.atomic_output import StagedFile, commit_all, write_text
+from mtt_runtime.atomic_output import write_all
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.engine_factory import preflight
 from mtt_runtime.errors import InputError, MttError
-from mtt_runtime.frontends.cli_support import user_errors
+from mtt_runtime.frontends.cli_support import NUMBER, MttCommand, user_errors
 from mtt_runtime.manifest import MANIFEST_NAME
 from mtt_runtime.precision import PRECISIONS, check_precision
 from mtt_runtime.threads import check_threads
@@ -38,6 +40,7 @@ from .backend import BACKENDS, Backend, make_backend
 from .datasets import LAYOUT_ALIASES, LAYOUTS, Dataset, load_dataset
 from .ope import TrackerEvaluation, evaluate, load_results, markdown_table, results_fps
 from .runner import DatasetRun, MttFactory, memory_update_rate, run_dataset, run_fps
+from .scoring import PROTOCOLS
 from .suite import ensure_suite, suite_names
 from .sweep import (
     SweepAxis,
@@ -66,8 +69,8 @@ def parse_compare(text: str) -> tuple[str, Path]:
     return name, folder
 
 
-def write_json(path: Path, document: dict[str, Any]) -> None:
-    write_text(path, json.dumps(document, indent=1, allow_nan=False) + "\n")
+def json_text(document: dict[str, Any]) -> str:
+    return json.dumps(document, indent=1, allow_nan=False) + "\n"
 
 
 def write_outputs(
@@ -78,7 +81,8 @@ def write_outputs(
     plots: bool,
     prefix: str = "",
 ) -> list[Path]:
-    """summary.json, table.md and the plots for ``evaluations`` (the first is the primary)."""
+    """summary.json, table.md and the plots for ``evaluations`` (the first is the primary),
+    written together: a failure (a full disk) leaves the previous set whole."""
     primary, others = evaluations[0], evaluations[1:]
     document = {
         **primary.to_json(),
@@ -90,22 +94,24 @@ def write_outputs(
         **extra,
         "compared": {e.tracker: e.to_json() for e in others},
     }
-    written = [out / f"{prefix}summary.json", out / f"{prefix}table.md"]
-    write_json(written[0], document)
-    table = markdown_table(evaluations, f"OPE on {dataset.name} ({len(dataset)} sequences)")
-    written[1].write_text(table, encoding="utf-8")
+    protocol = extra.get("protocol", PROTOCOLS[0])
+    shown = "" if protocol == PROTOCOLS[0] else f", {protocol} protocol"
+    table = markdown_table(evaluations,
+                           f"OPE on {dataset.name} ({len(dataset)} sequences{shown})")
+    files: list[tuple[Path, str | bytes]] = [(out / f"{prefix}summary.json", json_text(document)),
+                                             (out / f"{prefix}table.md", table)]
     if plots:
-        from .plots import missing_hint, save_ope_plots
+        from .plots import missing_hint, ope_plots
 
         hint = missing_hint()
         if hint:
             click.echo(f"{PROG}: {hint}", err=True)
         else:
-            written += save_ope_plots(evaluations, out, dataset.name, prefix=prefix)
-    return written
+            files += ope_plots(evaluations, out, dataset.name, prefix=prefix)
+    return write_all(files)
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.command(PROG, cls=MttCommand)
 @click.argument("dataset_dir", required=False, type=click.Path(path_type=Path))
 @click.option("--suite", help=f"Evaluate a generated suite instead ({', '.join(suite_names())}).")
 @click.option("--cache", type=click.Path(path_type=Path),
@@ -116,7 +122,7 @@ def write_outputs(
 @click.option("--model", "models", multiple=True, type=click.Path(path_type=Path),
               help="Exported model folder (default $MTT_MODEL, else the demo model); with "
                    "--sweep, repeatable.")
-@click.option("--tau", type=float, help="Override the model's memory-update threshold.")
+@click.option("--tau", type=NUMBER, help="Override the model's memory-update threshold.")
 @click.option("--constant", "constant_items", multiple=True, metavar="NAME=V[,V...]",
               help="Override a tunable tracking constant for this run (repeatable); with "
                    "--sweep, each value is a setting.")
@@ -130,6 +136,12 @@ def write_outputs(
 @click.option("--address", metavar="HOST:PORT",
               help="With --backend ray: join the running cluster whose head is there (default: "
                    "start a local Ray for the run).")
+@click.option("--protocol", type=click.Choice(PROTOCOLS), default=PROTOCOLS[0], show_default=True,
+              help="How frames whose ground truth is NaN or has no area are scored: got10k "
+                   "leaves them out of every score (the GOT-10k toolkit's UAV123 experiment); "
+                   "pysot keeps every frame, as pysot's OPE benchmark does: such a frame is a "
+                   "miss for success and a hit for precision (and precision scores a frame "
+                   "by its centre only where the truth's centre has x and y > 0).")
 @click.option("--name", "tracker_name", default="MT-Track", show_default=True,
               help="Our tracker's name in tables and plots.")
 @click.option("--out", type=click.Path(path_type=Path), default=DEFAULT_OUT, show_default=True,
@@ -170,6 +182,7 @@ def eval_main(
     precision: str,
     compare: tuple[str, ...],
     no_track: bool,
+    protocol: str,
     no_plots: bool,
     quiet: bool,
 ) -> None:
@@ -210,15 +223,18 @@ def eval_main(
         return
 
     evaluations: list[TrackerEvaluation] = []
-    extra: dict[str, Any] = {}
+    extra: dict[str, Any] = {"protocol": protocol}
     if model_dirs:
         factory = MttFactory(str(model_dirs[0]), name=tracker_name,
                              constants=tuple((a.name, float(a.values[0])) for a in axes),
                              threads=threads, precision=precision)
-        dataset, ours, extra = _track_dataset(dataset, factory, out, backend, quiet)
+        dataset, ours, tracked = _track_dataset(dataset, factory, out, backend, quiet,
+                                                protocol)
+        extra.update(tracked)
         evaluations.append(ours)
+        extra.update(tracked)
     for name, predictions, fps in others:
-        evaluations.append(evaluate(name, dataset, predictions, fps=fps))
+        evaluations.append(evaluate(name, dataset, predictions, fps=fps, protocol=protocol))
 
     written = write_outputs(out, dataset, evaluations, extra, plots=not no_plots)
     click.echo((out / "table.md").read_text(encoding="utf-8"), nl=False)
@@ -291,16 +307,24 @@ def _constant_axes(items: tuple[str, ...], tau: float | None, sweep: bool,
 
 
 def _track_dataset(dataset: Dataset, factory: MttFactory, out: Path, backend: Backend,
-                   quiet: bool) -> tuple[Dataset, TrackerEvaluation, dict[str, Any]]:
+                   quiet: bool, protocol: str) -> tuple[Dataset, TrackerEvaluation, dict[str, Any]]:
     """Track every sequence into ``out/results`` and score MT-Track from those files; the
     dataset returned lists the sequences that failed on every attempt as skipped."""
     run = run_dataset(dataset, factory, out / "results", backend=backend, progress=not quiet)
     scored = _report_failures(run, dataset)
+    for name, sequence_run in run.items():
+        if sequence_run.bad_frames:
+            click.echo(
+                f"{PROG}: warning: sequence {name}: {sequence_run.bad_frames} of "
+                f"{len(sequence_run.boxes)} frames could not be decoded; each is scored with "
+                "the last box before it",
+                err=True,
+            )
     # Scored from the files as written, so the summary is what anyone re-scoring the
     # results folder gets (the files round boxes to 1e-4 px).
     predictions = load_results(out / "results", scored)
     _note_other_results(out / "results", scored)  # a failed sequence's older file too
-    ours = evaluate(factory.name, scored, predictions, fps=run_fps(run))
+    ours = evaluate(factory.name, scored, predictions, fps=run_fps(run), protocol=protocol)
     extra = {
         "model": factory.model_dir,
         **backend.describe(),
@@ -350,29 +374,11 @@ def _sweep(dataset: Dataset, axes: list[SweepAxis], tracker_name: str, out: Path
         **backend.describe(), "workers": results[0].run.workers if results else 0,
         "models": {label: value for label, value in zip(axes[0].labels, axes[0].values,
                                                           strict=True)}})
-    written = _write_together({out / "sweep.md": markdown,
-                               out / "sweep.json": json.dumps(document, indent=1) + "\n"})
+    written = write_all([(out / "sweep.md", markdown),
+                         (out / "sweep.json", json.dumps(document, indent=1) + "\n")], "--out")
     click.echo(markdown, nl=False)
     for path in written:
         click.echo(f"{PROG}: wrote {path}", err=True)
-
-
-def _write_together(texts: dict[Path, str]) -> list[Path]:
-    """Every file staged, then all renamed: never a new table beside an old JSON."""
-    staged: list[StagedFile] = []
-    try:
-        for path, text in texts.items():
-            staged.append(StagedFile(path, "--out"))
-            with staged[-1].open() as handle:
-                handle.write(text)
-    except BaseException as exc:
-        for file in staged:
-            file.discard()
-        if isinstance(exc, OSError):
-            raise staged[-1].error(exc) from None
-        raise
-    commit_all(staged)
-    return list(texts)
 
 
 def _note_other_results(folder: Path, dataset: Dataset) -> None:

@@ -20,6 +20,8 @@ from typing import Protocol
 
 import numpy as np
 
+from mtt_runtime.crop import box_problem
+from mtt_runtime.errors import InputError
 from mtt_runtime.frontends.video import open_source
 
 from .datasets import Sequence as DatasetSequence
@@ -119,11 +121,10 @@ def track_sequence(
     gt = seq.ground_truth()
     n = len(gt)
     boxes = np.empty((n, 4), dtype=np.float64)
-    bad = 0
+    bad: set[int] = set()
 
     def skipped(index: int, reason: str) -> None:
-        nonlocal bad
-        bad += 1
+        bad.add(index)
 
     seconds = 0.0
     tracked = 0
@@ -135,6 +136,9 @@ def track_sequence(
                 break
             if last < 0:
                 init = tuple(float(v) for v in gt[0])
+                problem = box_problem(init, frame.image.shape)
+                if problem:
+                    raise InputError(f"first ground-truth box: {problem}")
                 tracker.init(frame.image, init)  # type: ignore[arg-type]
                 # Normally frame 0; if the first frames were undecodable, the init box stands
                 # for them too.
@@ -153,8 +157,8 @@ def track_sequence(
                 unreported = 0
     if last < n - 1:  # the source ended early (truncated video): hold the last box
         boxes[last + 1 :] = boxes[last]
-        bad += n - 1 - last
+        bad.update(range(last + 1, n))
     if report is not None:
         report((seq.name, unreported + max(n - 1 - last, 0)))
-    return SequenceRun(seq.name, boxes, seconds, tracked, bad,
+    return SequenceRun(seq.name, boxes, seconds, tracked, len({i for i in bad if i < n}),
                        getattr(tracker, "memory_updates", None))

@@ -23,20 +23,23 @@ import click
 import cv2
 import numpy as np
 
-from mtt_runtime.atomic_output import StagedFile, check_writable, commit_all
+from mtt_runtime.atomic_output import OutputError, StagedFile, check_writable, commit_all
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.engine_factory import engine_notes, preflight
 from mtt_runtime.errors import InputError
 from mtt_runtime.evaluation.scoring import PRECISION_PX, score_sequence
-from mtt_runtime.frontends.cli_support import parse_box_option, user_errors
+from mtt_runtime.frontends.cli_support import NUMBER, MttCommand, parse_box_option, user_errors
 from mtt_runtime.frontends.video import (
+    IMAGE_EXTENSIONS,
     VIDEO_FOURCC,
     FrameSource,
     VideoWriter,
     check_box_in_frame,
+    count_video_frames,
     open_source,
     open_writer,
     read_boxes,
+    source_files,
 )
 from mtt_runtime.precision import PRECISIONS, check_precision
 from mtt_runtime.threads import check_threads
@@ -101,8 +104,15 @@ def format_box(box: Box) -> str:
 # -- output paths ------------------------------------------------------------------------------
 
 
-def _check_outputs(outputs: dict[str, Path | None], inputs: dict[str, Path | None]) -> None:
+def _check_outputs(outputs: dict[str, Path | None], inputs: dict[str, Path | None],
+                   video: str) -> None:
+    """Every output writable, and none of them an input: VIDEO, --gt, a frame of a folder, or
+    the ground truth that comes with VIDEO (an output replaces its file when the run ends)."""
     seen: dict[Path, str] = {}
+    for path in source_files(video):
+        if path.is_file():
+            is_frame = path.suffix.lower() in IMAGE_EXTENSIONS and Path(video).is_dir()
+            seen[path.resolve()] = "a frame of VIDEO" if is_frame else "VIDEO's ground truth"
     for option, path in inputs.items():
         if path is not None and path.exists():
             seen[path.resolve()] = option
@@ -198,10 +208,22 @@ class _Outputs:
             written.append(("json", self.json.path))
         if self.video is not None and self.video_file is not None:
             self.video.close()
+            self._check_video(self.video, self.video_file)
             staged.append(self.video_file)
             written.append(("video", self.video_file.path))
         commit_all(staged)
         return written
+
+    @staticmethod
+    def _check_video(video: VideoWriter, staged: StagedFile) -> None:
+        # OpenCV's writer drops frames it cannot write (a full disk) without a word: only
+        # reading the file back tells a whole video from a truncated one.
+        readable = count_video_frames(staged.tmp)
+        if readable != video.frames_written:
+            raise OutputError(
+                f"--save-video {staged.path}: wrote {video.frames_written} frames but "
+                f"{readable} read back (full disk?); nothing written"
+            )
 
     def discard(self) -> None:
         for out in (self.boxes, self.json):
@@ -318,7 +340,7 @@ def _track(
             if frame.index <= first.index:  # iteration starts over with the first frame
                 continue
             if not fill_gap(frame.index):
-                break
+                return run
             start = time.perf_counter()
             result = tracker.update(frame.image)
             latency = time.perf_counter() - start
@@ -327,7 +349,9 @@ def _track(
             more = record(entry, frame.image)
             tick(len(run.entries))
             if not more:
-                break
+                return run
+        # Frames that failed after the last good one (a corrupt last image, a truncated file).
+        fill_gap(source.positions)
     except KeyboardInterrupt:
         run.interrupted = True
     return run
@@ -470,7 +494,7 @@ def _on_bad_frame(index: int, reason: str) -> None:
     click.echo(f"{PROG}: warning: frame {index} skipped: {reason}", err=True)
 
 
-@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.command(PROG, cls=MttCommand)
 @click.argument("video")
 @click.option("--init", "init_text", required=True, metavar="X,Y,W,H",
               help="Target box in the first frame, 0-based pixels (OTB/pysot convention).")
@@ -484,7 +508,7 @@ def _on_bad_frame(index: int, reason: str) -> None:
               help="Write the frames with the box drawn (.mp4 or .avi).")
 @click.option("--gt", type=click.Path(path_type=Path), default=None, metavar="FILE",
               help="Ground-truth boxes (one x,y,w,h per frame): print precision and AUC.")
-@click.option("--tau", type=float, default=None,
+@click.option("--tau", type=NUMBER, default=None,
               help="Memory-update threshold [default: the model manifest's].")
 @click.option("--threads", type=int, default=0, show_default=True,
               help="Engine threads, at most the usable cores (0: the engine chooses).")
@@ -505,9 +529,12 @@ def run_main(
     VIDEO is a video file, a folder of frames (sorted by name; an OTB sequence folder with
     img/ works too) or a camera index (0, 1, ...; write ./0 for a file named 0).
 
-    A frame that cannot be decoded is reported on stderr and skipped: the tracker does not
-    see it, its --output line repeats the previous box (so line i is always frame i) and its
-    --json entry says "skipped": true; --save-video leaves it out.
+    \b
+    A frame that cannot be decoded (or differs in size from the first) is
+    reported on stderr and skipped: the tracker does not see it, its --output
+    line repeats the previous box (so line i is always frame i, also for the
+    frames missing at the end of a truncated file) and its --json entry says
+    "skipped": true; --save-video leaves it out.
 
     \b
     --json FILE holds one object with keys video, model, precision, tau, init, summary,
@@ -522,8 +549,10 @@ def run_main(
     left out of both.
 
     Outputs are written under hidden temporary names beside them and renamed onto
-    them only when all are complete, so a failed run leaves earlier files as they were;
-    a symlink is written through, a device or FIFO is refused. Ctrl-C stops the run
+    them only when all are complete (--save-video once it reads back whole), so a failed
+    run leaves earlier files as they were; a symlink is written through, a device or
+    FIFO is refused, and no output may name VIDEO, --gt, a frame of the folder or its
+    ground truth. Ctrl-C stops the run
     but keeps the frames tracked so far: outputs and summary are written, and the exit
     code is 130. Errors exit with code 2.
 
@@ -542,7 +571,7 @@ def run_main(
     video_path = None if re.fullmatch(r"[0-9]+", video) else Path(video).expanduser()
     _check_outputs(
         {"--output": output, "--json": json_path, "--save-video": save_video},
-        {"VIDEO": video_path, "--gt": gt},
+        {"VIDEO": video_path, "--gt": gt}, video,
     )
     model_dir = resolve_model_dir(model)
     preflight(model_dir, precision, threads)

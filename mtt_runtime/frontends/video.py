@@ -24,7 +24,8 @@ import cv2
 import numpy as np
 
 from mtt_runtime.atomic_output import check_writable
-from mtt_runtime.errors import InputError, finite_number
+from mtt_runtime.crop import box_problem
+from mtt_runtime.errors import InputError, finite_number, plain_float
 
 # FFmpeg writes its own diagnostics (e.g. "moov atom not found" for a text file named .mp4)
 # straight to stderr, which breaks the CLI's one-line error contract; our InputError already says
@@ -33,6 +34,8 @@ from mtt_runtime.errors import InputError, finite_number
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
 IMAGE_EXTENSIONS: tuple[str, ...] = (".jpg", ".jpeg", ".png", ".bmp")
+# An OTB sequence folder's ground truth, beside its img/ folder (or its frames).
+OTB_GROUND_TRUTH = "groundtruth_rect.txt"
 DEFAULT_FPS = 30.0
 VIDEO_FOURCC: dict[str, str] = {".mp4": "mp4v", ".avi": "MJPG"}
 
@@ -174,7 +177,8 @@ class FrameSource(_ClosedOnExit):
     Attributes: ``name`` (file stem, sequence folder name or ``camera<N>``), ``kind``
     (``"video"``, ``"folder"`` or ``"camera"``), ``fps`` (30.0 when unknown), ``frame_count``
     (source positions, bad frames included; None when unknown, e.g. a camera; a video's count is
-    what its header announces).
+    what its header announces), ``positions`` (positions passed so far, skipped ones included:
+    after iteration, the frame count as read).
 
     Iterating a file or folder again starts over at frame 0; a camera just goes on. Use as a
     context manager (or call :meth:`close`) to release the capture.
@@ -194,6 +198,7 @@ class FrameSource(_ClosedOnExit):
         self.fps = fps
         self.frame_count = frame_count
         self._on_bad_frame = on_bad_frame or _default_bad_frame_callback(name)
+        self.positions = 0
         self._rewindable = rewindable
         self._stream: Iterator[Frame] | None = None
         # Frames pulled from the stream (by first_frame) that iteration has not handed out yet.
@@ -293,6 +298,7 @@ class FrameSource(_ClosedOnExit):
             ok, raw = capture.read()
             image = _to_bgr(raw) if ok else None
             if image is not None:
+                self.positions = index + 1
                 for bad in failed:
                     self._report(bad, "could not be decoded")
                 failed.clear()
@@ -304,6 +310,8 @@ class FrameSource(_ClosedOnExit):
                 break
             failed.append(index)
             index += 1
+            # Failed reads are positions too: a truncated file's last frames are skipped frames.
+            self.positions = index
         if failed and yielded:
             self._report(failed[0], ended_early(failed[0]))
 
@@ -392,6 +400,7 @@ class _FolderSource(FrameSource):
     def _generate(self) -> Iterator[Frame]:
         shape: tuple[int, ...] | None = None
         for index, path in enumerate(self.image_paths):
+            self.positions = index + 1
             image, reason = _read_image(path)
             if image is None:
                 self._report(index, f"{path.name}: {reason}")
@@ -494,6 +503,28 @@ def open_source(
     return source
 
 
+def source_files(spec: str | os.PathLike[str]) -> list[Path]:
+    """The files a source reads and the ground truth that comes with it: a folder's frames and
+    OTB ground truth (beside them, or beside their img/ folder), a video's ``.gt.txt``. None of
+    them may be an output. Empty for a camera or a path that does not exist."""
+    text = os.fspath(spec)
+    path = Path(text).expanduser()
+    if re.fullmatch(r"[0-9]+", text) or not path.exists():
+        return []
+    if not path.is_dir():
+        return [path, path.with_name(path.name + ".gt.txt")]
+    try:
+        images = _list_images(path)
+        if not images and (path / "img").is_dir():
+            images = _list_images(path / "img")
+    except InputError:  # unreadable: open_source says so
+        images = []
+    beside = [path / OTB_GROUND_TRUTH]
+    if path.name == "img":  # an OTB sequence's frame folder: its ground truth is one up
+        beside.append(path.parent / OTB_GROUND_TRUTH)
+    return [*images, *beside]
+
+
 def _open_folder(folder: Path, on_bad_frame: BadFrameCallback | None) -> _FolderSource:
     if not os.access(folder, os.R_OK | os.X_OK):
         raise InputError(f"{folder}: permission denied")
@@ -548,18 +579,14 @@ def parse_box(text: str) -> tuple[float, float, float, float]:
 def check_box_in_frame(
     box: tuple[float, float, float, float] | np.ndarray, frame_shape: tuple[int, ...]
 ) -> None:
-    """Raise InputError unless ``box`` (x,y,w,h) overlaps a frame of shape (H, W[, C]).
+    """Raise InputError unless ``box`` (x,y,w,h) can start a track in a frame of shape
+    (H, W[, C]): the tracker's own rule (:func:`mtt_runtime.crop.box_problem`), in one line.
 
     A box partly outside the frame is accepted: targets entering the view are legitimate.
     """
-    height, width = int(frame_shape[0]), int(frame_shape[1])
-    x, y, w, h = (float(v) for v in box)
-    shown = f"{x:g},{y:g},{w:g},{h:g}"
-    # Checked here too: NaN would pass every comparison below and slip through.
-    if not all(math.isfinite(v) for v in (x, y, w, h)) or w <= 0 or h <= 0:
-        raise InputError(f"invalid box {shown}: needs finite values and positive width/height")
-    if x >= width or y >= height or x + w <= 0 or y + h <= 0:
-        raise InputError(f"box {shown} lies entirely outside the {width}x{height} frame")
+    problem = box_problem(box, frame_shape)
+    if problem:
+        raise InputError(problem)
 
 
 def read_boxes(path: str | os.PathLike[str]) -> np.ndarray:
@@ -588,7 +615,7 @@ def read_boxes(path: str | os.PathLike[str]) -> np.ndarray:
             what = "empty line" if not fields else f"{len(fields)} fields"
             raise InputError(f"{file}:{number}: expected x,y,w,h, got {what}")
         try:
-            values = [float(field) for field in fields]
+            values = [plain_float(field) for field in fields]
         except ValueError:
             raise InputError(f"{file}:{number}: not a number in {line.strip()!r}") from None
         if any(math.isinf(v) for v in values):
