@@ -32,7 +32,7 @@ def _one_error_line(prog: str, result) -> str:
 
 @pytest.mark.parametrize("prog", sorted(_SCRIPTS))
 def test_unknown_option_is_one_line(prog: str) -> None:
-    assert len(_SCRIPTS) == 8
+    assert len(_SCRIPTS) == 9
     result = CliRunner().invoke(_command(_SCRIPTS[prog]), ["--no-such-option"])
     assert "--no-such-option" in _one_error_line(prog, result)
 

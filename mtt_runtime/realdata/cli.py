@@ -16,7 +16,7 @@ import click
 
 from mtt_runtime.defaults import mtt_home
 from mtt_runtime.errors import InputError
-from mtt_runtime.frontends.cli_support import user_errors
+from mtt_runtime.frontends.cli_support import MttGroup, user_errors
 
 from .fetch import fetch
 from .manifest import DATA_DIR_NAME, DataManifest, read_manifest
@@ -55,7 +55,7 @@ def summary_markdown(manifest: DataManifest) -> str:
     return "\n".join(lines) + "\n"
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group("mtt-data", cls=MttGroup)
 def data_main() -> None:
     """Real imagery for training and evaluation, from Debian packages."""
 
