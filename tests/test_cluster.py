@@ -140,10 +140,14 @@ def test_a_sequence_that_raises_twice_is_skipped_and_the_summary_says_why(
     class ShakyMtt(Shaky):  # what mtt-eval reads of an MttFactory, on a fake tracker
         model_dir: str = ""
         constants: tuple = ()
+        threads: int = 1
+        precision: str = "fp32"
 
-    def shaky_factory(model_dir: str, name: str, constants: tuple) -> Shaky:
+    def shaky_factory(model_dir: str, name: str, constants: tuple, threads: int,
+                      precision: str) -> Shaky:
         return ShakyMtt(str(tmp_path / "marker"), victim, always=True, raises=True, name=name,
-                        model_dir=model_dir, constants=constants)
+                        model_dir=model_dir, constants=constants, threads=threads,
+                        precision=precision)
 
     monkeypatch.setattr(cli, "MttFactory", shaky_factory)
     model = tmp_path / "model"
