@@ -299,6 +299,28 @@ def test_mtt_eval_refuses_several_values_without_sweep(tmp_path: Path) -> None:
         "mtt-eval: error: --constant lr: several values need --sweep")
 
 
+def test_a_precision_axis_gives_each_point_its_engine(tmp_path: Path) -> None:
+    from mtt_runtime.evaluation.sweep import grid_points, model_axis, precision_axis
+
+    axes = [model_axis([tmp_path / "m"]), *parse_constant_axes(["lr=0.1,0.2"]),
+            precision_axis("fp32,int8")]
+    points = grid_points(axes, tmp_path / "out", threads=2)
+    assert [(p.factory.precision, dict(p.factory.constants)) for p in points] == [
+        ("fp32", {"lr": 0.1}), ("int8", {"lr": 0.1}), ("fp32", {"lr": 0.2}),
+        ("int8", {"lr": 0.2})]
+    assert len({p.results_dir for p in points}) == 4 and all(p.factory.threads == 2
+                                                             for p in points)
+    with pytest.raises(InputError, match="not a precision"):
+        precision_axis("fp32,fp16")
+    with pytest.raises(InputError, match="each precision once"):
+        precision_axis("fp32,fp32")
+    done = subprocess.run([sys.executable, "-m", "mtt_runtime.evaluation.cli", "--suite", "tiny",
+                           "--precision", "fp32,bf16", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and done.stderr.strip().splitlines()[-1] == (
+        "mtt-eval: error: --precision: several precisions need --sweep")
+
+
 def test_tracker_takes_constant_overrides(small_model_dir: Path) -> None:
     from mtt_runtime.tracker import Tracker
 

@@ -21,6 +21,7 @@ import dataclasses
 import json
 import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,7 @@ from mtt_runtime.engine_factory import preflight
 from mtt_runtime.errors import InputError, MttError
 from mtt_runtime.frontends.cli_support import NUMBER, MttCommand, user_errors
 from mtt_runtime.manifest import MANIFEST_NAME
-from mtt_runtime.precision import PRECISIONS, check_precision
+from mtt_runtime.precision import PRECISIONS
 from mtt_runtime.threads import check_threads
 
 from .backend import BACKENDS, Backend, make_backend
@@ -47,6 +48,7 @@ from .sweep import (
     grid_points,
     model_axis,
     parse_constant_axes,
+    precision_axis,
     run_sweep,
     sweep_document,
     sweep_markdown,
@@ -154,7 +156,7 @@ def write_outputs(
               help="Engine threads in each process, at most the usable cores.")
 @click.option("--precision", default="fp32", show_default=True,
               help=f"Network precision: {' | '.join(PRECISIONS)} (bf16 runs on OpenVINO; int8 "
-                   "needs the model's int8 graphs).")
+                   "needs the model's int8 graphs); with --sweep, a list: fp32,bf16.")
 @click.option("--compare", multiple=True, metavar="[NAME=]DIR",
               help="Score another tracker's result folder (<sequence>.txt files) beside ours; "
                    "repeatable.")
@@ -202,7 +204,10 @@ def eval_main(
     if no_track and not compare:
         raise InputError("--no-track needs at least one --compare folder to score")
     check_threads(threads, "--threads")
-    check_precision(precision, "--precision")
+    precisions = precision_axis(precision)
+    if len(precisions.values) > 1 and not sweep:
+        raise InputError("--precision: several precisions need --sweep")
+    precision = precisions.values[0]
     axes = _constant_axes(constant_items, tau, sweep, len(models))
     if sweep and (compare or no_track):
         raise InputError("--sweep scores its own settings: --compare and --no-track are for "
@@ -211,15 +216,15 @@ def eval_main(
     dataset = _open_dataset(dataset_dir, suite, cache, layout, sequences)
     # Everything the user named is read before any tracking time is spent.
     others = _read_compared(compare, dataset, set() if no_track else {tracker_name})
-    model_dirs = [] if no_track else [_check_model(m, precision, threads)
+    model_dirs = [] if no_track else [_check_model(m, precisions.values, threads)
                                       for m in models or (None,)]
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"--out {out}: cannot create folder ({exc.strerror or exc})") from None
     if sweep:
-        _sweep(dataset, [model_axis(model_dirs), *axes], tracker_name, out, backend, quiet,
-               threads, precision)
+        _sweep(dataset, [model_axis(model_dirs), *axes, precisions], tracker_name, out, backend,
+               quiet, threads, precision)
         return
 
     evaluations: list[TrackerEvaluation] = []
@@ -279,12 +284,13 @@ def _read_compared(compare: tuple[str, ...], dataset: Dataset,
     return others
 
 
-def _check_model(model: Path | None, precision: str, threads: int) -> Path:
+def _check_model(model: Path | None, precisions: Sequence[str], threads: int) -> Path:
     model_dir = resolve_model_dir(model)
     if not (model_dir / MANIFEST_NAME).is_file():
         raise InputError(f"--model {model_dir}: no {MANIFEST_NAME} (not an exported model)")
-    for note in preflight(model_dir, precision, threads):
-        click.echo(f"{PROG}: note: {note}", err=True)
+    for precision in precisions:
+        for note in preflight(model_dir, precision, threads):
+            click.echo(f"{PROG}: note: {note}", err=True)
     return model_dir
 
 

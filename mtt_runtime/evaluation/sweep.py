@@ -5,8 +5,8 @@ every (setting, sequence) pair a task of one run on one backend, scored into one
     mtt-eval DATASET --sweep --model a/ --model b/ --backend ray --address HEAD:PORT
 
 A constant is applied at run time (``Tracker(constants=...)``): the manifest is not touched, so
-one exported model serves every value. A "precision" is a model folder too (the runtime has no
-precision switch of its own: export each precision to a folder and sweep over the folders).
+one exported model serves every value; so is a precision (``--precision fp32,bf16``), which
+picks the engine for the same folder.
 Each point's result files go to ``OUT/<point>/results/``; the table to ``OUT/sweep.md`` and
 ``OUT/sweep.json``.
 """
@@ -22,6 +22,7 @@ from typing import Any, TextIO
 
 from mtt_runtime.constants import TUNABLE_CONSTANTS, constant_spec
 from mtt_runtime.errors import InputError, finite_number
+from mtt_runtime.precision import check_precision
 
 from .backend import Backend
 from .datasets import Dataset
@@ -29,6 +30,7 @@ from .ope import TrackerEvaluation, evaluate, json_number, load_results
 from .runner import DatasetRun, MttFactory, TrackerFactory, memory_update_rate, run_fps, run_grid
 
 MODEL_AXIS = "model"
+PRECISION_AXIS = "precision"
 
 
 @dataclass(frozen=True)
@@ -94,6 +96,15 @@ def parse_constant_axes(items: Sequence[str]) -> list[SweepAxis]:
     return axes
 
 
+def precision_axis(text: str) -> SweepAxis:
+    """``"fp32,bf16"`` -> the precision axis, each value checked; one-line error otherwise."""
+    labels = tuple(p.strip() for p in text.split(",") if p.strip())
+    if not labels or len(set(labels)) != len(labels):
+        raise InputError(f"--precision {text!r}: give each precision once")
+    return SweepAxis(PRECISION_AXIS, labels,
+                     tuple(check_precision(p, "--precision") for p in labels))
+
+
 def model_axis(models: Sequence[Path]) -> SweepAxis:
     """Model folders, labelled by their names (numbered where two share one)."""
     names = [Path(m).resolve().name or str(m) for m in models]
@@ -104,9 +115,9 @@ def model_axis(models: Sequence[Path]) -> SweepAxis:
 
 def grid_points(axes: Sequence[SweepAxis], out: Path, name: str = "MT-Track", threads: int = 1,
                 precision: str = "fp32") -> list[SweepPoint]:
-    """Every combination of the axes' values (the first axis slowest) as MT-Track points at
-    ``precision`` with ``threads`` engine threads; the model axis must be there (a single
-    folder is an axis of one value)."""
+    """Every combination of the axes' values (the first axis slowest) as MT-Track points with
+    ``threads`` engine threads, at the precision axis's value or else ``precision``; the model
+    axis must be there (a single folder is an axis of one value)."""
     model = next((a for a in axes if a.name == MODEL_AXIS), None)
     if model is None:
         raise ValueError("a sweep needs the model axis")
@@ -114,12 +125,14 @@ def grid_points(axes: Sequence[SweepAxis], out: Path, name: str = "MT-Track", th
     for combination in itertools.product(*(range(len(a.labels)) for a in axes)):
         chosen = {a.name: i for a, i in zip(axes, combination, strict=True)}
         constants = tuple((a.name, float(a.values[chosen[a.name]]))
-                          for a in axes if a.name != MODEL_AXIS)
+                          for a in axes if a.name not in (MODEL_AXIS, PRECISION_AXIS))
+        point_precision = next((str(a.values[chosen[a.name]]) for a in axes
+                                if a.name == PRECISION_AXIS), precision)
         # Only what varies names the point; a model given once is not a setting of it.
         settings = tuple((a.name, a.labels[chosen[a.name]]) for a in axes if len(a.labels) > 1)
         folder = "_".join(f"{k}={v}" for k, v in settings) or "default"
         factory = MttFactory(str(model.values[chosen[MODEL_AXIS]]), name=name,
-                             constants=constants, threads=threads, precision=precision)
+                             constants=constants, threads=threads, precision=point_precision)
         points.append(SweepPoint(settings, factory, out / folder / "results"))
     return points
 
