@@ -326,14 +326,11 @@ def test_runner_goes_on_past_a_sequence_it_cannot_track(tmp_path: Path) -> None:
     text.write_text("not a video\n" * 20)
     broken = Sequence("broken", text, data.sequences[0].gt_path, data.sequences[0].frames)
     data = replace(data, sequences=(data.sequences[0], broken, data.sequences[1]))
-    failed: dict[str, str] = {}
-    runs = run_dataset(data, _EchoFactory(), tmp_path / "res", workers=1, progress=False,
-                       failed=failed)
+    runs = run_dataset(data, _EchoFactory(), tmp_path / "res", workers=1, progress=False)
     assert set(runs) == {data.sequences[0].name, data.sequences[2].name}
-    assert set(failed) == {"broken"} and "not a video OpenCV can read" in failed["broken"]
+    assert set(runs.skipped) == {"broken"}
+    assert "not a video OpenCV can read" in runs.skipped["broken"]
     assert sorted(p.stem for p in (tmp_path / "res").iterdir()) == sorted(runs)
-    with pytest.raises(InputError, match="not a video"):  # without failed=: as before
-        run_dataset(data, _EchoFactory(), tmp_path / "res2", workers=1, progress=False)
 
 
 def _truncated_avi(clip: Clip, path: Path, keep: int) -> Path:

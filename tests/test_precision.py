@@ -252,9 +252,8 @@ def _run_main():
 @pytest.mark.parametrize("threads", ["1000", "2147483648"])
 def test_threads_above_the_cores_are_one_line_errors_in_every_command(threads, small_model_dir,
                                                                       tmp_path):
-    from mtt_runtime.bench_cli import bench_main
-
     from mtt_runtime.evaluation.cli import eval_main
+    from mtt_runtime.profiler.cli import bench_main
 
     commands = [
         (_run_main(), ["x.mp4", "--init", "1,1,4,4", "--model", small_model_dir]),

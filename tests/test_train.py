@@ -135,7 +135,7 @@ def test_training_starts_from_the_given_network_and_leaves_it_alone(small_model,
         train(dataclasses.replace(cfg, scale_jitter=0.4), tmp_path / "run", log=lambda _: None)
     lines: list[str] = []
     train(cfg, tmp_path / "run", log=lines.append)
-    assert lines == ["resumed at step 1"]
+    assert [line for line in lines if not line.startswith("precision:")] == ["resumed at step 1"]
 
 
 @pytest.mark.parametrize("changes, message", [

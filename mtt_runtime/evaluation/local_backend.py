@@ -145,8 +145,8 @@ class LocalBackend:
                     try:
                         run = cache.run(task.factory, factories[task.factory], task.sequence,
                                         lambda frames, t=task: events.frames(t, frames))
-                    except MttError:
-                        raise
+                    except MttError as exc:  # this sequence's own (a video it cannot read)
+                        events.failed(task, str(exc))
                     except Exception as exc:
                         if attempts.another(task):
                             events.frames(task, 0)
@@ -216,8 +216,8 @@ class _Pool:
                 slot.task = None
                 if kind == "done":
                     events.done(task, value)
-                elif kind == "user_error":
-                    raise value
+                elif kind == "user_error":  # not retried: it would fail the same way again
+                    events.failed(task, str(value))
                 else:
                     self._fail(task, value, events, queue)
         except (EOFError, OSError):

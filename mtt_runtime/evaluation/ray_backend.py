@@ -261,8 +261,9 @@ class _Dispatch:
         except exceptions.RayError as exc:  # its worker died on its last attempt
             self.events.failed(task, describe_failure(exc))
             return
-        if kind == "user_error":
-            raise value
+        if kind == "user_error":  # not retried: it would fail the same way again
+            self.events.failed(task, str(value))
+            return
         self.events.done(task, value)
 
     def cancel(self) -> None:

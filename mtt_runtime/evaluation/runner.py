@@ -261,10 +261,9 @@ def run_dataset(
 
     ``workers``: processes of the default local backend (default: one per core; 1 runs in
     this process); ``backend`` another backend instead. With several workers the factory is
-    called once here first, so a bad model fails at once with its own one-line error.
-    ``failed``: where given, a sequence that cannot be tracked (an unreadable video, a first
-    box outside its frame: an MttError) is recorded there, name -> message, and the others
-    go on; otherwise its error ends the run.
+    called once here first, so a bad model fails at once with its own one-line error. A
+    sequence that cannot be tracked (a video it cannot read, a first box outside its frame)
+    is listed in the result's ``skipped`` with its error, and the others go on.
     """
     if backend is not None and workers is not None:
         raise ValueError("give workers or a backend, not both")
