@@ -50,6 +50,10 @@ class ClusterError(MttError):
     """Ray missing, or a cluster that cannot be reached; one line."""
 
 
+class NotOnNodeError(InputError):
+    """A node that cannot read the dataset: every sequence would fail there, so the run stops."""
+
+
 def import_ray() -> Any:
     try:
         import ray
@@ -76,7 +80,7 @@ def _track(factory: TrackerFactory, key: str, bundle: tuple[str, list[Any]] | No
     cv2.setNumThreads(1)
     source = Path(task.sequence.source)
     if not source.exists():
-        return ("user_error", InputError(
+        return ("user_error", NotOnNodeError(
             f"{source}: not found on node {socket.gethostname()}; with --backend ray every node "
             "reads the dataset at the same path (a shared file system)"))
 
@@ -261,6 +265,8 @@ class _Dispatch:
         except exceptions.RayError as exc:  # its worker died on its last attempt
             self.events.failed(task, describe_failure(exc))
             return
+        if isinstance(value, NotOnNodeError):
+            raise value
         if kind == "user_error":  # not retried: it would fail the same way again
             self.events.failed(task, str(value))
             return
