@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from broken_videos import truncated_avi
 
 from mtt_runtime.errors import InputError
 from mtt_runtime.evaluation import plots
@@ -44,7 +45,6 @@ from mtt_runtime.synthetic.clips import (
     LOW_RESOLUTION,
     MOTION_BLUR,
     OUT_OF_VIEW,
-    Clip,
     ClipSpec,
     generate_clip,
     write_otb_sequence,
@@ -333,19 +333,6 @@ def test_runner_goes_on_past_a_sequence_it_cannot_track(tmp_path: Path) -> None:
     assert sorted(p.stem for p in (tmp_path / "res").iterdir()) == sorted(runs)
 
 
-def _truncated_avi(clip: Clip, path: Path, keep: int) -> Path:
-    """An MJPG .avi of ``clip`` cut off inside frame ``keep`` (its header still counts all)."""
-    write_video(clip, path)
-    data = path.read_bytes()
-    chunks, start = [], 0
-    while (pos := data.find(b"00dc", start)) >= 0:
-        if data[pos + 8 : pos + 10] == b"\xff\xd8":
-            chunks.append(pos)
-        start = pos + 4
-    path.write_bytes(data[: chunks[keep] + 100])
-    return path
-
-
 def test_mtt_eval_skips_what_it_cannot_read_and_scores_the_rest(small_model_dir: Path,
                                                                tmp_path: Path) -> None:
     from click.testing import CliRunner
@@ -357,7 +344,7 @@ def test_mtt_eval_skips_what_it_cannot_read_and_scores_the_rest(small_model_dir:
     root.mkdir()
     gt = "".join(",".join(f"{v:.3f}" for v in b) + "\n" for b in clip.boxes)
     write_video(clip, root / "good.avi")
-    _truncated_avi(clip, root / "cut.avi", keep=3)
+    truncated_avi(clip, root / "cut.avi", keep=3)
     (root / "text.mp4").write_text("not a video\n" * 20)
     write_video(clip, root / "nogt.avi")
     (root / "nogt.avi.gt.txt").write_bytes(b"\x00\xff" * 50)

@@ -23,6 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
+from broken_videos import truncated_avi
 from click.testing import CliRunner, Result
 from diskfull import file_size_limit, no_space_error
 
@@ -509,19 +510,6 @@ def test_a_saved_video_that_does_not_read_back_keeps_nothing(
 # -- frames that fail: line i stays frame i ----------------------------------------------------
 
 
-def _truncated_avi(clip: Clip, path: Path, keep: int) -> Path:
-    """An MJPG .avi of ``clip`` cut off inside frame ``keep`` (its header still counts all)."""
-    write_video(clip, path)
-    data = path.read_bytes()
-    chunks, start = [], 0
-    while (pos := data.find(b"00dc", start)) >= 0:
-        if data[pos + 8 : pos + 10] == b"\xff\xd8":
-            chunks.append(pos)
-        start = pos + 4
-    path.write_bytes(data[: chunks[keep] + 100])
-    return path
-
-
 def test_frames_that_fail_at_the_end_keep_their_lines(
     model_dir: Path, clip: Clip, data: Path, tmp_path: Path
 ) -> None:
@@ -532,7 +520,7 @@ def test_frames_that_fail_at_the_end_keep_their_lines(
     shutil.copytree(data / "seq", resized)
     for path in sorted((resized / "img").iterdir())[3:]:
         cv2.imwrite(str(path), cv2.resize(cv2.imread(str(path)), (160, 120)))
-    truncated = _truncated_avi(clip, tmp_path / "cut.avi", keep=3)
+    truncated = truncated_avi(clip, tmp_path / "cut.avi", keep=3)
     for source, skipped, warning in (
         (last, [5], "frame 5 skipped: 0006.jpg: not a decodable image"),
         (resized, [3, 4, 5], "frame 3 skipped: 0004.jpg: size 160x120 differs"),
