@@ -8,8 +8,8 @@ from pathlib import Path
 
 import click
 
-from mtt_runtime.constants import TUNABLE_CONSTANTS
-from mtt_runtime.errors import InputError, finite_number
+from mtt_runtime.constants import parse_constant_options
+from mtt_runtime.errors import InputError
 from mtt_runtime.frontends.cli_support import (
     MttCommand,
     MttGroup,
@@ -28,23 +28,6 @@ from .checkpoint import (
 )
 from .config import ModelConfig
 from .model import tracking_constants
-
-
-def parse_constants(items: tuple[str, ...]) -> dict[str, float]:
-    """``("window_influence=0.2", ...)`` -> ``{"window_influence": 0.2}``; one-line errors."""
-    out: dict[str, float] = {}
-    for item in items:
-        name, sep, text = item.partition("=")
-        name = name.strip()
-        if not sep or not name:
-            raise InputError(f"--constant {item!r}: expected NAME=VALUE")
-        if name not in TUNABLE_CONSTANTS:
-            raise InputError(f"--constant {name}: not a tunable constant (one of "
-                             f"{', '.join(TUNABLE_CONSTANTS)})")
-        if name in out:
-            raise InputError(f"--constant {name}: given twice")
-        out[name] = finite_number(text.strip(), f"--constant {name}")
-    return out
 
 
 def _load(ckpt: Path, allow_partial: bool):
@@ -176,7 +159,8 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     """
     from .export import ExportError, export_model, prepare_destination
 
-    overrides = parse_constants(constants)
+    overrides = {name: values[0]
+                 for name, (_, values) in parse_constant_options(constants).items()}
     calibration = _calibration(precision, calibrate, calibrate_frames)
     prepare_destination(out, force)  # refuse early, before the slow checkpoint load
     if check_frames < 2:

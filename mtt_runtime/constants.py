@@ -9,10 +9,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
+
+from .errors import InputError, finite_number
 
 
 @dataclass(frozen=True)
@@ -169,3 +172,41 @@ _SPECS: dict[str, ConstantSpec] = {
 # from the network.
 TUNABLE_CONSTANTS: tuple[str, ...] = tuple(n for n, s in _SPECS.items() if s.tunable)
 OPTIONAL_FIELDS: frozenset[str] = frozenset(n for n, s in _SPECS.items() if s.optional)
+
+
+def parse_constant_options(items: Sequence[str], *, lists: bool = False
+                           ) -> dict[str, tuple[tuple[str, ...], tuple[float, ...]]]:
+    """``--constant NAME=VALUE`` options -> ``{name: (labels, values)}`` in the order given: one
+    value per constant, or with ``lists`` a comma list of distinct values (``lr=0.05,0.08``, a
+    sweep's settings), each label as the user wrote it. Every name must be a tunable constant,
+    given once, and every value a finite number within the constant's bounds; one-line
+    InputError otherwise."""
+    out: dict[str, tuple[tuple[str, ...], tuple[float, ...]]] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise InputError(f"--constant {item!r}: expected "
+                             f"{'NAME=VALUE[,VALUE...]' if lists else 'NAME=VALUE'}")
+        if name not in TUNABLE_CONSTANTS:
+            raise InputError(f"--constant {name}: not a tunable constant (one of "
+                             f"{', '.join(TUNABLE_CONSTANTS)})")
+        if name in out:
+            raise InputError(f"--constant {name}: given twice" + (
+                f" (list its values: {name}=V1,V2)" if lists else ""))
+        if lists:
+            labels = tuple(p.strip() for p in text.split(",") if p.strip())
+            if not labels:
+                raise InputError(f"--constant {name}: no value given")
+        else:
+            labels = (text.strip(),)
+        values = tuple(finite_number(label, f"--constant {name}") for label in labels)
+        if len(set(values)) != len(values):
+            raise InputError(f"--constant {name}: a value is given twice")
+        for value in values:
+            try:
+                constant_spec(name).check(name, value)
+            except ValueError as exc:
+                raise InputError(f"--constant {exc}") from None
+        out[name] = (labels, values)
+    return out

@@ -10,6 +10,8 @@ import click
 import pytest
 from click.testing import CliRunner
 
+from mtt_runtime.constants import parse_constant_options
+from mtt_runtime.errors import InputError
 from mtt_runtime.frontends.cli_support import NUMBER
 
 # Every console script the package installs (pyproject.toml's [project.scripts]).
@@ -78,3 +80,40 @@ def test_number_option_reads_plain_numbers() -> None:
         click.echo(repr(x))
 
     assert CliRunner().invoke(command, ["--x", "-2.5e1"]).output == "-25.0\n"
+
+
+# --constant NAME=VALUE (mtt-export: one value each) and NAME=V1,V2 (mtt-eval: a list each)
+@pytest.mark.parametrize("items, lists, message", [
+    (["window_influence"], False, "expected NAME=VALUE"),
+    (["lr"], True, "expected NAME=VALUE[,VALUE...]"),
+    (["search_size=300"], False, "not a tunable constant"),
+    (["score_size=9"], True, "not a tunable constant"),
+    (["penalty_k=abc"], False, "'abc' is not a number"),
+    (["lr=abc"], True, "'abc' is not a number"),
+    (["lr=0.1,0.2"], False, "'0.1,0.2' is not a number"),
+    (["tau=nan"], False, "finite"),
+    (["lr=0.1", "lr=0.2"], False, "lr: given twice"),
+    (["lr=0.1", "lr=0.2"], True, "given twice (list its values: lr=V1,V2)"),
+    (["lr="], True, "no value given"),
+    (["lr=0.1,0.1"], True, "a value is given twice"),
+    (["window_influence=1.5"], False, "window_influence must lie in [0, 1]"),
+    (["lr=5"], False, "lr must lie in [0, 1], got 5"),
+    (["lr=0.1,2"], True, "lr must lie in [0, 1], got 2"),
+    (["penalty_k=-1"], False, "penalty_k must be non-negative"),
+    (["motion_lead=1.5"], False, "motion_lead must lie in [0, 1]"),
+    (["search_per_step=-2"], True, "search_per_step must be non-negative"),
+    (["max_search_widening=0.5"], False, "max_search_widening must be at least 1"),
+])
+def test_constant_options_are_refused_in_one_line(items: list[str], lists: bool,
+                                                  message: str) -> None:
+    with pytest.raises(InputError) as caught:
+        parse_constant_options(items, lists=lists)
+    text = str(caught.value)
+    assert text.startswith("--constant ") and message in text and "\n" not in text
+
+
+def test_constant_options_keep_the_order_and_the_labels_given() -> None:
+    assert parse_constant_options([" tau = 1.5 ", "lr=0.08"]) == {
+        "tau": (("1.5",), (1.5,)), "lr": (("0.08",), (0.08,))}
+    assert parse_constant_options(["lr=0.10, 0.2", "tau=-1e6"], lists=True) == {
+        "lr": (("0.10", "0.2"), (0.1, 0.2)), "tau": (("-1e6",), (-1e6,))}

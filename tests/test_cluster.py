@@ -23,7 +23,7 @@ from mtt_runtime.evaluation.local_backend import LocalBackend
 from mtt_runtime.evaluation.model_bundle import materialise, pack_folder
 from mtt_runtime.evaluation.runner import run_dataset
 from mtt_runtime.evaluation.suite import ensure_suite
-from mtt_runtime.evaluation.sweep import parse_constant_axes
+from mtt_runtime.evaluation.sweep import constant_axes
 
 HAS_RAY = importlib.util.find_spec("ray") is not None
 requires_ray = pytest.mark.skipif(not HAS_RAY,
@@ -276,20 +276,6 @@ def test_model_bundle_is_laid_out_once_per_digest(tmp_path: Path) -> None:
 # -- sweeps -----------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("items, message", [
-    (["lr=0.1,0.1"], "a value is given twice"),
-    (["lr=2"], "lr must lie in [0, 1], got 2"),
-    (["score_size=9"], "not a tunable constant"),
-    (["lr=0.1", "lr=0.2"], "given twice"),
-    (["lr="], "no value given"),
-    (["lr=abc"], "'abc' is not a number"),
-])
-def test_sweep_constants_are_checked_before_tracking(items: list[str], message: str) -> None:
-    with pytest.raises(InputError) as caught:
-        parse_constant_axes(items)
-    assert message in str(caught.value) and "\n" not in str(caught.value)
-
-
 def test_mtt_eval_refuses_several_values_without_sweep(tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, "-m", "mtt_runtime.evaluation.cli", "--suite", "tiny",
                            "--constant", "lr=0.1,0.2", "--out", str(tmp_path)],
@@ -302,7 +288,7 @@ def test_mtt_eval_refuses_several_values_without_sweep(tmp_path: Path) -> None:
 def test_a_precision_axis_gives_each_point_its_engine(tmp_path: Path) -> None:
     from mtt_runtime.evaluation.sweep import grid_points, model_axis, precision_axis
 
-    axes = [model_axis([tmp_path / "m"]), *parse_constant_axes(["lr=0.1,0.2"]),
+    axes = [model_axis([tmp_path / "m"]), *constant_axes(["lr=0.1,0.2"]),
             precision_axis("fp32,int8")]
     points = grid_points(axes, tmp_path / "out", threads=2)
     assert [(p.factory.precision, dict(p.factory.constants)) for p in points] == [
@@ -363,7 +349,7 @@ def test_sweep_on_ray_matches_the_local_pool(
 ) -> None:
     from mtt_runtime.evaluation.sweep import grid_points, model_axis, run_sweep
 
-    axes = [model_axis([small_model_dir]), *parse_constant_axes(["tau=-1e6,1e6"])]
+    axes = [model_axis([small_model_dir]), *constant_axes(["tau=-1e6,1e6"])]
     local = run_sweep(tiny, grid_points(axes, tmp_path / "local"), LocalBackend(2), False)
     ray = run_sweep(tiny, grid_points(axes, tmp_path / "ray"), _ray_backend(), False)
     for a, b in zip(local, ray, strict=True):

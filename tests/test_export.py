@@ -273,17 +273,11 @@ def test_cli_reports_a_missing_parent(small_checkpoint, tmp_path: Path) -> None:
     assert "Traceback" not in result.stderr
 
 
+# Every message of the --constant parser: test_cli_support.py; here, that mtt-export reports
+# them in one line and writes nothing.
 @pytest.mark.parametrize("constant, message", [
-    ("window_influence", "expected NAME=VALUE"),
     ("search_size=300", "not a tunable constant"),
-    ("penalty_k=abc", "is not a number"),
-    ("tau=nan", "finite"),
     ("window_influence=1.5", "window_influence must lie in [0, 1]"),
-    ("lr=5", "lr must lie in [0, 1]"),
-    ("penalty_k=-1", "penalty_k must be non-negative"),
-    ("motion_lead=1.5", "motion_lead must lie in [0, 1]"),
-    ("search_per_step=-2", "search_per_step must be non-negative"),
-    ("max_search_widening=0.5", "max_search_widening must be at least 1"),
 ])
 def test_cli_rejects_bad_constants_before_writing(small_checkpoint, tmp_path: Path,
                                                   constant: str, message: str) -> None:

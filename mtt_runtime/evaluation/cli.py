@@ -45,9 +45,9 @@ from .scoring import PROTOCOLS
 from .suite import ensure_suite, suite_names
 from .sweep import (
     SweepAxis,
+    constant_axes,
     grid_points,
     model_axis,
-    parse_constant_axes,
     precision_axis,
     run_sweep,
     sweep_document,
@@ -298,11 +298,11 @@ def _constant_axes(items: tuple[str, ...], tau: float | None, sweep: bool,
                    models: int) -> list[SweepAxis]:
     """--constant (and --tau, a constant like the others) as axes; one value each unless
     --sweep."""
-    axes = parse_constant_axes(items)
+    axes = constant_axes(items)
     if tau is not None:
         if any(a.name == "tau" for a in axes):
             raise InputError("--tau and --constant tau: give one of them")
-        axes.append(parse_constant_axes([f"tau={tau!r}"])[0])
+        axes.append(constant_axes([f"tau={tau!r}"])[0])
     if not sweep:
         several = next((a for a in axes if len(a.values) > 1), None)
         if several is not None:

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from mtt_runtime.constants import TUNABLE_CONSTANTS, constant_spec
-from mtt_runtime.errors import InputError, finite_number
+from mtt_runtime.constants import parse_constant_options
+from mtt_runtime.errors import InputError
 from mtt_runtime.precision import check_precision
 
 from .backend import Backend
@@ -66,34 +66,11 @@ class PointResult:
     evaluation: TrackerEvaluation
 
 
-def parse_constant_axes(items: Sequence[str]) -> list[SweepAxis]:
-    """``("lr=0.05,0.08", "tau=3")`` -> one axis per constant, every value checked against
-    the constant's bounds; one-line InputError otherwise."""
-    axes: list[SweepAxis] = []
-    for item in items:
-        name, sep, text = item.partition("=")
-        name = name.strip()
-        if not sep or not name:
-            raise InputError(f"--constant {item!r}: expected NAME=VALUE[,VALUE...]")
-        if name not in TUNABLE_CONSTANTS:
-            raise InputError(f"--constant {name}: not a tunable constant (one of "
-                             f"{', '.join(TUNABLE_CONSTANTS)})")
-        if any(a.name == name for a in axes):
-            raise InputError(f"--constant {name}: given twice (list its values: "
-                             f"{name}=V1,V2)")
-        labels = tuple(p.strip() for p in text.split(",") if p.strip())
-        if not labels:
-            raise InputError(f"--constant {name}: no value given")
-        values = tuple(finite_number(label, f"--constant {name}") for label in labels)
-        if len(set(values)) != len(values):
-            raise InputError(f"--constant {name}: a value is given twice")
-        for value in values:
-            try:
-                constant_spec(name).check(name, value)
-            except ValueError as exc:
-                raise InputError(f"--constant {exc}") from None
-        axes.append(SweepAxis(name, labels, values))
-    return axes
+def constant_axes(items: Sequence[str]) -> list[SweepAxis]:
+    """``("lr=0.05,0.08", "tau=3")`` -> one axis per constant, its values checked by
+    ``parse_constant_options``; one-line InputError otherwise."""
+    return [SweepAxis(name, labels, values)
+            for name, (labels, values) in parse_constant_options(items, lists=True).items()]
 
 
 def precision_axis(text: str) -> SweepAxis:
