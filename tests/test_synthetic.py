@@ -287,22 +287,67 @@ def test_write_video_bad_path(tmp_path: Path) -> None:
         write_video(generate_clip(SMALL), tmp_path / "no" / "clip.mp4")
 
 
+def _mtt_clip() -> list[str]:
+    import sys
+
+    script = Path(sys.executable).with_name("mtt-clip")
+    return [str(script)] if script.is_file() else [
+        sys.executable, "-c", "from mtt_runtime.synthetic.cli import clip_main; clip_main()"]
+
+
 def test_mtt_clip_on_a_full_disk_keeps_nothing_new(tmp_path: Path) -> None:
     import subprocess
-    import sys
 
     from diskfull import file_size_limit
 
     old = tmp_path / "c.mp4"
     old.write_bytes(b"an earlier clip")
-    script = Path(sys.executable).with_name("mtt-clip")
-    command = [str(script)] if script.is_file() else [
-        sys.executable, "-c", "from mtt_runtime.synthetic.cli import clip_main; clip_main()"]
     # Room for a few frames only: OpenCV's writer then fails without a word.
-    proc = subprocess.run([*command, str(old), "--frames", "20"], capture_output=True,
+    proc = subprocess.run([*_mtt_clip(), str(old), "--frames", "20"], capture_output=True,
                           text=True, timeout=120, preexec_fn=file_size_limit(4096))
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.splitlines() == [
         f"mtt-clip: error: {old}: wrote 20 frames but 0 read back (codec problem or full disk?)"
     ]
     assert list(tmp_path.iterdir()) == [old] and old.read_bytes() == b"an earlier clip"
+
+
+@pytest.mark.parametrize("existing", [False, True])
+def test_mtt_clip_otb_on_a_full_disk_leaves_no_partial_folder(tmp_path: Path,
+                                                              existing: bool) -> None:
+    import subprocess
+
+    from diskfull import file_size_limit
+
+    out = tmp_path / "seq"
+    if existing:
+        out.mkdir()
+    # Room for part of the first image only: every JPEG write fails.
+    proc = subprocess.run([*_mtt_clip(), str(out), "--otb", "--frames", "20"],
+                          capture_output=True, text=True, timeout=120,
+                          preexec_fn=file_size_limit(4096))
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.splitlines() == [
+        f"mtt-clip: error: {out / 'img' / '0001.jpg'}: cannot write (File too large)"]
+    assert list(tmp_path.iterdir()) == ([out] if existing else [])  # no staging left either
+    assert not existing or list(out.iterdir()) == []
+
+
+def test_mtt_clip_otb_writes_a_new_or_empty_folder_only(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from mtt_runtime.synthetic.cli import clip_main
+
+    out = tmp_path / "seq"
+    out.mkdir()
+    result = CliRunner().invoke(clip_main, [str(out), "--otb", "--frames", "3"])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in (out / "img").iterdir()) == ["0001.jpg", "0002.jpg", "0003.jpg"]
+    assert len((out / "groundtruth_rect.txt").read_text().splitlines()) == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["seq"]
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    result = CliRunner().invoke(clip_main, [str(out), "--otb", "--frames", "4", "--seed", "1"])
+    assert result.exit_code == 2
+    assert result.stderr.splitlines() == [
+        f"mtt-clip: error: {out}: folder is not empty; choose a new or empty folder"]
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before

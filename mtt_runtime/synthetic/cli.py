@@ -6,10 +6,43 @@ from pathlib import Path
 
 import click
 
-from mtt_runtime.atomic_output import write_text
-from mtt_runtime.errors import InputError
+from mtt_runtime.atomic_output import OutputError, staged_folder, write_text
+from mtt_runtime.errors import InputError, MttError
 from mtt_runtime.frontends.cli_support import MttCommand, user_errors
-from mtt_runtime.synthetic.clips import ClipSpec, generate_clip, write_otb_sequence, write_video
+from mtt_runtime.synthetic.clips import (
+    Clip,
+    ClipSpec,
+    generate_clip,
+    write_otb_sequence,
+    write_video,
+)
+
+
+def _check_otb_destination(out: Path) -> None:
+    """A new folder, or an empty one: the sequence is the whole folder, so nothing of another
+    one is mixed in or replaced."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        raise InputError(f"{out}: folder is not empty; choose a new or empty folder")
+    if not out.parent.is_dir():
+        raise InputError(f"folder does not exist: {out.parent}")
+
+
+def _write_otb(clip: Clip, out: Path) -> None:
+    """The OTB folder built beside ``out`` and renamed onto it when complete: a failure (a full
+    disk) leaves no part of it, and ``out`` as it was."""
+    work: Path | None = None
+    try:
+        with staged_folder(out) as work:
+            write_otb_sequence(clip, work)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot write ({exc.strerror or exc})") from None
+    except MttError as exc:
+        if work is None:
+            raise
+        # The failing file's name as it would have been under OUT, not in the removed staging.
+        raise type(exc)(str(exc).replace(str(work), str(out))) from None
 
 
 @click.command("mtt-clip", cls=MttCommand)
@@ -24,7 +57,7 @@ from mtt_runtime.synthetic.clips import ClipSpec, generate_clip, write_otb_seque
 @user_errors("mtt-clip")
 def clip_main(out: Path, frames: int, seed: int, scale_change: float, distractor: bool,
               otb: bool) -> None:
-    """Write a seeded synthetic clip to OUT (.mp4/.avi, or an OTB folder with --otb).
+    """Write a seeded synthetic clip to OUT (.mp4/.avi, or with --otb a new or empty OTB folder).
 
     Beside a video it writes OUT.gt.txt (one x,y,w,h line per frame) and prints the first
     frame's box, ready for --init.
@@ -36,10 +69,12 @@ def clip_main(out: Path, frames: int, seed: int, scale_change: float, distractor
     """
     if frames < 2:
         raise InputError("--frames must be at least 2")
+    if otb:
+        _check_otb_destination(out)
     clip = generate_clip(ClipSpec(frames=frames, seed=seed, scale_change=scale_change,
                                   distractor=distractor))
     if otb:
-        write_otb_sequence(clip, out)
+        _write_otb(clip, out)
     else:
         if not out.parent.is_dir():
             raise InputError(f"folder does not exist: {out.parent}")
