@@ -325,10 +325,18 @@ def _print_summary(manifest, diffs, out: Path) -> None:
               help="Largest box corner difference that passes.")
 @click.option("--allow-partial", is_flag=True,
               help="Accept a TCTrack-lineage checkpoint holding only the shared parts.")
+@click.option("--arch", type=click.Choice(["mtt", "tctrack"]), default=None,
+              help="The checkpoint's network: MT-Track or TCTrack (default: the one its keys "
+                   "show); it must be the export's.")
 @user_errors("mtt-verify")
 def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_frames: int | None,
-                tau: float | None, tolerance_px: float, allow_partial: bool) -> None:
+                tau: float | None, tolerance_px: float, allow_partial: bool,
+                arch: str | None) -> None:
     """Track VIDEO with the PyTorch reference (CKPT) and the runtime (MODEL_DIR) side by side.
+
+    The reference for an MT-Track checkpoint is the runtime's own state machine on the PyTorch
+    model; for a TCTrack checkpoint it is TCTrack's tracker (its TCTrackTracker written out) on
+    the PyTorch model, so the runtime's crop and rules are checked too.
 
     \b
     Prints one JSON object on its last line:
@@ -342,13 +350,29 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
     \b
     Example:
       mtt-verify ckpt.pt model/ clip.mp4 --init 300,160,48,32 --frames 200
+      mtt-verify tctrack.pth tctrack-model/ clip.mp4 --init 300,160,48,32 --arch tctrack
     """
+    from mtt_runtime.manifest import load_manifest
+
     from .verify import TOLERANCE, compare_tracks
 
     box = parse_box_option(init_box)
     if max_frames is not None and max_frames < 1:
         raise InputError("--frames must be at least 1")
-    model = _load(ckpt, allow_partial)
+    if allow_partial and arch == "tctrack":
+        raise InputError("--allow-partial fills MT-Track's own parts; it does not apply to "
+                         "--arch tctrack")
+    exported = load_manifest(model_dir).extra.get("architecture", "mtt")
+    loaded = load_model(ckpt, arch, allow_partial)
+    _print_architecture(loaded, arch, allow_partial)
+    if allow_partial:
+        _print_partial(loaded.report)
+    if loaded.architecture != exported:
+        raise InputError(f"{ckpt} holds {loaded.architecture}, but {model_dir} is an export of "
+                         f"{exported}")
+    if tau is not None and exported == "tctrack":
+        raise InputError("--tau is MT-Track's memory threshold: TCTrack has no tau rule")
+    model = loaded.model
     report = compare_tracks(model, model_dir, video, box, max_frames=max_frames, tau=tau)
     click.echo(json.dumps(report))
     bad = report["max_box_diff_px"] > tolerance_px or any(

@@ -36,6 +36,7 @@ from mtt_runtime.manifest import (
     TensorSpec,
     sha256_of,
 )
+from mtt_runtime.state_wiring import TAU_RULE, StateWiring
 
 from .graph_stats import count_graph
 from .model import SEARCH_SIZE, TEMPLATE_SIZE, MTTrack, tracking_constants
@@ -195,43 +196,26 @@ def _package_version() -> str:
         return "unknown"
 
 
-def build_manifest(model: MTTrack, folder: Path, **constant_overrides: float) -> Manifest:
-    graphs: dict[str, GraphSpec] = {}
-    for plan in PLANS:
-        path = folder / f"{plan.name}.onnx"
-        proto = onnx.load(str(path))
-        stats = count_graph(proto, batch=1)
-        graphs[plan.name] = GraphSpec(
-            file=path.name,
-            sha256=sha256_of(path),
-            inputs=_tensor_specs(proto, proto.graph.input),
-            outputs=_tensor_specs(proto, proto.graph.output),
-            macs=stats.macs,
-            params=stats.params,
-        )
-
-    def shape_of(graph: str, name: str) -> tuple[int | str, ...]:
-        return graphs[graph].output(name).shape
-
+def state_wiring(shape_of: Callable[[str], tuple[int | str, ...]]) -> StateWiring:
+    """MT-Track's state and bindings; ``shape_of`` gives a template-graph output's shape."""
     embed, corr, refine = (p.name for p in PLANS)
     state = (
         *(
-            StateSpec(f"backbone_state{i}", "backbone", shape_of(embed, f"backbone_state{i}"),
+            StateSpec(f"backbone_state{i}", "backbone", shape_of(f"backbone_state{i}"),
                       "float32", f"{embed}:backbone_state{i}", f"{corr}:backbone_state{i}",
                       f"{corr}:backbone_state{i}_next")
             for i in (1, 2)
         ),
-        StateSpec("template", "template", shape_of(embed, "template"), "float32",
+        StateSpec("template", "template", shape_of("template"), "float32",
                   f"{embed}:template", f"{corr}:template", None),
-        StateSpec("memory", "memory", shape_of(embed, "memory"), "float32",
-                  f"{embed}:memory", f"{corr}:memory", "runtime:tau_rule"),
-        StateSpec("previous", "previous", shape_of(embed, "previous"), "float32",
-                  f"{embed}:previous", f"{corr}:previous", "runtime:tau_rule"),
-        StateSpec("history", "history", shape_of(embed, "history"), "float32",
+        StateSpec("memory", "memory", shape_of("memory"), "float32",
+                  f"{embed}:memory", f"{corr}:memory", TAU_RULE),
+        StateSpec("previous", "previous", shape_of("previous"), "float32",
+                  f"{embed}:previous", f"{corr}:previous", TAU_RULE),
+        StateSpec("history", "history", shape_of("history"), "float32",
                   f"{embed}:history", f"{refine}:history", f"{refine}:history_next"),
     )
-    return Manifest(
-        graphs=graphs,
+    return StateWiring(
         state=state,
         feeds={
             f"{corr}:correlation_map": f"{refine}:correlation_map",
@@ -248,6 +232,31 @@ def build_manifest(model: MTTrack, folder: Path, **constant_overrides: float) ->
             "quality": f"{refine}:quality",
             "loc": f"{refine}:loc",
         },
+    )
+
+
+def build_manifest(model: MTTrack, folder: Path, **constant_overrides: float) -> Manifest:
+    graphs: dict[str, GraphSpec] = {}
+    for plan in PLANS:
+        path = folder / f"{plan.name}.onnx"
+        proto = onnx.load(str(path))
+        stats = count_graph(proto, batch=1)
+        graphs[plan.name] = GraphSpec(
+            file=path.name,
+            sha256=sha256_of(path),
+            inputs=_tensor_specs(proto, proto.graph.input),
+            outputs=_tensor_specs(proto, proto.graph.output),
+            macs=stats.macs,
+            params=stats.params,
+        )
+
+    wiring = state_wiring(lambda name: graphs[PLANS[0].name].output(name).shape)
+    return Manifest(
+        graphs=graphs,
+        state=wiring.state,
+        feeds=dict(wiring.feeds),
+        runtime_inputs=dict(wiring.runtime_inputs),
+        runtime_outputs=dict(wiring.runtime_outputs),
         constants=tracking_constants(model, **constant_overrides),
         model_config=model.config.to_dict(),
         producer={

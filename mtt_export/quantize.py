@@ -36,10 +36,15 @@ from onnxruntime.quantization import (
 )
 
 from mtt_runtime.atomic_output import write_text
-from mtt_runtime.bindings import resolve_bindings
-from mtt_runtime.engine import Correlation, Heads, OnnxEngine, SessionConfig, StateBatch
+from mtt_runtime.engine import OnnxEngine, SessionConfig
 from mtt_runtime.errors import InputError, MttError
-from mtt_runtime.manifest import GRAPH_NAMES, MANIFEST_NAME, load_manifest, sha256_of
+from mtt_runtime.manifest import (
+    GRAPH_NAMES,
+    MANIFEST_NAME,
+    load_manifest,
+    sha256_of,
+    split_binding,
+)
 from mtt_runtime.tracker import Box, Tracker
 from mtt_runtime.variants import VARIANTS_KEY
 
@@ -74,28 +79,13 @@ class RecordingEngine:
     def __init__(self, inner: OnnxEngine) -> None:
         self.inner = inner
         self.constants = inner.constants
-        self.bindings = resolve_bindings(inner.manifest)
+        self.rules = inner.rules
+        self.wiring = inner.wiring
         self.feeds: dict[str, list[dict[str, np.ndarray]]] = {g: [] for g in GRAPH_NAMES}
 
-    def embed(self, template_crops: np.ndarray, search_crops: np.ndarray) -> StateBatch:
-        b = self.bindings
-        self.feeds["template_embed"].append(
-            {b.embed_inputs[0]: template_crops.copy(), b.embed_inputs[1]: search_crops.copy()})
-        return self.inner.embed(template_crops, search_crops)
-
-    def correlate(self, search_crops: np.ndarray, state: StateBatch) -> Correlation:
-        b = self.bindings
-        values = (*state.backbone, state.template, state.memory, state.previous)
-        feeds = {n: np.array(v) for n, v in zip(b.corr_state_inputs, values, strict=True)}
-        feeds[b.corr_search] = search_crops.copy()
-        self.feeds["temporal_correlation"].append(feeds)
-        return self.inner.correlate(search_crops, state)
-
-    def refine(self, corr_map: np.ndarray, history: np.ndarray) -> Heads:
-        b = self.bindings
-        self.feeds["mutual_transformer"].append(
-            {b.refine_inputs[0]: corr_map.copy(), b.refine_inputs[1]: np.array(history)})
-        return self.inner.refine(corr_map, history)
+    def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        self.feeds[graph].append({k: np.array(v) for k, v in feeds.items()})
+        return self.inner.run(graph, feeds)
 
     def roi(self, feature: np.ndarray, centers: np.ndarray) -> np.ndarray:
         return self.inner.roi(feature, centers)
@@ -242,9 +232,10 @@ def quantize_model(
     progress("tracking the calibration frames with the fp32 graphs")
     feeds = collect_feeds(model_dir, frames, boxes)
     report = QuantizeReport()
-    bindings = resolve_bindings(manifest)
+    correlation_map = next(split_binding(src)[1] for src, dst in manifest.feeds.items()
+                           if split_binding(dst)[0] == GRAPH_NAMES[2])
     # Per graph, the outputs whose last layer stays fp32.
-    exact = {GRAPH_NAMES[1]: [bindings.corr_outputs[0]],
+    exact = {GRAPH_NAMES[1]: [correlation_map],
              GRAPH_NAMES[2]: [manifest.runtime_outputs[h].partition(":")[2]
                               for h in HEAD_OUTPUTS]}
     for name in GRAPH_NAMES:

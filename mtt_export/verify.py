@@ -7,14 +7,16 @@ when any output of any graph is above ``TOLERANCE`` on random inputs or along a 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 
-from mtt_runtime.engine import Correlation, Heads, OnnxEngine, StateBatch
+from mtt_runtime.engine import Engine, OnnxEngine
+from mtt_runtime.manifest import GRAPH_NAMES
 from mtt_runtime.tracker import Box, Tracker
 
 from .model import MTTrack
@@ -66,44 +68,26 @@ class GraphDiffs:
 
 
 class ComparingEngine:
-    """Runs every call on both engines, records the differences, and returns PyTorch's result.
+    """Runs every call on both engines, records the differences, and returns the reference's
+    result (with the reference's wiring, rules and constants).
 
     Both engines see identical inputs at every step, so a difference is the graph's alone and
     never an accumulation along the trajectory.
     """
 
-    def __init__(self, reference: TorchEngine, candidate: OnnxEngine) -> None:
+    def __init__(self, reference: Engine, candidate: Engine) -> None:
         self.reference = reference
         self.candidate = candidate
         self.constants = reference.constants
+        self.rules = reference.rules
+        self.wiring = reference.wiring
         self.diffs = GraphDiffs()
 
-    def embed(self, template_crops: np.ndarray, search_crops: np.ndarray) -> StateBatch:
-        ref = self.reference.embed(template_crops, search_crops)
-        got = self.candidate.embed(template_crops, search_crops)
-        g = "template_embed"
-        for i, (a, b) in enumerate(zip(got.backbone, ref.backbone, strict=True)):
-            self.diffs.record(g, f"backbone_state{i + 1}", a, b)
-        for name in ("template", "memory", "previous", "history"):
-            self.diffs.record(g, name, getattr(got, name), getattr(ref, name))
-        return ref
-
-    def correlate(self, search_crops: np.ndarray, state: StateBatch) -> Correlation:
-        ref = self.reference.correlate(search_crops, state)
-        got = self.candidate.correlate(search_crops, state)
-        g = "temporal_correlation"
-        self.diffs.record(g, "correlation_map", got.corr_map, ref.corr_map)
-        self.diffs.record(g, "search_feature", got.feature, ref.feature)
-        for i, (a, b) in enumerate(zip(got.backbone, ref.backbone, strict=True)):
-            self.diffs.record(g, f"backbone_state{i + 1}_next", a, b)
-        return ref
-
-    def refine(self, corr_map: np.ndarray, history: np.ndarray) -> Heads:
-        ref = self.reference.refine(corr_map, history)
-        got = self.candidate.refine(corr_map, history)
-        g = "mutual_transformer"
-        for name in ("cls", "quality", "loc", "history"):
-            self.diffs.record(g, name, getattr(got, name), getattr(ref, name))
+    def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        ref = self.reference.run(graph, feeds)
+        got = self.candidate.run(graph, feeds)
+        for name, expected in ref.items():
+            self.diffs.record(graph, name, got[name], expected)
         return ref
 
     def roi(self, feature: np.ndarray, centers: np.ndarray) -> np.ndarray:
@@ -112,32 +96,47 @@ class ComparingEngine:
         return ref
 
 
-def compare_random(model: MTTrack, onnx_engine: OnnxEngine, n: int, seed: int = 0) -> GraphDiffs:
-    """Every graph on random crops (and the states they produce) for n targets."""
+def compare_random(reference: Engine, candidate: Engine, n: int, seed: int = 0) -> GraphDiffs:
+    """Every graph on random crops (and the states they produce) for n targets, and the
+    region of interest where the model has one."""
     gen = np.random.default_rng(seed)
-    c = onnx_engine.constants
-    engine = ComparingEngine(TorchEngine(model, c), onnx_engine)
+    engine = ComparingEngine(reference, candidate)
+    c, wiring = engine.constants, engine.wiring
     crop = lambda size: (gen.random((n, 3, size, size)) * 255).astype(np.float32)  # noqa: E731
-    state = engine.embed(crop(c.template_size), crop(c.search_size))
-    corr = engine.correlate(crop(c.search_size), state)
-    engine.refine(corr.corr_map, state.history)
-    centers = gen.uniform(0, c.search_size - 1, size=(n, 2))
-    engine.roi(corr.feature, centers)
+    state = wiring.initial(engine.run(GRAPH_NAMES[0], wiring.embed_feeds(
+        crop(c.template_size), crop(c.search_size))))
+    search = crop(c.search_size)
+    outputs: dict[str, dict[str, np.ndarray]] = {}
+    for graph in GRAPH_NAMES[1:]:
+        outputs[graph] = engine.run(graph, wiring.feeds_for(graph, state, outputs, search))
+    if "search_feature" in wiring.runtime_outputs:
+        centers = gen.uniform(0, c.search_size - 1, size=(n, 2))
+        engine.roi(wiring.output("search_feature", outputs), centers)
     return engine.diffs
 
 
 def compare_along_clip(
-    model: MTTrack, onnx_engine: OnnxEngine, frames: Sequence[np.ndarray], box: Box,
-    tau: float | None = None,
+    reference: Engine, candidate: Engine, frames: Sequence[np.ndarray], box: Box,
 ) -> GraphDiffs:
-    """Every graph at every step of the reference tracker's run over ``frames``."""
-    c = onnx_engine.constants if tau is None else onnx_engine.constants.replace(tau=tau)
-    engine = ComparingEngine(TorchEngine(model, c), onnx_engine)
+    """Every graph at every step of the runtime tracker's run over ``frames`` on the
+    reference engine."""
+    engine = ComparingEngine(reference, candidate)
     tracker = Tracker(engine)
     tracker.init(frames[0], box)
     for frame in frames[1:]:
         tracker.update(frame)
     return engine.diffs
+
+
+def check_diffs(diffs: GraphDiffs) -> GraphDiffs:
+    """``diffs``, or ValueError naming the worst output when it is over ``TOLERANCE``."""
+    graph, name, worst = diffs.worst()
+    if not worst <= TOLERANCE:
+        raise ValueError(
+            f"{graph} output {name} differs from PyTorch by {worst:.2e} of its scale "
+            f"(tolerance {TOLERANCE:.0e})"
+        )
+    return diffs
 
 
 def verify_export(
@@ -147,16 +146,12 @@ def verify_export(
     """Random inputs (N = 1 and 2) and a clip; raises ValueError naming the worst output."""
     with torch.no_grad():
         engine = OnnxEngine(model_dir)
-        diffs = compare_random(model, engine, n=1)
-        diffs.merge(compare_random(model, engine, n=2, seed=1))
-        diffs.merge(compare_along_clip(model, engine, frames, box, tau=tau))
-    graph, name, worst = diffs.worst()
-    if not worst <= TOLERANCE:
-        raise ValueError(
-            f"{graph} output {name} differs from PyTorch by {worst:.2e} of its scale "
-            f"(tolerance {TOLERANCE:.0e})"
-        )
-    return diffs
+        c = engine.constants if tau is None else engine.constants.replace(tau=tau)
+        reference = TorchEngine(model, c)
+        diffs = compare_random(reference, engine, n=1)
+        diffs.merge(compare_random(reference, engine, n=2, seed=1))
+        diffs.merge(compare_along_clip(reference, engine, frames, box))
+    return check_diffs(diffs)
 
 
 def box_corner_difference(a: Box, b: Box) -> float:
@@ -167,17 +162,32 @@ def box_corner_difference(a: Box, b: Box) -> float:
 
 
 def compare_tracks(
-    model: MTTrack, model_dir: str | Path, video: str, box: Box,
+    model: nn.Module, model_dir: str | Path, video: str, box: Box,
     max_frames: int | None = None, tau: float | None = None,
 ) -> dict:
-    """The reference tracker and the runtime over a video, side by side (``mtt-verify``)."""
+    """The reference tracker and the runtime over a video, side by side (``mtt-verify``).
+
+    MT-Track's reference is the runtime's state machine on the PyTorch model; TCTrack's is
+    TCTrack's own tracker written out (``tctrack.reference``) on the PyTorch model, so the
+    comparison covers the runtime's crop and rules too. Either way every graph call of the
+    reference is also run on the export and compared."""
     from mtt_runtime.frontends.video import check_box_in_frame, open_source
 
+    from .tctrack.model import TCTrack
+
     runtime = Tracker(model_dir, tau=tau)
-    onnx_engine = runtime.engine
     c = runtime.constants
-    comparing = ComparingEngine(TorchEngine(model, c), onnx_engine)  # type: ignore[arg-type]
-    reference = Tracker(comparing)
+    step: Callable[[np.ndarray], object]
+    if isinstance(model, TCTrack):
+        from .tctrack.reference import ReferenceTCTrack, torch_engine
+
+        comparing = ComparingEngine(torch_engine(model, c), runtime.engine)
+        tctrack = ReferenceTCTrack(comparing, c)
+        start, step = tctrack.init, tctrack.track
+    else:
+        comparing = ComparingEngine(TorchEngine(model, c), runtime.engine)
+        reference = Tracker(comparing)
+        start, step = reference.init, reference.update
     worst_box = 0.0
     frames = 0
     with torch.no_grad(), open_source(video) as source:
@@ -185,11 +195,11 @@ def compare_tracks(
         check_box_in_frame(box, first.image.shape)
         for frame in source:
             if frames == 0:
-                reference.init(frame.image, box)
+                start(frame.image, box)
                 runtime.init(frame.image, box)
             else:
                 worst_box = max(worst_box, box_corner_difference(
-                    reference.update(frame.image).box, runtime.update(frame.image).box
+                    step(frame.image).box, runtime.update(frame.image).box  # type: ignore[attr-defined]
                 ))
             frames += 1
             if max_frames is not None and frames >= max_frames:

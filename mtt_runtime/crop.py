@@ -15,6 +15,8 @@ import cv2
 import numpy as np
 
 from .constants import TrackingConstants
+from .subwindow import crop_subwindow_into, subwindow_side
+from .tracking_rules import MTT_RULES, TrackingRules
 
 __all__ = [
     "box_problem",
@@ -25,8 +27,11 @@ __all__ = [
     "crop",
     "crop_into",
     "crop_sides",
+    "crop_with_rules",
+    "first_context",
     "frame_problem",
     "pysot_center_to_box",
+    "report_box",
     "search_side",
 ]
 
@@ -60,8 +65,18 @@ def crop_sides(w: float, h: float, constants: TrackingConstants) -> tuple[float,
     return s_z, s_x, constants.template_size / s_z
 
 
+def first_context(w: float, h: float, constants: TrackingConstants,
+                  rules: TrackingRules = MTT_RULES) -> float:
+    """s_z of the first frame, which sizes both first crops (whole pixels under
+    ``rules.round_init_context``, as pysot) and which the large-target rule falls back to."""
+    s_z, _, _ = crop_sides(w, h, constants)
+    return float(round(s_z)) if rules.round_init_context else s_z
+
+
 def search_side(
-    w: float, h: float, step: float, constants: TrackingConstants
+    w: float, h: float, step: float, constants: TrackingConstants,
+    rules: TrackingRules = MTT_RULES, frame_shape: tuple[int, ...] | None = None,
+    initial_context: float = 0.0,
 ) -> tuple[float, float, bool]:
     """(s_x, scale, widened) of the search crop for a target of size (w, h) whose last step was
     ``step`` frame pixels long: scale converts frame pixels to search-crop pixels, and widened
@@ -74,8 +89,18 @@ def search_side(
     to ``max_search_widening`` times the spec's side. The target then appears smaller in the
     crop; the demo weights were trained with the crop's scale off by up to e^0.4 (1.5x), so the
     default bound of 2 stays near what the network has seen.
+
+    ``rules.large_target_area`` above 0: while the target covers more than that fraction of
+    the frame (``frame_shape``), s_z is the first frame's (``initial_context``) instead of the
+    current size's (TCTrack's ``strict`` rule).
     """
-    _, spec_side, spec_scale = crop_sides(w, h, constants)
+    s_z, spec_side, spec_scale = crop_sides(w, h, constants)
+    area = rules.large_target_area
+    if (area > 0.0 and frame_shape is not None and initial_context > 0.0
+            and w * h > area * frame_shape[0] * frame_shape[1]):
+        s_z = initial_context
+        spec_side = s_z * constants.search_size / constants.template_size
+        spec_scale = constants.template_size / s_z
     wanted = min(constants.search_per_step * float(step),
                  constants.max_search_widening * spec_side)
     if not wanted > spec_side:
@@ -143,6 +168,14 @@ def pysot_center_to_box(cx: float, cy: float, w: float,
                         h: float) -> tuple[float, float, float, float]:
     """(cx, cy, w, h) -> (cx - w/2, cy - h/2, w, h), the box pysot and TCTrack report."""
     return cx - w / 2.0, cy - h / 2.0, w, h
+
+
+def report_box(cx: float, cy: float, w: float, h: float,
+               rules: TrackingRules = MTT_RULES) -> tuple[float, float, float, float]:
+    """The reported (x, y, w, h) of a centre and size under ``rules.box_origin``."""
+    if rules.box_origin == "center_minus_half":
+        return pysot_center_to_box(cx, cy, w, h)
+    return center_to_box(cx, cy, w, h)
 
 
 # --------------------------------------------------------------------------------------------
@@ -244,4 +277,23 @@ def crop(
     the centre; outside-frame pixels are ``fill``. See :func:`crop_into`.
     """
     out = np.empty((3, out_size, out_size), dtype=np.float32)
+    return crop_into(frame, center_xy, side, out_size, fill, out)
+
+
+def crop_with_rules(
+    frame: np.ndarray,
+    center_xy: tuple[float, float],
+    side: float,
+    out_size: int,
+    fill: np.ndarray,
+    out: np.ndarray,
+    rules: TrackingRules = MTT_RULES,
+) -> np.ndarray:
+    """The crop ``rules.crop`` names: the sub-pixel affine crop (:func:`crop_into`), or pysot's
+    integer window of ``round(side)`` pixels resized with ``cv2.resize``
+    (:func:`~mtt_runtime.subwindow.crop_subwindow_into`, uint8 frames only)."""
+    if rules.crop == "subwindow":
+        if frame.dtype != np.uint8:
+            raise ValueError(f"this model crops uint8 frames as pysot does, got {frame.dtype}")
+        return crop_subwindow_into(frame, center_xy, subwindow_side(side), out_size, fill, out)
     return crop_into(frame, center_xy, side, out_size, fill, out)

@@ -1,8 +1,10 @@
 """What runs the three graphs: the ``Engine`` interface and its onnxruntime implementation.
 
-The tracker's state machine (``tracker.py``) talks only to an ``Engine``, in NumPy arrays with a
-leading batch axis N. ``OnnxEngine`` runs the exported graphs; the PyTorch reference tracker in
-``mtt_export`` implements the same interface on the PyTorch model, so both trackers share every
+The tracker's state machine (``tracker.py``) talks only to an ``Engine``: it runs one graph at a
+time on NumPy arrays with a leading batch axis N, inputs and outputs named as the manifest names
+them, and says how its state is wired (``StateWiring``) and which tracking rules it follows.
+``OnnxEngine`` runs the exported graphs of any architecture; the PyTorch reference trackers in
+``mtt_export`` implement the same interface on the PyTorch models, so both trackers share every
 line of crop, decode and update logic and differ only in the network that computes.
 """
 
@@ -15,50 +17,29 @@ from typing import Protocol
 import numpy as np
 import onnxruntime as ort
 
-from .bindings import resolve_bindings
 from .constants import TrackingConstants
 from .errors import ModelError
 from .manifest import GRAPH_NAMES, GraphSpec, Manifest, load_manifest
 from .memory import roi_windows
+from .state_wiring import StateWiring
 from .threads import check_threads
-
-
-@dataclass
-class StateBatch:
-    """Every state tensor of N targets, each with a leading batch axis N."""
-
-    backbone: tuple[np.ndarray, ...]  # last two descriptors of each TAdaConv layer
-    template: np.ndarray  # T_0, constant over a track
-    memory: np.ndarray  # (N, M, C) MTF descriptor memory, oldest first
-    previous: np.ndarray  # T_prev, the last reliable target window
-    history: np.ndarray  # (N, L, d) the mutual transformer's history H_{t-1}
-
-
-@dataclass
-class Correlation:
-    corr_map: np.ndarray  # M_t
-    feature: np.ndarray  # F_t, read by the region of interest
-    backbone: tuple[np.ndarray, ...]  # next backbone state
-
-
-@dataclass
-class Heads:
-    cls: np.ndarray
-    quality: np.ndarray
-    loc: np.ndarray
-    history: np.ndarray  # next history H_t
+from .tracking_rules import TrackingRules, rules_of
 
 
 class Engine(Protocol):
+    """Runs an export's graphs: inputs and outputs keyed by the manifest's tensor names."""
+
     constants: TrackingConstants
+    rules: TrackingRules
+    wiring: StateWiring
 
-    def embed(self, template_crops: np.ndarray, search_crops: np.ndarray) -> StateBatch: ...
+    def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Every output of ``graph`` for these inputs (float32, a leading batch axis N)."""
+        ...
 
-    def correlate(self, search_crops: np.ndarray, state: StateBatch) -> Correlation: ...
-
-    def refine(self, corr_map: np.ndarray, history: np.ndarray) -> Heads: ...
-
-    def roi(self, feature: np.ndarray, centers: np.ndarray) -> np.ndarray: ...
+    def roi(self, feature: np.ndarray, centers: np.ndarray) -> np.ndarray:
+        """Region-of-interest windows of the search feature at centres (search-crop pixels)."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -108,6 +89,11 @@ class OnnxEngine:
         self.model_dir = Path(model_dir)
         self.manifest = manifest or load_manifest(self.model_dir)
         self.constants = self.manifest.constants
+        self.wiring = StateWiring.of(self.manifest)
+        try:
+            self.rules = rules_of(self.manifest.extra)
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"{self.model_dir}: {exc}") from None
         self.session_config = session or SessionConfig()
         available = set(ort.get_available_providers())
         unknown = [p for p in self.session_config.providers if p not in available]
@@ -118,6 +104,7 @@ class OnnxEngine:
             )
         opts = self.session_config.session_options()
         self.sessions: dict[str, ort.InferenceSession] = {}
+        self.outputs: dict[str, list[str]] = {}
         for name in GRAPH_NAMES:
             path = (graph_files or {}).get(name) or self.model_dir / self.manifest.graphs[name].file
             try:
@@ -127,36 +114,11 @@ class OnnxEngine:
             except Exception as exc:  # onnxruntime raises its own exception types
                 raise ModelError(f"onnxruntime cannot load {path}: {exc}") from None
             _check_signature(path, self.sessions[name], self.manifest.graphs[name])
-        self._bind()
+            self.outputs[name] = [t.name for t in self.manifest.graphs[name].outputs]
 
-    def _bind(self) -> None:
-        """Resolve every name the per-frame calls need once, so frames only index lists."""
-        b = resolve_bindings(self.manifest)
-        self._embed_inputs, self._embed_outputs = list(b.embed_inputs), list(b.embed_outputs)
-        self._n_backbone = b.n_backbone
-        self._corr_search, self._corr_state_inputs = b.corr_search, list(b.corr_state_inputs)
-        self._corr_outputs = list(b.corr_outputs)
-        self._refine_inputs, self._refine_outputs = list(b.refine_inputs), list(b.refine_outputs)
-
-    def embed(self, template_crops: np.ndarray, search_crops: np.ndarray) -> StateBatch:
-        feeds = dict(zip(self._embed_inputs, (template_crops, search_crops), strict=True))
-        out = self.sessions["template_embed"].run(self._embed_outputs, feeds)
-        k = self._n_backbone
-        return StateBatch(tuple(out[:k]), out[k], out[k + 1], out[k + 2], out[k + 3])
-
-    def correlate(self, search_crops: np.ndarray, state: StateBatch) -> Correlation:
-        values = (*state.backbone, state.template, state.memory, state.previous)
-        feeds = dict(zip(self._corr_state_inputs, values, strict=True))
-        feeds[self._corr_search] = search_crops
-        out = self.sessions["temporal_correlation"].run(self._corr_outputs, feeds)
-        return Correlation(out[0], out[1], tuple(out[2:]))
-
-    def refine(self, corr_map: np.ndarray, history: np.ndarray) -> Heads:
-        feeds = dict(zip(self._refine_inputs, (corr_map, history), strict=True))
-        cls, quality, loc, history = self.sessions["mutual_transformer"].run(
-            self._refine_outputs, feeds
-        )
-        return Heads(cls, quality, loc, history)
+    def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        names = self.outputs[graph]
+        return dict(zip(names, self.sessions[graph].run(names, feeds), strict=True))
 
     def roi(self, feature: np.ndarray, centers: np.ndarray) -> np.ndarray:
         return roi_windows(feature, centers, self.constants)

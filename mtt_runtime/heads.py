@@ -2,7 +2,9 @@
 and the new centre and size (``design/model-spec.md``, "Heads", "Update rule").
 
 Offsets and sizes of a selection are in search-crop pixels; the update turns them into frame
-pixels with the crop's scale.
+pixels with the crop's scale. Where architectures differ (the score's weights, the loc clip, the
+floor on decoded sides, pysot's ratio epsilons, the size-rate clip) the manifest's tracking rules
+(:class:`TrackingRules`) say which variant runs; the defaults are MT-Track's.
 """
 
 from __future__ import annotations
@@ -13,10 +15,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .constants import TrackingConstants
+from .tracking_rules import MTT_RULES, TrackingRules
 
 __all__ = [
+    "MTT_RULES",
     "SIZE_EPS",
     "Selection",
+    "clip_loc",
     "decode_heads",
     "hanning_window",
     "select_box",
@@ -27,7 +32,7 @@ __all__ = [
 # loc values can give w = l + r <= 0, and a zero or negative side would turn the size/ratio
 # penalty into NaN or inf. A thousandth of a crop pixel is far below any real target, so such
 # a cell gets a penalty of (numerically) zero instead of poisoning the argmax.
-SIZE_EPS = 1e-3
+SIZE_EPS = MTT_RULES.min_decoded_side
 
 # --------------------------------------------------------------------------------------------
 # Heads: decoding and box selection
@@ -40,13 +45,15 @@ def hanning_window(score_size: int) -> np.ndarray:
 
 
 def decode_heads(
-    cls: np.ndarray, quality: np.ndarray, loc: np.ndarray, constants: TrackingConstants
+    cls: np.ndarray, quality: np.ndarray, loc: np.ndarray, constants: TrackingConstants,
+    rules: TrackingRules = MTT_RULES,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Decode head maps into per-cell scores (N,S,S) and boxes (N,4,S,S), both float64.
 
     cls (N,2,S,S) logits (background, foreground); quality (N,1,S,S) raw logit; loc (N,4,S,S)
-    in channel order (l, r, t, b). score = (softmax(cls)[fg] + quality) / 2. Boxes are
-    (x, y, w, h): box-centre offset from the crop centre and size, in crop pixels.
+    in channel order (l, r, t, b). score = (w_cls softmax(cls)[fg] + w_quality quality) / 2
+    (``rules.score_weights``, 1 and 1 for MT-Track). Boxes are (x, y, w, h): box-centre offset
+    from the crop centre and size, in crop pixels (the floor on sides is applied at selection).
 
     The graphs emit float32; decoding upcasts once to float64 (121 cells per target, so the
     cost is nil) so atanh near the clip edge and the penalty ratios downstream carry no
@@ -67,9 +74,13 @@ def decode_heads(
     d = cls[:, 1] - cls[:, 0]
     e = np.exp(-np.abs(d))
     fg = np.where(d >= 0.0, 1.0 / (1.0 + e), e / (1.0 + e))
-    score = (fg + quality[:, 0]) / 2.0
+    w_cls, w_quality = rules.score_weights
+    if (w_cls, w_quality) == (1.0, 1.0):
+        score = (fg + quality[:, 0]) / 2.0
+    else:
+        score = (w_cls * fg + w_quality * quality[:, 0]) / 2.0
 
-    ltrb = np.arctanh(np.clip(loc, -constants.loc_clip, constants.loc_clip)) * constants.loc_scale
+    ltrb = np.arctanh(clip_loc(loc, constants, rules)) * constants.loc_scale
     left, right, top, bottom = ltrb[:, 0], ltrb[:, 1], ltrb[:, 2], ltrb[:, 3]
     centre = constants.search_center
     cell_x = constants.head_stride * np.arange(s_cols) + constants.head_offset - centre  # (S,)
@@ -82,6 +93,17 @@ def decode_heads(
     boxes[:, 2] = w
     boxes[:, 3] = h
     return score, boxes
+
+
+def clip_loc(loc: np.ndarray, constants: TrackingConstants,
+             rules: TrackingRules = MTT_RULES) -> np.ndarray:
+    """loc before atanh: clipped to +-loc_clip, or (pysot's ``dcon``, ``rules.loc_clip``
+    ``"outside_unit"``) only values at or beyond +-1 replaced by +-loc_clip."""
+    loc = np.asarray(loc, dtype=np.float64)
+    c = constants.loc_clip
+    if rules.loc_clip == "clip":
+        return np.clip(loc, -c, c)
+    return np.where(loc <= -1.0, -c, np.where(loc >= 1.0, c, loc))
 
 
 @dataclass(frozen=True)
@@ -109,10 +131,6 @@ def _sz(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray | float:
     return np.sqrt((a + pad) * (b + pad))
 
 
-def _change(r: np.ndarray | float) -> np.ndarray | float:
-    return np.maximum(r, 1.0 / r)
-
-
 def select_box(
     score: np.ndarray,
     boxes: np.ndarray,
@@ -120,12 +138,14 @@ def select_box(
     scale_z: float,
     window: np.ndarray,
     constants: TrackingConstants,
+    rules: TrackingRules = MTT_RULES,
 ) -> Selection:
     """Pick one cell with the pysot-lineage penalty + cosine-window rule (one target).
 
     score (S,S), boxes (4,S,S) from :func:`decode_heads`; target_wh = (w0, h0) current size in
     frame pixels; scale_z = template_size / s_z; window (S,S) from :func:`hanning_window`.
-    Ties in the penalised score go to the first cell in row-major (C) order.
+    Ties in the penalised score go to the first cell in row-major (C) order. ``rules``: the
+    floor on decoded sides, pysot's ratio epsilon, whether the size rate is clipped to [0, 1].
     """
     w0, h0 = float(target_wh[0]), float(target_wh[1])
     scale_z = float(scale_z)
@@ -138,10 +158,15 @@ def select_box(
     if score.ndim != 2 or boxes.shape != (4, *score.shape) or window.shape != score.shape:
         raise ValueError(f"shapes: score {score.shape}, boxes {boxes.shape}, window {window.shape}")
 
-    w = np.maximum(boxes[2], SIZE_EPS)
-    h = np.maximum(boxes[3], SIZE_EPS)
-    s_c = _change(_sz(w, h) / _sz(w0 * scale_z, h0 * scale_z))
-    r_c = _change((w0 / h0) / (w / h))
+    eps = rules.ratio_eps
+
+    def change(r: np.ndarray) -> np.ndarray:
+        return np.maximum(r, 1.0 / (r + eps))
+
+    w = np.maximum(boxes[2], rules.min_decoded_side)
+    h = np.maximum(boxes[3], rules.min_decoded_side)
+    s_c = change(_sz(w, h) / _sz(w0 * scale_z, h0 * scale_z))
+    r_c = change((w0 / (h0 + eps)) / (w / (h + eps)))
     # r_c * s_c >= 1, so the exponent is <= 0: the penalty lies in (0, 1] and can only
     # underflow to 0 for absurd sizes, never overflow.
     penalty = np.exp(-(r_c * s_c - 1.0) * constants.penalty_k)
@@ -154,7 +179,9 @@ def select_box(
 
     conf = float(score[row, col])
     pen = float(penalty[row, col])
-    lr = float(np.clip(pen * conf * constants.lr, 0.0, 1.0))
+    lr = pen * conf * constants.lr
+    # TCTrack does not clip: its raw quality logit can take the rate outside [0, 1].
+    lr = float(np.clip(lr, 0.0, 1.0)) if rules.lr_clip else float(lr)
     dx, dy = float(boxes[0, row, col]), float(boxes[1, row, col])
     bw, bh = float(w[row, col]), float(h[row, col])
     if not all(math.isfinite(v) for v in (lr, dx, dy, bw, bh)):

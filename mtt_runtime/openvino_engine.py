@@ -1,7 +1,7 @@
 """The three graphs in OpenVINO's CPU runtime: the ``Engine`` for bf16 (and int8 graphs).
 
-OpenVINO reads the exported ONNX graphs directly; the manifest's bindings name every tensor, as
-for ``OnnxEngine``. Precision is OpenVINO's inference precision hint: ``bf16`` where the CPU
+OpenVINO reads the exported ONNX graphs directly; the manifest names every tensor, as for
+``OnnxEngine``. Precision is OpenVINO's inference precision hint: ``bf16`` where the CPU
 computes bf16 natively, else f32 with a note in ``notes``; fp32 and int8 pin f32 (OpenVINO's
 own default on a CPU with AMX is bf16, which would silently change the fp32 figures; in the int8
 graphs the hint covers what stays unquantized, the heads among it).
@@ -19,14 +19,14 @@ from typing import Any
 
 import numpy as np
 
-from .bindings import resolve_bindings
 from .cpu_features import cpu_flags
-from .engine import Correlation, Heads, StateBatch
 from .errors import ModelError
 from .manifest import GRAPH_NAMES, Manifest, load_manifest
 from .memory import roi_windows
 from .precision import bf16_fallback_reason, check_precision, import_openvino
+from .state_wiring import StateWiring
 from .threads import check_threads
+from .tracking_rules import rules_of
 from .variants import fp32_graph_files, variant_graph_files
 
 DEVICE = "CPU"
@@ -56,6 +56,11 @@ class OpenVinoEngine:
         self.model_dir = Path(model_dir)
         self.manifest = manifest or load_manifest(self.model_dir)
         self.constants = self.manifest.constants
+        self.wiring = StateWiring.of(self.manifest)
+        try:
+            self.rules = rules_of(self.manifest.extra)
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"{self.model_dir}: {exc}") from None
         self.precision = precision
         self.notes: list[str] = []
         files = (variant_graph_files(self.model_dir, self.manifest, "int8")
@@ -76,10 +81,8 @@ class OpenVinoEngine:
         self.inference_precision = hint
         self.threads = threads
         self._core, self._config, self._files = core, config, files
-        b = resolve_bindings(self.manifest)
-        self._bindings = b
-        self._output_names = {GRAPH_NAMES[0]: b.embed_outputs, GRAPH_NAMES[1]: b.corr_outputs,
-                              GRAPH_NAMES[2]: b.refine_outputs}
+        self._output_names = {g: [t.name for t in self.manifest.graphs[g].outputs]
+                              for g in GRAPH_NAMES}
         self._compiled: dict[tuple[str, int], tuple[Any, list[Any]]] = {}
         self._lock = threading.Lock()
         self._local = threading.local()
@@ -105,7 +108,7 @@ class OpenVinoEngine:
                 self._compiled[key] = (compiled, ports)
             return self._compiled[key]
 
-    def _run(self, graph: str, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+    def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         n = len(next(iter(feeds.values())))
         requests = getattr(self._local, "requests", None)
         if requests is None:
@@ -117,28 +120,8 @@ class OpenVinoEngine:
         request, ports = entry
         result = request.infer({k: np.ascontiguousarray(v, np.float32) for k, v in feeds.items()})
         # infer() copies the outputs out of the request's buffers: the state may be kept.
-        return [result[port] for port in ports]
-
-    def embed(self, template_crops: np.ndarray, search_crops: np.ndarray) -> StateBatch:
-        b = self._bindings
-        out = self._run("template_embed",
-                        dict(zip(b.embed_inputs, (template_crops, search_crops), strict=True)))
-        k = b.n_backbone
-        return StateBatch(tuple(out[:k]), out[k], out[k + 1], out[k + 2], out[k + 3])
-
-    def correlate(self, search_crops: np.ndarray, state: StateBatch) -> Correlation:
-        b = self._bindings
-        values = (*state.backbone, state.template, state.memory, state.previous)
-        feeds = dict(zip(b.corr_state_inputs, values, strict=True))
-        feeds[b.corr_search] = search_crops
-        out = self._run("temporal_correlation", feeds)
-        return Correlation(out[0], out[1], tuple(out[2:]))
-
-    def refine(self, corr_map: np.ndarray, history: np.ndarray) -> Heads:
-        b = self._bindings
-        cls, quality, loc, history = self._run(
-            "mutual_transformer", dict(zip(b.refine_inputs, (corr_map, history), strict=True)))
-        return Heads(cls, quality, loc, history)
+        return {name: result[port]
+                for name, port in zip(self._output_names[graph], ports, strict=True)}
 
     def roi(self, feature: np.ndarray, centers: np.ndarray) -> np.ndarray:
         return roi_windows(feature, centers, self.constants)

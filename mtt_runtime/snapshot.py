@@ -1,10 +1,13 @@
 """The bytes of a target-state snapshot (``TargetState.to_bytes`` / ``from_bytes``).
 
-Format 2: ``MAGIC``, one version byte, the SHA-256 of the payload, then the payload: NumPy's
-.npz of the state's arrays (no pickle). The digest makes any damaged byte an error rather than
-a silently different state; the arrays are then checked against each other (the network's
-channel counts must agree) and for finite values, since a snapshot may come from anywhere.
-Format 1 (a bare .npz, before the digest) is still read, with the same checks.
+Format 3: ``MAGIC``, one version byte, the SHA-256 of the payload, then the payload: NumPy's
+.npz of the state's arrays (no pickle): the geometry, the frame count, what the first frame
+fixed (its context side and channel mean) and every state tensor under ``state:<name>``, the
+names the model's manifest gives them. The digest makes any damaged byte an error rather than a
+silently different state; the values are then checked (finite, pixel-sized, positive sizes),
+since a snapshot may come from anywhere. Whether the tensors fit a model is the tracker's check
+(``Tracker.advance``), as only it knows the model. Formats 1 and 2 (MT-Track's state by role,
+without the first frame's values) are still read.
 """
 
 from __future__ import annotations
@@ -17,15 +20,18 @@ import zlib
 import numpy as np
 
 MAGIC = b"MTTS"
-VERSION = 2
+VERSION = 3
 _DIGEST = hashlib.sha256().digest_size
 _HEADER = len(MAGIC) + 1 + _DIGEST
-_FORMAT_NAMES = {1: "mtt-target-state-1", 2: "mtt-target-state-2"}
+_FORMAT_NAMES = {1: "mtt-target-state-1", 2: "mtt-target-state-2", 3: "mtt-target-state-3"}
 _ZIP_MAGIC = b"PK\x03\x04"
 # Centre, size and step in frame pixels: far beyond any frame, a number is damage, not a state.
 MAX_PIXELS = 1e7
 _GEOMETRY = ("center", "size", "velocity")
-_NETWORK = ("template", "memory", "previous", "history")
+STATE_PREFIX = "state:"
+# Formats 1 and 2 stored MT-Track's tensors by role; these are their manifest names.
+_ROLE_NAMES = {"template": "template", "memory": "memory", "previous": "previous",
+               "history": "history"}
 
 
 class SnapshotError(ValueError):
@@ -41,20 +47,21 @@ def encode(arrays: dict[str, np.ndarray]) -> bytes:
 
 
 def decode(data: bytes) -> dict[str, np.ndarray]:
-    """The checked arrays of a snapshot: center, size, velocity, frames, template, memory,
-    previous, history and backbone0..k; :class:`SnapshotError` for anything else."""
+    """The checked arrays of a snapshot: center, size, velocity, frames, context, fill and
+    ``state:<name>`` per tensor; :class:`SnapshotError` for anything else."""
     data = bytes(data)
     if data.startswith(_ZIP_MAGIC):
-        return _check(_read_npz(data, 1))
+        return _check(_upgrade(_read_npz(data, 1)))
     if len(data) < _HEADER or not data.startswith(MAGIC):
         raise SnapshotError("not a target-state snapshot")
     version = data[len(MAGIC)]
-    if version != VERSION:
+    if version not in _FORMAT_NAMES or version == 1:
         raise SnapshotError(f"target-state snapshot of unknown format version {version}")
     digest, payload = data[len(MAGIC) + 1:_HEADER], data[_HEADER:]
     if hashlib.sha256(payload).digest() != digest:
         raise SnapshotError("target-state snapshot is damaged (checksum mismatch)")
-    return _check(_read_npz(payload, version))
+    arrays = _read_npz(payload, version)
+    return _check(arrays if version == VERSION else _upgrade(arrays))
 
 
 def _read_npz(payload: bytes, version: int) -> dict[str, np.ndarray]:
@@ -72,15 +79,34 @@ def _read_npz(payload: bytes, version: int) -> dict[str, np.ndarray]:
     return arrays
 
 
-def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def _upgrade(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A format 1 or 2 state (MT-Track's tensors by role) in format 3's layout. The first
+    frame's values are unknown there: context 0 and no fill, which MT-Track's rules never read."""
     backbone = [f"backbone{i}" for i in range(sum(k.startswith("backbone") for k in arrays))]
-    expected = {*_GEOMETRY, *_NETWORK, "frames", *backbone}
+    expected = {*_GEOMETRY, "frames", *_ROLE_NAMES, *backbone}
     if set(arrays) != expected or not backbone:
         missing = sorted(expected - set(arrays)) or ([] if backbone else ["backbone0"])
         extra = sorted(set(arrays) - expected)
         raise SnapshotError(f"not a target-state snapshot (missing {missing or 'nothing'}, "
                             f"unexpected {extra or 'nothing'})")
-    for name in (*_GEOMETRY, *_NETWORK, *backbone):
+    out = {k: arrays[k] for k in (*_GEOMETRY, "frames")}
+    out.update({STATE_PREFIX + name: arrays[role] for role, name in _ROLE_NAMES.items()})
+    out.update({f"{STATE_PREFIX}backbone_state{i + 1}": arrays[k]
+                for i, k in enumerate(backbone)})
+    out["context"] = np.array(0.0)
+    return out
+
+
+def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    tensors = [k for k in arrays if k.startswith(STATE_PREFIX)]
+    expected = {*_GEOMETRY, "frames", "context", *tensors}
+    missing = sorted(expected - set(arrays))
+    extra = sorted(set(arrays) - expected - {"fill"})
+    if missing or extra or not tensors:
+        raise SnapshotError(f"not a target-state snapshot (missing {missing or 'nothing'}, "
+                            f"unexpected {extra or 'nothing'}"
+                            f"{'' if tensors else ', no state tensors'})")
+    for name in (*_GEOMETRY, "context", *tensors, *(["fill"] if "fill" in arrays else [])):
         value = arrays[name]
         if value.dtype.kind != "f" or not np.isfinite(value).all():
             raise SnapshotError(f"target-state snapshot: {name} is not finite floating point")
@@ -90,28 +116,16 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
             raise SnapshotError(f"target-state snapshot: {name} {value!r} is not a pixel pair")
     if not (arrays["size"] > 0).all():
         raise SnapshotError(f"target-state snapshot: size {arrays['size']!r} is not positive")
+    context = arrays["context"]
+    if context.shape != () or not 0.0 <= float(context) <= MAX_PIXELS:
+        raise SnapshotError(f"target-state snapshot: context {context!r} is not a side")
+    if "fill" in arrays and arrays["fill"].shape != (3,):
+        raise SnapshotError(f"target-state snapshot: fill {arrays['fill']!r} is not 3 values")
     frames = arrays["frames"]
     if frames.shape != () or frames.dtype.kind not in "iu" or int(frames) < 0:
         raise SnapshotError(f"target-state snapshot: frames {frames!r} is not a count")
-    _check_shapes(arrays, backbone)
+    empty = [f"{k[len(STATE_PREFIX):]} shape {arrays[k].shape}" for k in tensors
+             if arrays[k].ndim == 0 or 0 in arrays[k].shape]
+    if empty:
+        raise SnapshotError(f"target-state snapshot: empty tensors ({'; '.join(empty)})")
     return arrays
-
-
-def _check_shapes(arrays: dict[str, np.ndarray], backbone: list[str]) -> None:
-    """The network's tensors must agree with each other: T_prev is a window like T_0, and the
-    memory holds descriptors of T_0's channels."""
-    template, previous = arrays["template"], arrays["previous"]
-    memory, history = arrays["memory"], arrays["history"]
-    problems = []
-    if template.ndim != 3 or 0 in template.shape:
-        problems.append(f"template shape {template.shape}")
-    elif previous.shape != template.shape:
-        problems.append(f"previous {previous.shape} != template {template.shape}")
-    elif memory.ndim != 2 or memory.shape[0] < 1 or memory.shape[1] != template.shape[0]:
-        problems.append(f"memory {memory.shape} for {template.shape[0]} template channels")
-    if history.ndim != 2 or 0 in history.shape:
-        problems.append(f"history shape {history.shape}")
-    problems += [f"{k} shape {arrays[k].shape}" for k in backbone
-                 if arrays[k].ndim != 2 or 0 in arrays[k].shape]
-    if problems:
-        raise SnapshotError(f"target-state snapshot: tensors do not fit ({'; '.join(problems)})")

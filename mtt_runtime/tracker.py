@@ -1,11 +1,14 @@
-"""The tracking state machine: one frame through crop, the graphs, decoding and the tau rule.
+"""The tracking state machine: one frame through crop, the graphs, decoding and the memory rule.
 
 Per target and frame (``Tracker.advance``):
   crop the search region around the last centre, led by ``motion_lead`` times the last step and
-  widened to ``search_per_step`` times that step's length when this is larger ->
-  temporal-correlation step -> mutual-transformer step -> decode the heads and select a box ->
-  move the target -> tau rule: if the confidence beats tau, the region of interest of the
-  search feature becomes ``T_prev`` and its descriptor is pushed into the MTF memory.
+  widened to ``search_per_step`` times that step's length when this is larger -> the per-frame
+  graphs, each fed its states and what the earlier graph of the frame gave it, as the manifest
+  wires them -> decode the heads and select a box -> move the target -> the runtime's own state
+  rule where the manifest names one (MT-Track's tau rule: if the confidence beats tau, the region
+  of interest of the search feature becomes ``T_prev`` and its descriptor is pushed into the MTF
+  memory). What differs between architectures (the crop, the score, the state) comes from the
+  manifest and its tracking rules, never from a branch on the network's name.
 Several targets in one frame run through each graph as one batch. The functional API
 (``start``/``advance``) keeps no state in the tracker, so one ``Tracker`` can serve many threads.
 """
@@ -26,23 +29,27 @@ from .constants import TUNABLE_CONSTANTS
 from .crop import (
     box_problem,
     box_to_center,
-    center_to_box,
     channel_mean,
-    crop_into,
-    crop_sides,
+    crop_with_rules,
+    first_context,
     frame_problem,
+    report_box,
     search_side,
 )
-from .engine import Engine, StateBatch
+from .engine import Engine
 from .engine_factory import make_engine
+from .errors import ModelError
 from .heads import decode_heads, hanning_window, select_box, update_target
+from .manifest import GRAPH_NAMES
 from .memory import push_memory, should_update
-from .snapshot import SnapshotError
+from .snapshot import STATE_PREFIX, SnapshotError
+from .state_wiring import TAU_RULE, State
 
 __all__ = ["STAGES", "Box", "SnapshotError", "TargetState", "TrackResult", "Tracker"]
 
 Box = tuple[float, float, float, float]
-STAGES = ("crop", "temporal_correlation", "mutual_transformer", "decode_update")
+FRAME_GRAPHS = GRAPH_NAMES[1:]
+STAGES = ("crop", *FRAME_GRAPHS, "decode_update")
 
 
 @dataclass
@@ -51,14 +58,15 @@ class TargetState:
 
     center: np.ndarray  # (2,) cx, cy in frame pixels
     size: np.ndarray  # (2,) w, h in frame pixels
-    backbone: tuple[np.ndarray, ...]
-    template: np.ndarray
-    memory: np.ndarray
-    previous: np.ndarray
-    history: np.ndarray
+    tensors: dict[str, np.ndarray]  # the network's state, by the manifest's state names
     frames: int = 0  # frames tracked since init
     # (2,) the centre's displacement on the last frame, frame pixels (zero after init)
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    # What the first frame fixed: its template side s_z (frame pixels; 0 where unknown), which
+    # the large-target rule falls back to, and its channel mean (3,), the crops' fill under
+    # ``crop_fill: first_frame_mean``.
+    context: float = 0.0
+    fill: np.ndarray | None = None
 
     @property
     def step_length(self) -> float:
@@ -71,11 +79,8 @@ class TargetState:
             center=self.center.copy(),
             velocity=self.velocity.copy(),
             size=self.size.copy(),
-            backbone=tuple(b.copy() for b in self.backbone),
-            template=self.template.copy(),
-            memory=self.memory.copy(),
-            previous=self.previous.copy(),
-            history=self.history.copy(),
+            tensors={k: v.copy() for k, v in self.tensors.items()},
+            fill=None if self.fill is None else self.fill.copy(),
         )
 
     def to_bytes(self) -> bytes:
@@ -83,32 +88,29 @@ class TargetState:
         arrays = {
             "center": self.center,
             "size": self.size,
-            "template": self.template,
-            "memory": self.memory,
-            "previous": self.previous,
-            "history": self.history,
             "frames": np.array(self.frames),
             "velocity": self.velocity,
+            "context": np.array(float(self.context)),
+            **({} if self.fill is None else {"fill": self.fill}),
         }
-        arrays.update({f"backbone{i}": b for i, b in enumerate(self.backbone)})
+        arrays.update({STATE_PREFIX + k: v for k, v in self.tensors.items()})
         return snapshot.encode(arrays)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> TargetState:
         """The state ``to_bytes`` wrote; :class:`SnapshotError` (a ValueError) for bytes that
-        are damaged, truncated or not a snapshot."""
+        are damaged, truncated or not a snapshot. Whether it fits a model is checked when a
+        tracker advances it."""
         z = snapshot.decode(data)
-        n_backbone = sum(1 for k in z if k.startswith("backbone"))
         return cls(
             center=z["center"],
             size=z["size"],
-            backbone=tuple(z[f"backbone{i}"] for i in range(n_backbone)),
-            template=z["template"],
-            memory=z["memory"],
-            previous=z["previous"],
-            history=z["history"],
+            tensors={k[len(STATE_PREFIX):]: v for k, v in z.items()
+                     if k.startswith(STATE_PREFIX)},
             frames=int(z["frames"]),
             velocity=z["velocity"],
+            context=float(z["context"]),
+            fill=z.get("fill"),
         )
 
 
@@ -134,7 +136,7 @@ class _Scratch(threading.local):
 
 
 class Tracker:
-    """MT-Track on an :class:`Engine` (by default the exported graphs of a model folder).
+    """A tracker on an :class:`Engine` (by default the exported graphs of a model folder).
 
     Single target: ``init(frame, box)`` then ``update(frame)``. Several targets batched:
     ``init_many`` / ``update_many``. Explicit state, thread-safe: ``start`` / ``advance``.
@@ -168,7 +170,14 @@ class Tracker:
         if fixed:  # the network's own constants follow from its graphs
             raise ValueError(f"not a tunable constant: {', '.join(fixed)}")
         self.constants = model.constants.replace(**overrides) if overrides else model.constants
+        self.rules = model.rules
+        self.wiring = model.wiring
         self.memory_update = memory_update
+        self._tau_states = _tau_rule_states(self.wiring)
+        if self._tau_states is None and "tau" in overrides:
+            raise ValueError("this model has no tau rule (no memory): tau does not apply")
+        self._shapes = self.wiring.per_target_shapes()
+        self._dtypes = {st.name: np.dtype(st.dtype) for st in self.wiring.state}
         self.window = hanning_window(self.constants.score_size)
         self._scratch = _Scratch()
         self.states: list[TargetState] = []
@@ -195,11 +204,13 @@ class Tracker:
     # ---- functional API ----
     def start(self, frame: np.ndarray, boxes: Sequence[Box]) -> list[TargetState]:
         """Embed the template of each box in ``frame`` (its first frame) into a fresh state."""
-        c = self.constants
+        c, rules = self.constants, self.rules
         n = len(boxes)
         if n == 0:
             raise ValueError("no boxes to track")
         fill = _frame_fill(frame)
+        if rules.crop_fill == "first_frame_mean":
+            fill = np.mean(frame, axis=(0, 1))  # pysot's mean, kept for the whole track
         for box in boxes:
             problem = box_problem(box, frame.shape)
             if problem:
@@ -209,24 +220,31 @@ class Tracker:
         targets = []
         for i, box in enumerate(boxes):
             cx, cy, w, h = box_to_center(box)
-            s_z, s_x, _ = crop_sides(w, h, c)
-            crop_into(frame, (cx, cy), s_z, c.template_size, fill, templates[i])
-            crop_into(frame, (cx, cy), s_x, c.search_size, fill, searches[i])
-            targets.append((np.array([cx, cy], np.float64), np.array([w, h], np.float64)))
-        batch = self.engine.embed(templates, searches)
+            s_z = first_context(w, h, c, rules)
+            s_x = s_z * c.search_size / c.template_size
+            crop_with_rules(frame, (cx, cy), s_z, c.template_size, fill, templates[i], rules)
+            crop_with_rules(frame, (cx, cy), s_x, c.search_size, fill, searches[i], rules)
+            targets.append((np.array([cx, cy], np.float64), np.array([w, h], np.float64), s_z))
+        outputs = self.engine.run(GRAPH_NAMES[0], self.wiring.embed_feeds(templates, searches))
+        batch = self.wiring.initial(outputs)
         return [
-            TargetState(center, size, *_row(batch, i))
-            for i, (center, size) in enumerate(targets)
+            TargetState(center, size, _row(batch, i), context=s_z, fill=fill.copy())
+            for i, (center, size, s_z) in enumerate(targets)
         ]
 
     def advance(
         self, frame: np.ndarray, states: Sequence[TargetState]
     ) -> tuple[list[TargetState], list[TrackResult]]:
-        """One frame for every target in ``states`` (batched); returns new states and results."""
-        c = self.constants
+        """One frame for every target in ``states`` (batched); returns new states and results.
+        ValueError for a frame the tracker cannot read or a state that does not fit the model
+        (a snapshot of another model, say)."""
+        c, rules, wiring = self.constants, self.rules, self.wiring
         n = len(states)
         t0 = time.perf_counter()
-        fill = _frame_fill(frame)
+        for s in states:
+            self._check_state(s)
+        frame_fill = _frame_fill(frame)
+        first_fill = rules.crop_fill == "first_frame_mean"
         searches = self._scratch.get(n, c.search_size)
         scales = np.empty(n)
         widened = np.zeros(n, dtype=bool)
@@ -236,22 +254,32 @@ class Tracker:
         leads = [s.center + c.motion_lead * s.velocity for s in states]
         for i, s in enumerate(states):
             s_x, scales[i], widened[i] = search_side(
-                float(s.size[0]), float(s.size[1]), s.step_length, c
+                float(s.size[0]), float(s.size[1]), s.step_length, c, rules, frame.shape,
+                s.context,
             )
-            crop_into(frame, (leads[i][0], leads[i][1]), s_x, c.search_size, fill, searches[i])
+            fill = s.fill if first_fill and s.fill is not None else frame_fill
+            crop_with_rules(frame, (leads[i][0], leads[i][1]), s_x, c.search_size, fill,
+                            searches[i], rules)
         batch = _stack(states)
-        t1 = time.perf_counter()
-        corr = self.engine.correlate(searches, batch)
-        t2 = time.perf_counter()
-        heads = self.engine.refine(corr.corr_map, batch.history)
+        timings = {"crop": time.perf_counter() - t0}
+        outputs: dict[str, dict[str, np.ndarray]] = {}
+        for graph in FRAME_GRAPHS:
+            t = time.perf_counter()
+            outputs[graph] = self.engine.run(graph, wiring.feeds_for(graph, batch, outputs,
+                                                                     searches))
+            timings[graph] = time.perf_counter() - t
         t3 = time.perf_counter()
+        new_batch = wiring.advance(batch, outputs)
 
-        score, boxes = decode_heads(heads.cls, heads.quality, heads.loc, c)
+        score, boxes = decode_heads(wiring.output("cls", outputs),
+                                    wiring.output("quality", outputs),
+                                    wiring.output("loc", outputs), c, rules)
         frame_wh = (frame.shape[1], frame.shape[0])
         centers, sizes, confidences = [], [], np.empty(n)
         crop_centers = np.empty((n, 2))
         for i, s in enumerate(states):
-            sel = select_box(score[i], boxes[i], (s.size[0], s.size[1]), scales[i], self.window, c)
+            sel = select_box(score[i], boxes[i], (s.size[0], s.size[1]), scales[i], self.window,
+                             c, rules)
             center, size = update_target(
                 (leads[i][0], leads[i][1]), (s.size[0], s.size[1]), sel, scales[i], frame_wh, c
             )
@@ -260,37 +288,72 @@ class Tracker:
             confidences[i] = sel.confidence
             # The region of interest sits at the predicted box centre in search-crop pixels.
             crop_centers[i] = (c.search_center + sel.dx, c.search_center + sel.dy)
-        # A widened crop shows the target smaller than T_0 does, so its region of interest
-        # would put a descriptor of another scale into the memory: such frames never update it.
-        update = (np.asarray(should_update(confidences, c.tau), dtype=bool) & self.memory_update
-                  & ~widened)
-        memory, previous = batch.memory, batch.previous
-        if update.any():
-            windows = np.zeros_like(previous)
-            windows[update] = self.engine.roi(corr.feature[update], crop_centers[update])
-            memory = push_memory(memory, windows.mean(axis=(2, 3)), update)
-            previous = np.where(update[:, None, None, None], windows, previous)
-        t4 = time.perf_counter()
+        update = np.zeros(n, dtype=bool)
+        if self._tau_states is not None:
+            update = self._tau_rule(new_batch, outputs, confidences, crop_centers, widened)
+        timings["decode_update"] = time.perf_counter() - t3
 
-        timings = {
-            "crop": t1 - t0,
-            "temporal_correlation": t2 - t1,
-            "mutual_transformer": t3 - t2,
-            "decode_update": t4 - t3,
-        }
-        new_batch = StateBatch(corr.backbone, batch.template, memory, previous, heads.history)
         new_states, results = [], []
         for i, s in enumerate(states):
             new_states.append(
-                TargetState(centers[i], sizes[i], *_row(new_batch, i), frames=s.frames + 1,
-                            velocity=centers[i] - s.center)
+                replace(s, center=centers[i], size=sizes[i], tensors=_row(new_batch, i),
+                        frames=s.frames + 1, velocity=centers[i] - s.center)
             )
-            box = center_to_box(centers[i][0], centers[i][1], sizes[i][0], sizes[i][1])
+            box = report_box(centers[i][0], centers[i][1], sizes[i][0], sizes[i][1], rules)
             results.append(
                 TrackResult(tuple(float(v) for v in box), float(confidences[i]),
                             bool(update[i]), dict(timings))
             )
         return new_states, results
+
+    def _tau_rule(self, batch: State, outputs: dict[str, dict[str, np.ndarray]],
+                  confidences: np.ndarray, crop_centers: np.ndarray,
+                  widened: np.ndarray) -> np.ndarray:
+        """MT-Track's memory update, in place on ``batch``; returns which targets updated.
+
+        A widened crop shows the target smaller than T_0 does, so its region of interest
+        would put a descriptor of another scale into the memory: such frames never update it.
+        """
+        memory_name, previous_name = self._tau_states  # type: ignore[misc]
+        update = (np.asarray(should_update(confidences, self.constants.tau), dtype=bool)
+                  & self.memory_update & ~widened)
+        if update.any():
+            feature = self.wiring.output("search_feature", outputs)
+            previous = batch[previous_name]
+            windows = np.zeros_like(previous)
+            windows[update] = self.engine.roi(feature[update], crop_centers[update])
+            batch[memory_name] = push_memory(batch[memory_name], windows.mean(axis=(2, 3)),
+                                             update)
+            batch[previous_name] = np.where(update[:, None, None, None], windows, previous)
+        return update
+
+    def _check_state(self, state: TargetState) -> None:
+        """ValueError unless the state's tensors are this model's: names, shapes, dtypes."""
+        tensors = state.tensors
+        if tensors.keys() != self._shapes.keys():
+            raise ValueError(
+                f"target state does not fit this model: it holds {', '.join(sorted(tensors))}, "
+                f"the model's state is {', '.join(sorted(self._shapes))}")
+        for name, shape in self._shapes.items():
+            value = tensors[name]
+            if value.shape != shape or value.dtype != self._dtypes[name]:
+                raise ValueError(
+                    f"target state does not fit this model: {name} is {value.dtype} "
+                    f"{value.shape}, the model's is {self._dtypes[name]} {shape}")
+
+
+def _tau_rule_states(wiring) -> tuple[str, str] | None:
+    """(memory, previous) state names where the manifest leaves them to the tau rule; None for
+    a model without the rule; ModelError for a manifest the rule cannot work with."""
+    owned = wiring.runtime_owned(TAU_RULE)
+    if not owned:
+        return None
+    memory, previous = wiring.role("memory"), wiring.role("previous")
+    if (len(memory) != 1 or len(previous) != 1 or sorted(owned) != sorted(memory + previous)
+            or "search_feature" not in wiring.runtime_outputs):
+        raise ModelError("manifest: the tau rule needs one memory and one previous state, "
+                         "both runtime-owned, and a search_feature output")
+    return memory[0], previous[0]
 
 
 def _frame_fill(frame: np.ndarray) -> np.ndarray:
@@ -306,27 +369,11 @@ def _frame_fill(frame: np.ndarray) -> np.ndarray:
     return fill
 
 
-def _row(batch: StateBatch, i: int) -> tuple:
-    return (
-        tuple(b[i] for b in batch.backbone),
-        batch.template[i],
-        batch.memory[i],
-        batch.previous[i],
-        batch.history[i],
-    )
+def _row(batch: State, i: int) -> dict[str, np.ndarray]:
+    return {k: v[i] for k, v in batch.items()}
 
 
-def _stack(states: Sequence[TargetState]) -> StateBatch:
-    if len(states) == 1:  # a view, not a copy: the common single-target case
-        s = states[0]
-        return StateBatch(
-            tuple(b[None] for b in s.backbone), s.template[None], s.memory[None],
-            s.previous[None], s.history[None],
-        )
-    return StateBatch(
-        tuple(np.stack([s.backbone[k] for s in states]) for k in range(len(states[0].backbone))),
-        np.stack([s.template for s in states]),
-        np.stack([s.memory for s in states]),
-        np.stack([s.previous for s in states]),
-        np.stack([s.history for s in states]),
-    )
+def _stack(states: Sequence[TargetState]) -> State:
+    if len(states) == 1:  # views, not copies: the common single-target case
+        return {k: v[None] for k, v in states[0].tensors.items()}
+    return {k: np.stack([s.tensors[k] for s in states]) for k in states[0].tensors}

@@ -108,3 +108,6 @@ def rules_of(extra: dict[str, Any]) -> TrackingRules:
 
 def _finite(value: object) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+MTT_RULES = TrackingRules()  # MT-Track's, and what a manifest without the section means

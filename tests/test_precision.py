@@ -97,41 +97,13 @@ def _worst(a: OnnxEngine | object, b: object, feeds) -> dict[str, float]:
     from mtt_export.verify import relative_difference
 
     worst: dict[str, float] = {}
-    calls = {
-        "template_embed": lambda e, f: e.embed(*f.values()),
-        "temporal_correlation": None,
-        "mutual_transformer": None,
-    }
     for graph in GRAPH_NAMES:
         for feed in feeds[graph][:6]:
-            if calls[graph] is not None:
-                x, y = calls[graph](a, feed), calls[graph](b, feed)
-                pairs = zip(_fields(x), _fields(y), strict=True)
-            else:
-                pairs = zip(_raw(a, graph, feed), _raw(b, graph, feed), strict=True)
-            for i, (u, v) in enumerate(pairs):
-                key = f"{graph}[{i}]"
-                worst[key] = max(worst.get(key, 0.0), relative_difference(v, u))
+            x, y = a.run(graph, feed), b.run(graph, feed)
+            for name, u in x.items():
+                key = f"{graph}:{name}"
+                worst[key] = max(worst.get(key, 0.0), relative_difference(y[name], u))
     return worst
-
-
-def _fields(batch) -> list[np.ndarray]:
-    return [*batch.backbone, batch.template, batch.memory, batch.previous, batch.history]
-
-
-def _raw(engine, graph: str, feed: dict[str, np.ndarray]) -> list[np.ndarray]:
-    from mtt_runtime.bindings import resolve_bindings
-    from mtt_runtime.engine import StateBatch
-
-    b = resolve_bindings(engine.manifest)
-    if graph == "temporal_correlation":
-        k = b.n_backbone
-        values = [feed[n] for n in b.corr_state_inputs]
-        state = StateBatch(tuple(values[:k]), values[k], values[k + 1], values[k + 2], None)
-        out = engine.correlate(feed[b.corr_search], state)
-        return [out.corr_map, out.feature, *out.backbone]
-    out = engine.refine(feed[b.refine_inputs[0]], feed[b.refine_inputs[1]])
-    return [out.cls, out.quality, out.loc, out.history]
 
 
 def _track(engine, clip) -> np.ndarray:

@@ -7,7 +7,9 @@ import shutil
 import subprocess
 import sys
 import threading
+from dataclasses import replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -133,16 +135,44 @@ def test_snapshot_and_restore_continue_bit_identically(small_model_dir, parity_c
         assert [r.memory_updated for r in again] == [r.memory_updated for r in straight]
 
 
+def test_a_state_that_does_not_fit_the_model_is_refused_in_one_line(small_model_dir,
+                                                                    parity_clip) -> None:
+    tracker = Tracker(small_model_dir)
+    frames = parity_clip.frames
+    tracker.init(frames[0], tuple(parity_clip.boxes[0]))
+    state = tracker.states[0]
+    memory = state.tensors["memory"]
+    narrow = replace(state, tensors={**state.tensors, "memory": memory[:, :8].copy()})
+    # A snapshot carries no model: its bytes restore, and the model refuses it at its frame.
+    restored = TargetState.from_bytes(narrow.to_bytes())
+    for bad in (narrow, restored):
+        with pytest.raises(ValueError, match=r"memory is float32 \(3, 8\), the model's is"):
+            tracker.advance(frames[1], [bad])
+    wide = replace(state, tensors={**state.tensors, "memory": memory.astype(np.float64)})
+    with pytest.raises(ValueError, match="memory is float64"):
+        tracker.advance(frames[1], [wide])
+    fewer = replace(state, tensors={k: v for k, v in state.tensors.items() if k != "history"})
+    with pytest.raises(ValueError, match="the model's state is .*history"):
+        tracker.advance(frames[1], [state, fewer])
+    assert tracker.advance(frames[1], [state])[1][0].box  # the state itself still fits
+
+
+class _Heads(NamedTuple):
+    cls: np.ndarray
+    quality: np.ndarray
+    loc: np.ndarray
+
+
 class _RecordingEngine(OnnxEngine):
     """The real engine, keeping the last search crops it was given and the heads it gave."""
 
-    def correlate(self, search_crops, state):
-        self.last_search = search_crops.copy()
-        return super().correlate(search_crops, state)
-
-    def refine(self, corr_map, history):
-        self.last_heads = super().refine(corr_map, history)
-        return self.last_heads
+    def run(self, graph, feeds):
+        out = super().run(graph, feeds)
+        if graph == "temporal_correlation":
+            self.last_search = feeds["search_crop"].copy()
+        if graph == "mutual_transformer":
+            self.last_heads = _Heads(out["cls"], out["quality"], out["loc"])
+        return out
 
 
 def test_the_search_crop_leads_the_target_by_motion_times_its_last_step(small_model_dir,
@@ -437,25 +467,26 @@ def test_update_before_init_is_a_clear_error(small_model_dir) -> None:
 def test_the_memory_changes_exactly_when_the_confidence_beats_tau(small_model_dir, parity_clip):
     tracker = Tracker(small_model_dir, tau=PARITY_TAU)
     tracker.init(parity_clip.frames[0], tuple(parity_clip.boxes[0]))
-    start = tracker.states[0]
+    start = tracker.states[0].tensors
     # The spec's start: three copies of the centre window's descriptor; T_prev = that window.
-    assert np.array_equal(start.memory, np.repeat(start.memory[:1], 3, axis=0))
-    assert np.allclose(start.previous.mean(axis=(1, 2)), start.memory[0], atol=1e-5)
+    assert np.array_equal(start["memory"], np.repeat(start["memory"][:1], 3, axis=0))
+    assert np.allclose(start["previous"].mean(axis=(1, 2)), start["memory"][0], atol=1e-5)
     seen = set()
     for frame in parity_clip.frames[1:40]:
-        before = tracker.states[0]
+        before = tracker.states[0].tensors
         result = tracker.update(frame)
-        after = tracker.states[0]
+        after = tracker.states[0].tensors
         assert result.memory_updated == (result.confidence > PARITY_TAU)
         seen.add(result.memory_updated)
         if result.memory_updated:
-            assert np.array_equal(after.memory[:-1], before.memory[1:])  # the oldest popped
+            assert np.array_equal(after["memory"][:-1], before["memory"][1:])  # the oldest popped
             # The pushed descriptor is the mean of the new T_prev (the region of interest).
-            assert np.allclose(after.memory[-1], after.previous.mean(axis=(1, 2)), atol=1e-5)
-            assert not np.array_equal(after.previous, before.previous)
+            assert np.allclose(after["memory"][-1], after["previous"].mean(axis=(1, 2)),
+                               atol=1e-5)
+            assert not np.array_equal(after["previous"], before["previous"])
         else:
-            assert np.array_equal(after.memory, before.memory)
-            assert np.array_equal(after.previous, before.previous)
+            assert np.array_equal(after["memory"], before["memory"])
+            assert np.array_equal(after["previous"], before["previous"])
     assert seen == {True, False}
 
 
@@ -466,8 +497,8 @@ def test_memory_update_off_keeps_the_first_frames_memory(small_model_dir, parity
     start = tracker.states[0]
     for frame in parity_clip.frames[1:6]:
         assert not tracker.update(frame).memory_updated
-    assert np.array_equal(tracker.states[0].memory, start.memory)
-    assert np.array_equal(tracker.states[0].previous, start.previous)
+    assert np.array_equal(tracker.states[0].tensors["memory"], start.tensors["memory"])
+    assert np.array_equal(tracker.states[0].tensors["previous"], start.tensors["previous"])
     on = Tracker(small_model_dir, tau=-1e6)
     on.init(parity_clip.frames[0], tuple(parity_clip.boxes[0]))
     assert all(on.update(frame).memory_updated for frame in parity_clip.frames[1:6])

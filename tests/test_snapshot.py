@@ -18,17 +18,23 @@ def _state(seed: int = 0) -> TargetState:
     f32 = lambda *shape: rng.standard_normal(shape).astype(np.float32)  # noqa: E731
     return TargetState(
         center=np.array([120.5, 80.25]), size=np.array([40.0, 30.0]),
-        backbone=(f32(96, 2), f32(96, 2)), template=f32(64, 6, 6), memory=f32(3, 64),
-        previous=f32(64, 6, 6), history=f32(121, 48), frames=7, velocity=np.array([1.5, -2.0]),
+        tensors={"backbone_state1": f32(96, 2), "backbone_state2": f32(96, 2),
+                 "template": f32(64, 6, 6), "memory": f32(3, 64), "previous": f32(64, 6, 6),
+                 "history": f32(121, 48)},
+        frames=7, velocity=np.array([1.5, -2.0]), context=61.5, fill=np.array([1.0, 2.5, 3.0]),
     )
 
 
-def _same(a: TargetState, b: TargetState) -> None:
-    for name in ("center", "size", "template", "memory", "previous", "history", "velocity"):
+def _same(a: TargetState, b: TargetState, first_frame: bool = True) -> None:
+    for name in ("center", "size", "velocity"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
-    assert len(a.backbone) == len(b.backbone) and a.frames == b.frames
-    for x, y in zip(a.backbone, b.backbone, strict=True):
-        np.testing.assert_array_equal(x, y)
+    assert a.frames == b.frames and a.tensors.keys() == b.tensors.keys()
+    for name, value in a.tensors.items():
+        np.testing.assert_array_equal(value, b.tensors[name])
+        assert value.dtype == b.tensors[name].dtype
+    if first_frame:
+        assert a.context == b.context
+        np.testing.assert_array_equal(a.fill, b.fill)
 
 
 def test_round_trip_restores_every_array() -> None:
@@ -70,7 +76,10 @@ def test_foreign_bytes_are_refused(data: bytes) -> None:
 def _with(**changes) -> TargetState:
     state = _state()
     for name, value in changes.items():
-        setattr(state, name, value)
+        if name in state.tensors:
+            state.tensors[name] = value
+        else:
+            setattr(state, name, value)
     return state
 
 
@@ -81,10 +90,11 @@ def _with(**changes) -> TargetState:
         ({"velocity": np.array([1e300, 0.0])}, "velocity"),
         ({"center": np.array([MAX_PIXELS * 2, 0.0])}, "center"),
         ({"size": np.array([0.0, 30.0])}, "size"),
-        ({"previous": np.zeros((64, 5, 5), np.float32)}, "previous"),
-        ({"memory": np.zeros((3, 32), np.float32)}, "memory"),
-        ({"history": np.zeros(121, np.float32)}, "history"),
-        ({"backbone": ()}, "backbone"),
+        ({"history": np.zeros((0, 48), np.float32)}, "empty tensors"),
+        ({"memory": np.float32(1.0)}, "empty tensors"),
+        ({"tensors": {}}, "no state tensors"),
+        ({"context": -1.0}, "context"),
+        ({"fill": np.zeros(2)}, "fill"),
         ({"frames": -1}, "frames"),
     ],
 )
@@ -94,11 +104,13 @@ def test_intact_bytes_of_an_impossible_state_are_refused(changes: dict, problem:
 
 
 def _format1(state: TargetState, drop: tuple[str, ...] = ()) -> bytes:
+    """MT-Track's state as format 1 stored it: tensors by role, backbone by index."""
+    t = state.tensors
     arrays = {"format": np.array("mtt-target-state-1"), "center": state.center,
-              "size": state.size, "template": state.template, "memory": state.memory,
-              "previous": state.previous, "history": state.history,
+              "size": state.size, "template": t["template"], "memory": t["memory"],
+              "previous": t["previous"], "history": t["history"],
               "frames": np.array(state.frames), "velocity": state.velocity,
-              **{f"backbone{i}": b for i, b in enumerate(state.backbone)}}
+              "backbone0": t["backbone_state1"], "backbone1": t["backbone_state2"]}
     buffer = io.BytesIO()
     np.savez(buffer, **{k: v for k, v in arrays.items() if k not in drop})
     return buffer.getvalue()
@@ -106,7 +118,9 @@ def _format1(state: TargetState, drop: tuple[str, ...] = ()) -> bytes:
 
 def test_format_1_snapshots_still_load_with_the_same_checks() -> None:
     state = _state()
-    _same(TargetState.from_bytes(_format1(state)), state)
+    old = TargetState.from_bytes(_format1(state))
+    _same(old, state, first_frame=False)
+    assert old.context == 0.0 and old.fill is None  # unknown there; MT-Track never reads them
     # From before the motion lead: no velocity, a target at rest.
     resting = TargetState.from_bytes(_format1(state, drop=("velocity",)))
     assert resting.velocity.shape == (2,) and not resting.velocity.any()

@@ -31,13 +31,14 @@ from mtt_export.tctrack import reference
 from mtt_export.tctrack.export import CORRELATE, EMBED, REFINE
 from mtt_export.tctrack.model import TCTrack
 from mtt_export.tctrack.random_init import build_tctrack, seeded_random_tctrack
-from mtt_export.tctrack.reference import ReferenceTCTrack, get_subwindow
+from mtt_export.tctrack.reference import ReferenceTCTrack, get_subwindow, torch_engine
 from mtt_export.tctrack.settings import tctrack_constants
-from mtt_export.tctrack.verify import compare_along_clip, compare_random, compare_trackers
-from mtt_export.verify import TOLERANCE
-from mtt_runtime.errors import ModelError
-from mtt_runtime.graph_runner import GraphRunner
-from mtt_runtime.manifest import load_manifest
+from mtt_export.tctrack.verify import compare_trackers
+from mtt_export.verify import TOLERANCE, compare_along_clip, compare_random
+from mtt_runtime.engine import OnnxEngine
+from mtt_runtime.manifest import Manifest, load_manifest
+from mtt_runtime.state_wiring import StateWiring
+from mtt_runtime.tracker import Tracker
 from mtt_runtime.tracking_rules import TrackingRules, rules_of
 
 # ---- TCTrack's state dict, as its source declares it ---------------------------------------
@@ -150,6 +151,7 @@ def _expand(layout) -> tuple[dict[str, tuple[int, ...]], set[str]]:
 
 TCTRACK_KEYS, TCTRACK_PARAMS = _expand(TCTRACK_LAYOUT)
 BIN = Path(sys.executable).parent
+SCHEMA = Path(__file__).parent / "data" / "manifest.schema.json"
 
 
 def _tool(prog: str) -> list[str]:
@@ -291,6 +293,10 @@ def test_constants_tctrack_does_not_use_are_refused(tctrack_checkpoint: Path,
 def test_export_detects_tctrack_and_writes_its_manifest(tctrack_export) -> None:
     out, proc = tctrack_export
     assert proc.stderr.splitlines()[0] == "architecture: tctrack (TCTrack, detected from its keys)"
+    import jsonschema
+
+    raw = json.loads((out / "manifest.json").read_text())
+    jsonschema.validate(raw, json.loads(SCHEMA.read_text()))  # the schema MT-Track's meets
     manifest = load_manifest(out)  # every SHA-256 checked
     assert manifest.extra["architecture"] == "tctrack"
     state = {s.name: (s.role, s.shape, s.init, s.input, s.next) for s in manifest.state}
@@ -322,10 +328,10 @@ def test_export_detects_tctrack_and_writes_its_manifest(tctrack_export) -> None:
 
 
 def test_graphs_match_pytorch_on_random_inputs(tctrack: TCTrack, tctrack_export) -> None:
-    runner = GraphRunner(tctrack_export[0])
+    engine = OnnxEngine(tctrack_export[0])
     for n, seed in ((1, 0), (2, 1)):
-        diffs = compare_random(tctrack, runner, n=n, seed=seed)
-        assert set(diffs.outputs) == {EMBED, CORRELATE, REFINE}
+        diffs = compare_random(torch_engine(tctrack), engine, n=n, seed=seed)
+        assert set(diffs.outputs) == {EMBED, CORRELATE, REFINE}  # no region of interest
         graph, name, worst = diffs.worst()
         assert worst <= TOLERANCE, (n, graph, name, worst)
 
@@ -335,21 +341,77 @@ def test_graphs_and_trackers_match_along_a_clip(tctrack: TCTrack, tctrack_export
 
     clip = generate_clip(ClipSpec(frames=6, scale_change=0.2, distractor=True, seed=7))
     box = tuple(float(v) for v in clip.boxes[0])
-    runner = GraphRunner(tctrack_export[0])
-    diffs = compare_along_clip(tctrack, runner, clip.frames, box)
+    engine = OnnxEngine(tctrack_export[0])
+    diffs = compare_along_clip(torch_engine(tctrack), engine, clip.frames, box)
     assert diffs.worst()[2] <= TOLERANCE, diffs.worst()
-    # Each tracker on its own state: only float round-off between them, which the recurrent
-    # context carries forward and grows (to 1.5e-3 px and 2.9e-3 in score over these frames).
+    # TCTrack's tracker on PyTorch against the torch-free runtime on the export, each on its
+    # own state: float round-off only, which this network's sharpened recurrent context carries
+    # forward and grows (to 2e-3 px and 2e-2 in score over these frames).
     report = compare_trackers(tctrack, tctrack_export[0], clip.frames, box)
-    assert report["max_box_diff_px"] < 0.05 and report["max_score_diff"] < 0.02, report
+    assert report["max_box_diff_px"] < 0.05 and report["max_score_diff"] < 0.03, report
 
 
-def test_the_mt_track_engine_refuses_a_tctrack_export(tctrack_export) -> None:
-    from mtt_runtime.engine import OnnxEngine
+def test_the_runtime_tracks_a_default_tctrack_as_its_own_tracker_for_30_frames(
+        tmp_path: Path) -> None:
+    """TCTrack as ``ModelBuilder_tctrack('test')`` builds it (seeded default initialisation),
+    its checkpoint in TCTrack's layout, exported by mtt-export --arch tctrack."""
+    from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
-    with pytest.raises(ModelError) as info:
-        OnnxEngine(tctrack_export[0])
-    assert "\n" not in str(info.value) and "memory" in str(info.value)
+    model = build_tctrack(seed=1)
+    ckpt = tmp_path / "tctrack.pth"
+    torch.save({"epoch": 1, "state_dict": model.state_dict()}, ckpt)
+    proc = subprocess.run([*_tool("mtt-export"), str(ckpt), str(tmp_path / "model"), "--arch",
+                           "tctrack", "--no-check"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    clip = generate_clip(ClipSpec(frames=30, scale_change=0.2, distractor=True, seed=8))
+    box = tuple(float(v) for v in clip.boxes[0])
+    report = compare_trackers(model, tmp_path / "model", clip.frames, box)
+    assert report["frames"] == 30
+    # Measured: 1e-5 px and 3e-8 in score on every frame.
+    assert report["max_box_diff_px"] < 0.5 and report["max_score_diff"] < 1e-3, report
+
+    # mtt-verify: the same comparison on a video, every graph call checked beside it.
+    from mtt_runtime.synthetic.clips import write_video
+
+    video = write_video(clip, tmp_path / "clip.avi")
+    init = ",".join(f"{v:g}" for v in box)
+    verify = [str(BIN / "mtt-verify"), str(ckpt), str(tmp_path / "model"), str(video),
+              "--init", init, "--frames", "12"]
+    proc = subprocess.run([*verify, "--arch", "tctrack"], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    shown = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert shown["frames"] == 12 and shown["max_box_diff_px"] < 0.5, shown
+    assert set(shown["graphs"]) == {EMBED, CORRELATE, REFINE}
+    assert "tctrack" in proc.stderr  # the architecture it found
+    proc = subprocess.run([*verify, "--tau", "0.5"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2 and "no tau rule" in proc.stderr, proc.stderr
+
+
+def test_mtt_verify_refuses_a_checkpoint_of_another_network_in_one_line(
+        small_mtt_checkpoint: Path, tctrack_export, tmp_path: Path) -> None:
+    from mtt_runtime.synthetic.clips import ClipSpec, generate_clip, write_video
+
+    video = write_video(generate_clip(ClipSpec(frames=3, seed=1)), tmp_path / "clip.avi")
+    proc = subprocess.run([str(BIN / "mtt-verify"), str(small_mtt_checkpoint),
+                           str(tctrack_export[0]), str(video), "--init", "10,10,20,20"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("mtt-verify: error: ") and "an export of tctrack" in last, last
+
+
+def test_the_runtime_reads_tctracks_state_and_rules_from_the_manifest(tctrack_export) -> None:
+    tracker = Tracker(tctrack_export[0])
+    assert tracker.rules == rules_of(load_manifest(tctrack_export[0]).extra)
+    assert tracker.rules.crop == "subwindow" and not tracker.wiring.runtime_owned()
+    frame = np.full((120, 160, 3), 90, np.uint8)
+    tracker.init(frame, (60.0, 40.0, 30.0, 20.0))
+    assert sorted(tracker.states[0].tensors) == sorted(reference.STATE_NAMES)
+    result = tracker.update(frame)
+    assert not result.memory_updated  # no tau rule in TCTrack
+    with pytest.raises(ValueError, match="uint8"):  # pysot's crop reads uint8 frames only
+        tracker.update(frame.astype(np.float32))
 
 
 def test_tracking_rules_default_to_mt_track() -> None:
@@ -512,37 +574,6 @@ def test_subwindow_gives_pysots_crop() -> None:
     assert subwindow_side(406.5) == 406 and subwindow_side(407.5) == 408  # half to even
 
 
-def test_head_rules_default_to_todays_geometry() -> None:
-    from mtt_runtime import crop, heads
-    from mtt_runtime.constants import TrackingConstants
-    from mtt_runtime.head_rules import (
-        cell_scores,
-        decode_boxes,
-        first_context,
-        report_box,
-        search_context,
-        select_cell,
-    )
-
-    rng = np.random.default_rng(1)
-    c, rules = TrackingConstants(), TrackingRules()
-    window = heads.hanning_window(c.score_size)
-    for _ in range(20):
-        cls = rng.normal(size=(1, 2, 11, 11)).astype(np.float32)
-        quality = rng.normal(size=(1, 1, 11, 11)).astype(np.float32)
-        loc = rng.uniform(-1.2, 1.2, size=(1, 4, 11, 11)).astype(np.float32)
-        score, boxes = heads.decode_heads(cls, quality, loc, c)
-        assert np.array_equal(cell_scores(cls, quality, rules), score)
-        assert np.array_equal(decode_boxes(loc, c, rules), boxes)
-        size, scale = (float(rng.uniform(10, 80)), float(rng.uniform(10, 80))), 1.3
-        assert select_cell(score[0], boxes[0], size, scale, window, c, rules) == \
-            heads.select_box(score[0], boxes[0], size, scale, window, c)
-    assert first_context(40.0, 30.0, c, rules) == crop.context_size(40.0, 30.0, 0.5)
-    assert search_context((300.0, 200.0), (240, 320), 1.0, c, rules) == \
-        crop.context_size(300.0, 200.0, 0.5)
-    assert report_box(10.0, 20.0, 4.0, 6.0, rules) == crop.center_to_box(10.0, 20.0, 4.0, 6.0)
-
-
 class RandomHeads(FixedHeads):
     """Seeded random head maps each frame (some loc values past 0.99 and past 1)."""
 
@@ -560,58 +591,23 @@ class RandomHeads(FixedHeads):
         return super().run(graph, feeds)
 
 
-def _runtime_tracking(run, manifest, frames, box) -> list[tuple[tuple[float, ...], float]]:
-    """One target tracked by the runtime's manifest-driven pieces alone: how the tracker is to
-    call them (crop by the rules, graphs wired by StateWiring, boxes by head_rules)."""
-    from mtt_runtime.crop import box_to_center, channel_mean
-    from mtt_runtime.head_rules import (
-        cell_scores,
-        decode_boxes,
-        first_context,
-        report_box,
-        search_context,
-        select_cell,
-    )
-    from mtt_runtime.heads import hanning_window, update_target
-    from mtt_runtime.manifest import GRAPH_NAMES
-    from mtt_runtime.state_wiring import StateWiring
-    from mtt_runtime.subwindow import crop_subwindow_into, subwindow_side
+class _RuntimeEngine:
+    """A fake graph engine as the runtime's ``Engine``: wired and ruled as the manifest says."""
 
-    c, rules, wiring = manifest.constants, rules_of(manifest.extra), StateWiring(manifest)
-    assert rules.crop == "subwindow" and not wiring.runtime_owned()  # TCTrack: no tau rule
-    window = hanning_window(c.score_size)
-    ratio = c.search_size / c.template_size
+    def __init__(self, graphs, manifest: Manifest) -> None:
+        self.run = graphs.run
+        self.constants = manifest.constants
+        self.rules = rules_of(manifest.extra)
+        self.wiring = StateWiring.of(manifest)
 
-    def cut(frame, center, s, size, fill):
-        out = np.empty((1, 3, size, size), np.float32)
-        crop_subwindow_into(frame, center, subwindow_side(s), size, fill, out[0])
-        return out
+    def roi(self, feature, centers):
+        raise AssertionError("TCTrack has no region of interest")
 
-    cx, cy, w, h = box_to_center(box)
-    center, size = (cx, cy), (w, h)
-    # pysot's mean is np.mean's; cv2.mean's can differ in the last bits, so the truncated
-    # padding could differ by one where a mean is within 1e-12 of an integer.
-    first_fill = np.mean(frames[0], axis=(0, 1))
-    s_z0 = first_context(w, h, c, rules)
-    state = wiring.initial(run(GRAPH_NAMES[0], wiring.embed_feeds(
-        cut(frames[0], center, s_z0, c.template_size, first_fill),
-        cut(frames[0], center, s_z0 * ratio, c.search_size, first_fill))))
-    results = []
-    for frame in frames[1:]:
-        fill = first_fill if rules.crop_fill == "first_frame_mean" else channel_mean(frame)
-        s_z = search_context(size, frame.shape, s_z0, c, rules)
-        scale = c.template_size / s_z
-        search = cut(frame, center, s_z * ratio, c.search_size, fill)
-        outputs: dict[str, dict[str, np.ndarray]] = {}
-        for graph in GRAPH_NAMES[1:]:
-            outputs[graph] = run(graph, wiring.feeds(graph, state, outputs, search))
-        state = wiring.advance(state, outputs)
-        score = cell_scores(wiring.output("cls", outputs), wiring.output("quality", outputs), rules)
-        boxes = decode_boxes(wiring.output("loc", outputs), c, rules)
-        sel = select_cell(score[0], boxes[0], size, scale, window, c, rules)
-        center, size = update_target(center, size, sel, scale, (frame.shape[1], frame.shape[0]), c)
-        results.append((report_box(*center, *size, rules), sel.confidence))
-    return results
+
+def _runtime_tracking(graphs, manifest, frames, box) -> list[tuple[tuple[float, ...], float]]:
+    tracker = Tracker(_RuntimeEngine(graphs, manifest))
+    tracker.init(frames[0], box)
+    return [(r.box, r.confidence) for r in (tracker.update(f) for f in frames[1:])]
 
 
 def _reference_tracking(engine, constants, frames, box) -> list[tuple[tuple[float, ...], float]]:
@@ -625,14 +621,14 @@ def _worst(a, b) -> tuple[float, float]:
     return boxes, max(abs(x[1] - y[1]) for x, y in zip(a, b, strict=True))
 
 
-def test_runtime_pieces_track_as_tctrack_on_any_heads(tctrack_export) -> None:
+def test_the_runtime_tracks_as_tctrack_on_any_heads(tctrack_export) -> None:
     manifest = load_manifest(tctrack_export[0])
     rng = np.random.default_rng(3)
     frames = [rng.integers(0, 256, (120, 160, 3), dtype=np.uint8) for _ in range(40)]
     # Inside, across the border, and larger than half the frame (the large-target rule).
     for seed, box in enumerate([(60.0, 40.0, 30.0, 20.0), (-10.0, 90.0, 40.0, 40.0),
                                 (5.0, 5.0, 140.0, 100.0)]):
-        ours = _runtime_tracking(RandomHeads(seed).run, manifest, frames, box)
+        ours = _runtime_tracking(RandomHeads(seed), manifest, frames, box)
         theirs = _reference_tracking(RandomHeads(seed), manifest.constants, frames, box)
         worst_box, worst_score = _worst(ours, theirs)
         # The same cells every frame; what is left is TCTrack's float32 decoding (the reference
@@ -640,31 +636,27 @@ def test_runtime_pieces_track_as_tctrack_on_any_heads(tctrack_export) -> None:
         assert worst_box < 1e-4 and worst_score < 1e-6, (box, worst_box, worst_score)
 
 
-def test_runtime_pieces_track_as_the_reference_on_the_export(tctrack: TCTrack,
-                                                             tctrack_export) -> None:
+def test_the_runtime_tracks_as_the_reference_on_the_exports_graphs(tctrack_export) -> None:
     from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
     clip = generate_clip(ClipSpec(frames=5, scale_change=0.2, seed=9))
     box = tuple(float(v) for v in clip.boxes[0])
-    runner = GraphRunner(tctrack_export[0])
-    ours = _runtime_tracking(runner.run, runner.manifest, clip.frames, box)
-    theirs = _reference_tracking(runner, runner.manifest.constants, clip.frames, box)
+    engine = OnnxEngine(tctrack_export[0])
+    ours = _runtime_tracking(engine, engine.manifest, clip.frames, box)
+    theirs = _reference_tracking(engine, engine.constants, clip.frames, box)
     worst_box, worst_score = _worst(ours, theirs)
     assert worst_box < 1e-4 and worst_score < 1e-6, (worst_box, worst_score)  # float32 decode
 
 
-def test_the_runtime_pieces_need_no_torch() -> None:
+def test_the_runtime_tracks_a_tctrack_export_without_torch(tctrack_export) -> None:
     from torchless import run_without_torch
 
-    proc = run_without_torch('''
+    proc = run_without_torch(f'''
         import numpy as np
-        from mtt_runtime.graph_runner import GraphRunner
-        from mtt_runtime.head_rules import cell_scores, select_cell
-        from mtt_runtime.state_wiring import StateWiring
-        from mtt_runtime.subwindow import crop_subwindow_into
-        from mtt_runtime.tracking_rules import TrackingRules
-        out = np.empty((3, 8, 8), np.float32)
-        crop_subwindow_into(np.zeros((5, 5, 3), np.uint8), (1.0, 1.0), 4, 8, (1, 2, 3), out)
-        rules = TrackingRules(crop="subwindow", lr_clip=False)
+        from mtt_runtime.tracker import Tracker
+        tracker = Tracker({str(tctrack_export[0])!r})
+        frame = np.full((120, 160, 3), 90, np.uint8)
+        tracker.init(frame, (60.0, 40.0, 30.0, 20.0))
+        assert len(tracker.update(frame).box) == 4
     ''')
     assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from mtt_runtime.manifest import GraphSpec, Manifest, StateSpec, sha256_of
+from mtt_runtime.state_wiring import StateWiring
 from mtt_runtime.tracking_rules import SECTION
 
 from ..export import (
@@ -106,6 +107,29 @@ def model_config() -> dict:
     }
 
 
+def state_wiring(shape_of: Callable[[str], tuple[int | str, ...]]) -> StateWiring:
+    """TCTrack's state and bindings; ``shape_of`` gives a template-graph output's shape."""
+    state = (
+        *(StateSpec(f"backbone_state{i}", "backbone", shape_of(f"backbone_state{i}"), "float32",
+                    f"{EMBED}:backbone_state{i}", f"{CORRELATE}:backbone_state{i}",
+                    f"{CORRELATE}:backbone_state{i}_next") for i in (1, 2)),
+        StateSpec("template", "template", shape_of("template"), "float32",
+                  f"{EMBED}:template", f"{CORRELATE}:template", None),
+        StateSpec("context", "history", shape_of("context"), "float32",
+                  f"{EMBED}:context", f"{REFINE}:context", f"{REFINE}:context_next"),
+    )
+    return StateWiring(
+        state=state,
+        feeds={f"{CORRELATE}:correlation_map": f"{REFINE}:correlation_map"},
+        runtime_inputs={
+            "template_crop": f"{EMBED}:template_crop",
+            "first_search_crop": f"{EMBED}:search_crop",
+            "search_crop": f"{CORRELATE}:search_crop",
+        },
+        runtime_outputs={r: f"{REFINE}:{r}" for r in ("cls", "quality", "loc")},
+    )
+
+
 def build_manifest(model: TCTrack, folder: Path, **constant_overrides: float) -> Manifest:
     graphs: dict[str, GraphSpec] = {}
     for plan in PLANS:
@@ -119,28 +143,13 @@ def build_manifest(model: TCTrack, folder: Path, **constant_overrides: float) ->
             macs=stats.macs, params=stats.params,
         )
 
-    def shape(name: str) -> tuple[int | str, ...]:
-        return graphs[EMBED].output(name).shape
-
-    state = (
-        *(StateSpec(f"backbone_state{i}", "backbone", shape(f"backbone_state{i}"), "float32",
-                    f"{EMBED}:backbone_state{i}", f"{CORRELATE}:backbone_state{i}",
-                    f"{CORRELATE}:backbone_state{i}_next") for i in (1, 2)),
-        StateSpec("template", "template", shape("template"), "float32",
-                  f"{EMBED}:template", f"{CORRELATE}:template", None),
-        StateSpec("context", "history", shape("context"), "float32",
-                  f"{EMBED}:context", f"{REFINE}:context", f"{REFINE}:context_next"),
-    )
+    wiring = state_wiring(lambda name: graphs[EMBED].output(name).shape)
     return Manifest(
         graphs=graphs,
-        state=state,
-        feeds={f"{CORRELATE}:correlation_map": f"{REFINE}:correlation_map"},
-        runtime_inputs={
-            "template_crop": f"{EMBED}:template_crop",
-            "first_search_crop": f"{EMBED}:search_crop",
-            "search_crop": f"{CORRELATE}:search_crop",
-        },
-        runtime_outputs={r: f"{REFINE}:{r}" for r in ("cls", "quality", "loc")},
+        state=wiring.state,
+        feeds=dict(wiring.feeds),
+        runtime_inputs=dict(wiring.runtime_inputs),
+        runtime_outputs=dict(wiring.runtime_outputs),
         constants=tctrack_constants(model, **constant_overrides),
         model_config=model_config(),
         producer={

@@ -2,8 +2,8 @@
 
 It follows ``pysot/tracker/tctrack_tracker.py`` step by step (crop, score, penalty, window,
 size rate, clipping) with the numbers of ``settings``; the network runs behind a
-:class:`GraphEngine` (PyTorch by default, or the exported graphs), so the same tracker is the
-oracle a runtime is compared with and the harness that compares graphs with PyTorch.
+:class:`GraphEngine` (PyTorch, :func:`torch_engine`, or the exported graphs), so the same
+tracker is the oracle the runtime's ``Tracker`` is compared with.
 
 The crop is pysot's ``get_subwindow`` written out here as pysot does it (pad the whole frame,
 slice, resize), independently of the runtime's :mod:`mtt_runtime.subwindow`, which is tested
@@ -19,12 +19,12 @@ from typing import Protocol
 
 import cv2
 import numpy as np
-import torch
 
 from mtt_runtime.constants import TrackingConstants
 from mtt_runtime.tracking_rules import TrackingRules
 
-from .export import CORRELATE, EMBED, PLANS, REFINE
+from ..reference import TorchGraphEngine
+from .export import CORRELATE, EMBED, PLANS, REFINE, state_wiring
 from .model import TCTrack
 from .settings import TCTRACK_RULES, tctrack_constants
 
@@ -38,19 +38,11 @@ class GraphEngine(Protocol):
     def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]: ...
 
 
-class TorchGraphEngine:
-    """The three graphs as the PyTorch model computes them."""
-
-    def __init__(self, model: TCTrack) -> None:
-        self.model = model.eval()
-        self.plans = {plan.name: plan for plan in PLANS}
-
-    @torch.no_grad()
-    def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        plan = self.plans[graph]
-        module = plan.module(self.model)  # type: ignore[arg-type]
-        outputs = module(*(torch.from_numpy(np.ascontiguousarray(feeds[n])) for n in plan.inputs))
-        return {n: t.numpy() for n, t in zip(plan.outputs, outputs, strict=True)}
+def torch_engine(model: TCTrack, constants: TrackingConstants | None = None) -> TorchGraphEngine:
+    """The three graphs as the PyTorch model computes them, wired as TCTrack's export is (so
+    the runtime's ``Tracker`` runs on it too)."""
+    return TorchGraphEngine(model, PLANS, constants or tctrack_constants(model), TCTRACK_RULES,
+                            state_wiring)
 
 
 def get_subwindow(image: np.ndarray, pos: Sequence[float], model_sz: int, original_sz: int,
@@ -213,4 +205,4 @@ class ReferenceTCTrack:
 def reference_tctrack(model: TCTrack, constants: TrackingConstants | None = None
                       ) -> ReferenceTCTrack:
     """The PyTorch oracle: TCTrack's tracker on the eager model."""
-    return ReferenceTCTrack(TorchGraphEngine(model), constants)
+    return ReferenceTCTrack(torch_engine(model, constants), constants)

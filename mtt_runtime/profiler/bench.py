@@ -16,7 +16,7 @@ Conventions (also in ``BenchResult.to_dict()["units"]``):
 - Latencies are medians (p50) and 90th percentiles (p90) over the measured frames, warm-up
   frames excluded; the FPS is one over the median frame time, which a burst of load on a shared
   machine moves far less than the mean (the mean-based figure is given beside it).
-- Graph time is the time of the ``Engine.correlate`` and ``Engine.refine`` calls
+- Graph time is the time of the per-frame graphs' ``Engine.run`` calls
   (``TrackResult.timings``); frame time is the time of the whole ``Tracker.advance`` call (for
   N targets one by one: of all N calls). ``overhead`` = frame time / graph time, per frame, median.
 
