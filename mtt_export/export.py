@@ -27,8 +27,10 @@ import torch
 from torch import nn
 
 from mtt_runtime.atomic_output import staged_folder
+from mtt_runtime.constants import TrackingConstants
 from mtt_runtime.errors import MttError
 from mtt_runtime.manifest import (
+    GRAPH_NAMES,
     MANIFEST_NAME,
     GraphSpec,
     Manifest,
@@ -196,16 +198,30 @@ def _package_version() -> str:
         return "unknown"
 
 
+def backbone_states(shape_of: Callable[[str], tuple[int | str, ...]]) -> tuple[StateSpec, ...]:
+    """The two TAdaConv descriptor states both networks share: made by the template graph,
+    read and advanced by the temporal-correlation graph."""
+    embed, corr = GRAPH_NAMES[:2]
+    return tuple(
+        StateSpec(f"backbone_state{i}", "backbone", shape_of(f"backbone_state{i}"), "float32",
+                  f"{embed}:backbone_state{i}", f"{corr}:backbone_state{i}",
+                  f"{corr}:backbone_state{i}_next")
+        for i in (1, 2)
+    )
+
+
+def crop_inputs() -> dict[str, str]:
+    """Where the runtime's crops go, the same in both networks' graphs."""
+    embed, corr = GRAPH_NAMES[:2]
+    return {"template_crop": f"{embed}:template_crop", "first_search_crop": f"{embed}:search_crop",
+            "search_crop": f"{corr}:search_crop"}
+
+
 def state_wiring(shape_of: Callable[[str], tuple[int | str, ...]]) -> StateWiring:
     """MT-Track's state and bindings; ``shape_of`` gives a template-graph output's shape."""
-    embed, corr, refine = (p.name for p in PLANS)
+    embed, corr, refine = GRAPH_NAMES
     state = (
-        *(
-            StateSpec(f"backbone_state{i}", "backbone", shape_of(f"backbone_state{i}"),
-                      "float32", f"{embed}:backbone_state{i}", f"{corr}:backbone_state{i}",
-                      f"{corr}:backbone_state{i}_next")
-            for i in (1, 2)
-        ),
+        *backbone_states(shape_of),
         StateSpec("template", "template", shape_of("template"), "float32",
                   f"{embed}:template", f"{corr}:template", None),
         StateSpec("memory", "memory", shape_of("memory"), "float32",
@@ -221,11 +237,7 @@ def state_wiring(shape_of: Callable[[str], tuple[int | str, ...]]) -> StateWirin
             f"{corr}:correlation_map": f"{refine}:correlation_map",
             f"{corr}:search_feature": "runtime:roi",
         },
-        runtime_inputs={
-            "template_crop": f"{embed}:template_crop",
-            "first_search_crop": f"{embed}:search_crop",
-            "search_crop": f"{corr}:search_crop",
-        },
+        runtime_inputs=crop_inputs(),
         runtime_outputs={
             "search_feature": f"{corr}:search_feature",
             "cls": f"{refine}:cls",
@@ -235,13 +247,19 @@ def state_wiring(shape_of: Callable[[str], tuple[int | str, ...]]) -> StateWirin
     )
 
 
-def build_manifest(model: MTTrack, folder: Path, **constant_overrides: float) -> Manifest:
+def assemble_manifest(
+    folder: Path, wiring_of: Callable[[Callable[[str], tuple[int | str, ...]]], StateWiring],
+    constants: TrackingConstants, model_config: dict[str, Any],
+    extra: dict[str, Any] | None = None,
+) -> Manifest:
+    """The manifest of the three graphs in ``folder``: their tensors, hashes and counts, the
+    state ``wiring_of`` gives for the template graph's output shapes, and the producer."""
     graphs: dict[str, GraphSpec] = {}
-    for plan in PLANS:
-        path = folder / f"{plan.name}.onnx"
+    for name in GRAPH_NAMES:
+        path = folder / f"{name}.onnx"
         proto = onnx.load(str(path))
         stats = count_graph(proto, batch=1)
-        graphs[plan.name] = GraphSpec(
+        graphs[name] = GraphSpec(
             file=path.name,
             sha256=sha256_of(path),
             inputs=_tensor_specs(proto, proto.graph.input),
@@ -249,16 +267,15 @@ def build_manifest(model: MTTrack, folder: Path, **constant_overrides: float) ->
             macs=stats.macs,
             params=stats.params,
         )
-
-    wiring = state_wiring(lambda name: graphs[PLANS[0].name].output(name).shape)
+    wiring = wiring_of(lambda name: graphs[GRAPH_NAMES[0]].output(name).shape)
     return Manifest(
         graphs=graphs,
         state=wiring.state,
         feeds=dict(wiring.feeds),
         runtime_inputs=dict(wiring.runtime_inputs),
         runtime_outputs=dict(wiring.runtime_outputs),
-        constants=tracking_constants(model, **constant_overrides),
-        model_config=model.config.to_dict(),
+        constants=constants,
+        model_config=model_config,
         producer={
             "name": "mtt_export",
             "version": _package_version(),
@@ -267,7 +284,13 @@ def build_manifest(model: MTTrack, folder: Path, **constant_overrides: float) ->
             "exporter": "torch.onnx.export (TorchScript-based, dynamo=False)",
             "opset": OPSET,
         },
+        extra=dict(extra or {}),
     )
+
+
+def build_manifest(model: MTTrack, folder: Path, **constant_overrides: float) -> Manifest:
+    return assemble_manifest(folder, state_wiring, tracking_constants(model, **constant_overrides),
+                             model.config.to_dict())
 
 
 def prepare_destination(out: Path, force: bool) -> None:

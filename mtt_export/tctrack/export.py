@@ -16,23 +16,21 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-import onnx
 import torch
 from torch import nn
 
-from mtt_runtime.manifest import GraphSpec, Manifest, StateSpec, sha256_of
+from mtt_runtime.manifest import Manifest, StateSpec
 from mtt_runtime.state_wiring import StateWiring
 from mtt_runtime.tracking_rules import SECTION
 
 from ..export import (
-    OPSET,
     GraphPlan,
-    _package_version,
-    _tensor_specs,
+    assemble_manifest,
+    backbone_states,
+    crop_inputs,
     write_export,
     write_graphs,
 )
-from ..graph_stats import count_graph
 from .model import ARCHITECTURE, SEARCH_SIZE, TEMPLATE_SIZE, TCTrack
 from .settings import TCTRACK_RULES, tctrack_constants
 
@@ -110,9 +108,7 @@ def model_config() -> dict:
 def state_wiring(shape_of: Callable[[str], tuple[int | str, ...]]) -> StateWiring:
     """TCTrack's state and bindings; ``shape_of`` gives a template-graph output's shape."""
     state = (
-        *(StateSpec(f"backbone_state{i}", "backbone", shape_of(f"backbone_state{i}"), "float32",
-                    f"{EMBED}:backbone_state{i}", f"{CORRELATE}:backbone_state{i}",
-                    f"{CORRELATE}:backbone_state{i}_next") for i in (1, 2)),
+        *backbone_states(shape_of),
         StateSpec("template", "template", shape_of("template"), "float32",
                   f"{EMBED}:template", f"{CORRELATE}:template", None),
         StateSpec("context", "history", shape_of("context"), "float32",
@@ -121,47 +117,15 @@ def state_wiring(shape_of: Callable[[str], tuple[int | str, ...]]) -> StateWirin
     return StateWiring(
         state=state,
         feeds={f"{CORRELATE}:correlation_map": f"{REFINE}:correlation_map"},
-        runtime_inputs={
-            "template_crop": f"{EMBED}:template_crop",
-            "first_search_crop": f"{EMBED}:search_crop",
-            "search_crop": f"{CORRELATE}:search_crop",
-        },
+        runtime_inputs=crop_inputs(),
         runtime_outputs={r: f"{REFINE}:{r}" for r in ("cls", "quality", "loc")},
     )
 
 
 def build_manifest(model: TCTrack, folder: Path, **constant_overrides: float) -> Manifest:
-    graphs: dict[str, GraphSpec] = {}
-    for plan in PLANS:
-        path = folder / f"{plan.name}.onnx"
-        proto = onnx.load(str(path))
-        stats = count_graph(proto, batch=1)
-        graphs[plan.name] = GraphSpec(
-            file=path.name, sha256=sha256_of(path),
-            inputs=_tensor_specs(proto, proto.graph.input),
-            outputs=_tensor_specs(proto, proto.graph.output),
-            macs=stats.macs, params=stats.params,
-        )
-
-    wiring = state_wiring(lambda name: graphs[EMBED].output(name).shape)
-    return Manifest(
-        graphs=graphs,
-        state=wiring.state,
-        feeds=dict(wiring.feeds),
-        runtime_inputs=dict(wiring.runtime_inputs),
-        runtime_outputs=dict(wiring.runtime_outputs),
-        constants=tctrack_constants(model, **constant_overrides),
-        model_config=model_config(),
-        producer={
-            "name": "mtt_export",
-            "version": _package_version(),
-            "torch": torch.__version__,
-            "onnx": onnx.__version__,
-            "exporter": "torch.onnx.export (TorchScript-based, dynamo=False)",
-            "opset": OPSET,
-        },
-        extra={"architecture": ARCHITECTURE, SECTION: TCTRACK_RULES.to_dict()},
-    )
+    return assemble_manifest(folder, state_wiring, tctrack_constants(model, **constant_overrides),
+                             model_config(),
+                             {"architecture": ARCHITECTURE, SECTION: TCTRACK_RULES.to_dict()})
 
 
 def export_tctrack(
