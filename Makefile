@@ -30,6 +30,9 @@ TRAIN3_ARGS := --mix uav --steps 400 --batch 8 --width 0.25 --seed 2 --lr-start 
 # cut-outs over real photographs and video frames, a tenth are still pairs of one photograph.
 TRAIN4_ARGS := --mix uav --real-share 0.5 --still-share 0.1 --steps 4000 --batch 8 --width 0.25 \
 	--seed 3 --lr-start 3e-3 --lr-end 3e-4 --scale-jitter 0.4
+# A fifth phase raises the real share to 0.7 at a lower learning rate.
+TRAIN5_ARGS := --mix uav --real-share 0.7 --still-share 0.1 --steps 2500 --batch 8 --width 0.25 \
+	--seed 4 --lr-start 1.5e-3 --lr-end 1.5e-4 --scale-jitter 0.4
 # KCF and CSRT live in opencv-contrib-python-headless, which installs the same `cv2` module as
 # the runtime's opencv-python-headless: the two must not share a venv, so rivals get their own.
 BENCH_VENV := .venv-bench
@@ -71,8 +74,8 @@ demo: install
 		--output $(DEMO_DIR)/boxes.txt --json $(DEMO_DIR)/track.json \
 		--save-video $(DEMO_DIR)/tracked.mp4 --gt $(DEMO_DIR)/clip.mp4.gt.txt
 
-# Retrain the demo checkpoint from scratch (seeded) into demo_out/train4/model.pt; the fourth
-# phase resumes where it stopped (it needs make data).
+# Retrain the demo checkpoint from scratch (seeded) into demo_out/train5/model.pt; the real-imagery
+# phases (they need make data) resume where they stopped.
 train-demo: install data
 	$(BIN)/mtt-train $(DEMO_DIR)/train $(TRAIN_ARGS) --no-resume
 	$(BIN)/mtt-train $(DEMO_DIR)/train2 --init-from $(DEMO_DIR)/train/model.pt $(TRAIN2_ARGS) \
@@ -80,7 +83,8 @@ train-demo: install data
 	$(BIN)/mtt-train $(DEMO_DIR)/train3 --init-from $(DEMO_DIR)/train2/model.pt $(TRAIN3_ARGS) \
 		--no-resume
 	$(BIN)/mtt-train $(DEMO_DIR)/train4 --init-from $(DEMO_DIR)/train3/model.pt $(TRAIN4_ARGS)
-	@echo "to use it: cp $(DEMO_DIR)/train4/model.pt $(DEMO_WEIGHTS) && make demo"
+	$(BIN)/mtt-train $(DEMO_DIR)/train5 --init-from $(DEMO_DIR)/train4/model.pt $(TRAIN5_ARGS)
+	@echo "to use it: cp $(DEMO_DIR)/train5/model.pt $(DEMO_WEIGHTS) && make demo"
 
 $(BENCH_STAMP): pyproject.toml
 	$(PY) -m venv $(BENCH_VENV)
