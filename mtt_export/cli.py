@@ -370,8 +370,6 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
     if loaded.architecture != exported:
         raise InputError(f"{ckpt} holds {loaded.architecture}, but {model_dir} is an export of "
                          f"{exported}")
-    if tau is not None and exported == "tctrack":
-        raise InputError("--tau is MT-Track's memory threshold: TCTrack has no tau rule")
     model = loaded.model
     report = compare_tracks(model, model_dir, video, box, max_frames=max_frames, tau=tau)
     click.echo(json.dumps(report))

@@ -23,6 +23,10 @@ class ModelError(MttError):
     """Bad model folder: missing or unreadable files, wrong format, mismatching metadata."""
 
 
+class SettingError(InputError, ValueError):
+    """A setting the model cannot take: one line for the commands, a ValueError for the API."""
+
+
 def plain_float(text: str) -> float:
     """``float(text)``, except that digit separators (``1_0``, which ``float`` reads as 10) are a
     ValueError: in a box or an option they are a typo far more often than a number."""

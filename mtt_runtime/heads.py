@@ -74,11 +74,8 @@ def decode_heads(
     d = cls[:, 1] - cls[:, 0]
     e = np.exp(-np.abs(d))
     fg = np.where(d >= 0.0, 1.0 / (1.0 + e), e / (1.0 + e))
-    w_cls, w_quality = rules.score_weights
-    if (w_cls, w_quality) == (1.0, 1.0):
-        score = (fg + quality[:, 0]) / 2.0
-    else:
-        score = (w_cls * fg + w_quality * quality[:, 0]) / 2.0
+    w_cls, w_quality = rules.score_weights  # 1.0 * x is x exactly: MT-Track's arithmetic
+    score = (w_cls * fg + w_quality * quality[:, 0]) / 2.0
 
     ltrb = np.arctanh(clip_loc(loc, constants, rules)) * constants.loc_scale
     left, right, top, bottom = ltrb[:, 0], ltrb[:, 1], ltrb[:, 2], ltrb[:, 3]

@@ -38,6 +38,8 @@ class StateWiring:
     _state_inputs: dict[str, list[tuple[str, str]]] = field(init=False, repr=False)
     _graph_feeds: dict[str, list[tuple[str, str, str]]] = field(init=False, repr=False)
     _next: list[tuple[str, str, str]] = field(init=False, repr=False)
+    _search: tuple[str, str] = field(init=False, repr=False)  # graph, input of the search crop
+    _outputs: dict[str, tuple[str, str]] = field(init=False, repr=False)  # role -> graph, tensor
 
     @classmethod
     def of(cls, manifest: Manifest) -> StateWiring:
@@ -83,15 +85,11 @@ class StateWiring:
         object.__setattr__(self, "_state_inputs", state_inputs)
         object.__setattr__(self, "_graph_feeds", graph_feeds)
         object.__setattr__(self, "_next", advanced)
+        object.__setattr__(self, "_search", split_binding(self.runtime_inputs["search_crop"]))
+        object.__setattr__(self, "_outputs", {role: split_binding(b)
+                                              for role, b in self.runtime_outputs.items()})
 
     # ---- what the tracker asks ----
-    @property
-    def names(self) -> list[str]:
-        return [s.name for s in self.state]
-
-    def spec(self, name: str) -> StateSpec:
-        return next(s for s in self.state if s.name == name)
-
     def role(self, role: str) -> list[str]:
         """Names of the states of a role, in manifest order."""
         return [s.name for s in self.state if s.role == role]
@@ -123,7 +121,7 @@ class StateWiring:
         for src_graph, src_tensor, dst_tensor in self._graph_feeds[graph]:
             if src_graph in earlier:
                 out[dst_tensor] = earlier[src_graph][src_tensor]
-        g, tensor = split_binding(self.runtime_inputs["search_crop"])
+        g, tensor = self._search
         if g == graph and search_crops is not None:
             out[tensor] = search_crops
         return out
@@ -138,5 +136,5 @@ class StateWiring:
 
     def output(self, role: str, outputs: Outputs) -> np.ndarray:
         """A runtime output (``cls``, ``quality``, ``loc``, ``search_feature``) of this frame."""
-        g, tensor = split_binding(self.runtime_outputs[role])
+        g, tensor = self._outputs[role]
         return outputs[g][tensor]

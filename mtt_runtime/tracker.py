@@ -38,7 +38,7 @@ from .crop import (
 )
 from .engine import Engine
 from .engine_factory import make_engine
-from .errors import ModelError
+from .errors import ModelError, SettingError
 from .heads import decode_heads, hanning_window, select_box, update_target
 from .manifest import GRAPH_NAMES
 from .memory import push_memory, should_update
@@ -175,7 +175,7 @@ class Tracker:
         self.memory_update = memory_update
         self._tau_states = _tau_rule_states(self.wiring)
         if self._tau_states is None and "tau" in overrides:
-            raise ValueError("this model has no tau rule (no memory): tau does not apply")
+            raise SettingError("this model has no tau rule (no memory): tau does not apply")
         self._shapes = self.wiring.per_target_shapes()
         self._dtypes = {st.name: np.dtype(st.dtype) for st in self.wiring.state}
         self.window = hanning_window(self.constants.score_size)

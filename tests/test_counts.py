@@ -103,3 +103,20 @@ def test_bad_model_dir_is_one_line_error(
     assert main(["--model-dir", str(tmp_path / "nowhere")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("counts.py: error: model folder not found")
+
+
+# thop 0.1.1's profile of TCTrack's own per-frame step (its public code, measured once).
+TCTRACK_THOP_MACS = 4_507_580_000
+TCTRACK_THOP_PARAMS = 6_257_801
+
+
+def test_counts_reproduce_the_papers_tctrack_row(tmp_path: Path) -> None:
+    out = tmp_path / "counts.json"
+    assert main(["--arch", "tctrack", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    macs, params = report["paper_convention"]["macs"], report["paper_convention"]["params"]
+    assert abs(macs - 4.51e9) / 4.51e9 <= 0.005 and abs(params - 6.26e6) / 6.26e6 <= 0.005
+    # thop sees the modules TCTrack's code runs, less its TAdaConv pooling module (a mean here).
+    assert params == TCTRACK_THOP_PARAMS
+    assert abs(macs - TCTRACK_THOP_MACS) / TCTRACK_THOP_MACS < 2e-4
+    assert report["architecture"] == "tctrack" and report["true"]["params"] == 10_396_426

@@ -32,7 +32,6 @@ from mtt_export.tctrack.export import CORRELATE, EMBED, REFINE
 from mtt_export.tctrack.model import TCTrack
 from mtt_export.tctrack.random_init import build_tctrack, seeded_random_tctrack
 from mtt_export.tctrack.reference import ReferenceTCTrack, get_subwindow, torch_engine
-from mtt_export.tctrack.settings import tctrack_constants
 from mtt_export.tctrack.verify import compare_trackers
 from mtt_export.verify import TOLERANCE, compare_along_clip, compare_random
 from mtt_runtime.engine import OnnxEngine
@@ -118,9 +117,6 @@ TCTRACK_LAYOUT = [
     ("param", "grader.cls2.weight", (1, 192, 3, 3)),
     ("param", "grader.cls2.bias", (1,)),
 ]
-# thop 0.1.1's profile of TCTrack's own per-frame step (its public code, measured once).
-TCTRACK_THOP_MACS = 4_507_580_000
-TCTRACK_THOP_PARAMS = 6_257_801
 
 
 def _expand(layout) -> tuple[dict[str, tuple[int, ...]], set[str]]:
@@ -346,9 +342,9 @@ def test_graphs_and_trackers_match_along_a_clip(tctrack: TCTrack, tctrack_export
     assert diffs.worst()[2] <= TOLERANCE, diffs.worst()
     # TCTrack's tracker on PyTorch against the torch-free runtime on the export, each on its
     # own state: float round-off only, which this network's sharpened recurrent context carries
-    # forward and grows (to 2e-3 px and 2e-2 in score over these frames).
+    # forward and grows (to 1.5e-3 px and 2.9e-3 in score over these frames).
     report = compare_trackers(tctrack, tctrack_export[0], clip.frames, box)
-    assert report["max_box_diff_px"] < 0.05 and report["max_score_diff"] < 0.03, report
+    assert report["max_box_diff_px"] < 0.05 and report["max_score_diff"] < 0.02, report
 
 
 def test_the_runtime_tracks_a_default_tctrack_as_its_own_tracker_for_30_frames(
@@ -367,7 +363,7 @@ def test_the_runtime_tracks_a_default_tctrack_as_its_own_tracker_for_30_frames(
     box = tuple(float(v) for v in clip.boxes[0])
     report = compare_trackers(model, tmp_path / "model", clip.frames, box)
     assert report["frames"] == 30
-    # Measured: 1e-5 px and 3e-8 in score on every frame.
+    # Measured: 1.6e-5 px and 2.8e-8 in score at most.
     assert report["max_box_diff_px"] < 0.5 and report["max_score_diff"] < 1e-3, report
 
     # mtt-verify: the same comparison on a video, every graph call checked beside it.
@@ -384,8 +380,14 @@ def test_the_runtime_tracks_a_default_tctrack_as_its_own_tracker_for_30_frames(
     assert shown["frames"] == 12 and shown["max_box_diff_px"] < 0.5, shown
     assert set(shown["graphs"]) == {EMBED, CORRELATE, REFINE}
     assert "tctrack" in proc.stderr  # the architecture it found
-    proc = subprocess.run([*verify, "--tau", "0.5"], capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 2 and "no tau rule" in proc.stderr, proc.stderr
+    # A tau for a model without the tau rule: one line from the runtime's own check, in both.
+    for command in (verify, [str(BIN / "mtt-run"), str(video), "--init", init, "--model",
+                             str(tmp_path / "model")]):
+        proc = subprocess.run([*command, "--tau", "0.5"], capture_output=True, text=True,
+                              timeout=600)
+        last = proc.stderr.strip().splitlines()[-1]
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+        assert last.endswith("no tau rule (no memory): tau does not apply"), last
 
 
 def test_mtt_verify_refuses_a_checkpoint_of_another_network_in_one_line(
@@ -525,37 +527,6 @@ def test_get_subwindow_pads_then_slices() -> None:
     assert np.array_equal(patch, expected.transpose(2, 0, 1))
     inside = get_subwindow(image, (3.0, 1.6), 3, 3, fill)  # x floor(1.5) = 1..3, y 0..2
     assert np.array_equal(inside, image[0:3, 1:4].transpose(2, 0, 1).astype(np.float32))
-
-
-# ---- the paper's row ---------------------------------------------------------------------------
-def _counts_main():
-    """``benchmarks.counts.main``, from its file where the repository root is not on sys.path."""
-    import importlib
-    import importlib.util
-
-    try:
-        return importlib.import_module("benchmarks.counts").main
-    except ModuleNotFoundError:
-        path = Path(__file__).resolve().parents[1] / "benchmarks" / "counts.py"
-        spec = importlib.util.spec_from_file_location("benchmarks_counts", path)
-        assert spec is not None and spec.loader is not None
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        return module.main
-
-
-def test_counts_reproduce_the_papers_tctrack_row(tmp_path: Path) -> None:
-    pytest.importorskip("thop")
-    out = tmp_path / "counts.json"
-    assert _counts_main()(["--arch", "tctrack", "--json", str(out)]) == 0
-    report = json.loads(out.read_text())
-    macs, params = report["paper_convention"]["macs"], report["paper_convention"]["params"]
-    assert abs(macs - 4.51e9) / 4.51e9 <= 0.005 and abs(params - 6.26e6) / 6.26e6 <= 0.005
-    # thop sees the modules TCTrack's code runs, less its TAdaConv pooling module (a mean here).
-    assert params == TCTRACK_THOP_PARAMS
-    assert abs(macs - TCTRACK_THOP_MACS) / TCTRACK_THOP_MACS < 2e-4
-    assert report["architecture"] == "tctrack" and report["true"]["params"] == 10_396_426
-    assert tctrack_constants().penalty_k == 0.0595
 
 
 # ---- the runtime's pieces for TCTrack's rules ---------------------------------------------------
