@@ -14,14 +14,20 @@ int8 weights, uint8 activations), on convolutions only. These stay fp32:
 - the convolution that makes the correlation map from the depth-wise correlation: its input has
   a range that uint8 cannot hold (quantized, the map was 7 % off and boxes grew by a third over
   150 frames of the demo weights);
-- ``template_embed``, which runs once per track: the variant lists the fp32 graph for it (its
-  int8 version moved the demo's boxes for no per-frame gain).
+- the convolutions on pooled descriptors (the temporal convolutions' calibration path);
+- ``template_embed``, which runs once per track, and ``mutual_transformer``, a tenth of the
+  frame's graph time: the variant lists their fp32 graphs (quantized, they moved the demo's
+  boxes for little per-frame gain).
+
+Calibrated ranges are widened (``HEADROOM``), and products (the temporal convolutions' scaled
+inputs) get ranges symmetric about zero: ranges fitted tightly to the calibration frames clipped
+what other footage gives, and the backbone's descriptor states were then 0.68 of their scale off.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Collection, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +38,7 @@ from onnxruntime.quantization import (
     CalibrationMethod,
     QuantFormat,
     QuantType,
+    create_calibrator,
     quantize_static,
 )
 
@@ -57,8 +64,10 @@ HEAD_OUTPUTS = ("cls", "quality", "loc")
 # Convolutions are 95 % of the graph time; quantizing the attention MatMuls and the element-wise
 # ops as well cost accuracy (the correlation map 48 % off) for little time.
 QUANTIZED_OPS: tuple[str, ...] | None = ("Conv",)
-# The graphs the variant quantizes; the others it takes as they are.
-QUANTIZED_GRAPHS = ("temporal_correlation", "mutual_transformer")
+# The graphs the variant quantizes; the others it takes as they are. The transformer is a tenth
+# of the frame's graph time, and quantized it moved the demo's uav-test AUC 0.013 off fp32
+# (0.004 with it at fp32).
+QUANTIZED_GRAPHS = ("temporal_correlation",)
 # Calibration tracks restart every this many frames, so template_embed is calibrated on more
 # than one frame and every track is short enough to stay on what it started on.
 SEGMENT = 4
@@ -67,6 +76,10 @@ CALIBRATION_FRAMES = 64
 # At most this many feeds of each graph, one in four, are held out of calibration to measure
 # the int8 graph against fp32.
 HELD_OUT = 4
+# Activation ranges are stretched this much past what calibration saw: calibrated on a few dozen
+# frames, the search feature of another clip reached 1.7 times its calibrated maximum, and the
+# clipped feature carried the error into every later frame's memory.
+HEADROOM = 1.5
 
 
 class QuantizeError(MttError):
@@ -162,6 +175,60 @@ class _Feeds(CalibrationDataReader):
         return next(self._feeds, None)
 
 
+def calibrated_ranges(fp32: Path, feeds: Sequence[dict[str, np.ndarray]],
+                      method: CalibrationMethod, op_types: Sequence[str] | None,
+                      ) -> dict[str, tuple[float, float]]:
+    """Every calibrated tensor's (min, max) over ``feeds``, as quantize_static measures it."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="mtt-calib.") as work:
+        calibrator = create_calibrator(
+            fp32, list(op_types) if op_types else None,
+            augmented_model_path=str(Path(work) / "augmented.onnx"),
+            calibrate_method=method, providers=["CPUExecutionProvider"])
+        calibrator.collect_data(_Feeds(feeds))
+        data = calibrator.compute_data()
+    return {name: (float(np.min(td.range_value[0])), float(np.max(td.range_value[1])))
+            for name, td in data.data.items()}
+
+
+def widened_ranges(ranges: dict[str, tuple[float, float]], headroom: float,
+                   signed: Collection[str] = ()) -> dict[str, list[dict[str, np.float32]]]:
+    """TensorQuantOverrides that stretch each range ``headroom`` times away from zero; the
+    ``signed`` tensors get a range symmetric about zero whatever signs calibration saw."""
+    overrides = {}
+    for name, (lo, hi) in ranges.items():
+        lo, hi = min(lo, 0.0) * headroom, max(hi, 0.0) * headroom
+        if name in signed:
+            lo, hi = -max(-lo, hi), max(-lo, hi)
+        overrides[name] = [{"rmin": np.float32(lo), "rmax": np.float32(hi)}]
+    return overrides
+
+
+def product_tensors(graph: onnx.ModelProto) -> set[str]:
+    """Outputs of Mul nodes: the temporal convolutions' inputs scaled by their calibration,
+    whose sign follows the frame's descriptor, not the pixels (a few calibration frames can
+    show only positive values where other footage gives negative ones)."""
+    return {o for n in graph.graph.node if n.op_type == "Mul" for o in n.output}
+
+
+def descriptor_convs(graph: onnx.ModelProto) -> list[str]:
+    """Convolutions whose output is 1 in every spatial dimension: they run on pooled
+    per-channel descriptors, cost nothing next to the feature maps', and their ranges follow
+    whole-frame statistics that calibration frames cover poorly."""
+    inferred = onnx.shape_inference.infer_shapes(graph)
+    shapes = {v.name: [d.dim_value if d.HasField("dim_value") else None
+                       for d in v.type.tensor_type.shape.dim]
+              for v in [*inferred.graph.value_info, *inferred.graph.output]}
+    found = []
+    for node in graph.graph.node:
+        shape = shapes.get(node.output[0])
+        if node.op_type == "Conv" and shape and len(shape) > 2 and all(
+                d == 1 for d in shape[2:]):
+            found.append(node.name)
+    return found
+
+
 def head_nodes(graph: onnx.ModelProto, outputs: Iterable[str]) -> list[str]:
     """The names of the last HEAD_OPS node on every path back from each of ``outputs``."""
     producer = {o: n for n in graph.graph.node for o in n.output}
@@ -217,6 +284,7 @@ def quantize_model(
     op_types: Sequence[str] | None = QUANTIZED_OPS,
     exclude: Sequence[str] = (),
     graphs: Sequence[str] = QUANTIZED_GRAPHS,
+    headroom: float = HEADROOM,
 ) -> QuantizeReport:
     """Write the int8 graphs of ``model_dir`` (calibrated on ``frames``) and list them in its
     manifest, which is replaced atomically; the fp32 graphs are left as they are.
@@ -247,9 +315,13 @@ def quantize_model(
         samples = feeds[name]
         n_held = min(HELD_OUT, len(samples) // 4)
         calib, held = samples[:len(samples) - n_held], samples[len(samples) - n_held:] or samples
-        keep = head_nodes(onnx.load(str(fp32)), exact.get(name, []))
+        proto = onnx.load(str(fp32))
+        keep = [*head_nodes(proto, exact.get(name, [])), *descriptor_convs(proto)]
         progress(f"quantizing {name} ({len(calib)} calibration feeds, fp32: {', '.join(keep)})")
         try:
+            overrides = widened_ranges(
+                calibrated_ranges(fp32, calib, methods[method], op_types), headroom,
+                product_tensors(proto))
             quantize_static(
                 str(fp32), str(out), _Feeds(calib),
                 quant_format=QuantFormat.QDQ, per_channel=True,
@@ -257,6 +329,7 @@ def quantize_model(
                 calibrate_method=methods[method], nodes_to_exclude=[*keep, *exclude],
                 op_types_to_quantize=list(op_types) if op_types else None,
                 calibration_providers=["CPUExecutionProvider"],
+                extra_options={"TensorQuantOverrides": overrides},
             )
         except Exception as exc:  # onnxruntime's quantizer raises many types
             out.unlink(missing_ok=True)
@@ -265,18 +338,19 @@ def quantize_model(
         report.fp32_nodes[name] = keep
         report.calibration[name] = len(calib)
         report.parity[name] = _parity(fp32, out, held)
-    _write_variant(model_dir, report, method, source)
+    _write_variant(model_dir, report, method, source, headroom)
     return report
 
 
-def _write_variant(model_dir: Path, report: QuantizeReport, method: str, source: str) -> None:
+def _write_variant(model_dir: Path, report: QuantizeReport, method: str, source: str,
+                   headroom: float) -> None:
     path = model_dir / MANIFEST_NAME
     raw = json.loads(path.read_text())
     raw.setdefault(VARIANTS_KEY, {})[VARIANT] = {
         "graphs": {name: {"file": f, "sha256": sha256_of(model_dir / f)}
                    for name, f in report.files.items()},
         "method": "onnxruntime quantize_static, QDQ, per-channel int8 weights, uint8 "
-                  f"activations, {method} calibration",
+                  f"activations, {method} calibration, ranges widened {headroom}x",
         "quantized_graphs": [n for n in report.files if n in report.calibration],
         "calibration": {"source": source, "feeds": report.calibration},
         "fp32_nodes": report.fp32_nodes,

@@ -3,8 +3,9 @@
 Parity runs on the committed demo weights (a trained quarter-width network): a random network's
 activations have no structure for int8 ranges to fit, so its int8 error says little about a real
 model's. Tolerances are relative to each output's scale (``verify.relative_difference``), with a
-margin over the worst output the demo weights gave on this machine (bf16: 1.3e-2, int8 calibrated
-on 64 frames: 2.5e-2, both on cls; the tests calibrate on 16). Speed is never asserted.
+margin over the worst output the demo weights gave on this machine (bf16: 1.3e-2 on cls; int8
+calibrated on the 16 frames of ``calib_clip``: 5.6e-2 on the search feature). Speed is never
+asserted.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from mtt_runtime.tracker import Tracker
 ROOT = Path(__file__).resolve().parents[1]
 DEMO_WEIGHTS = ROOT / "weights" / "demo.pt"
 BF16_TOLERANCE = 3e-2  # of each output's scale, per graph call
-INT8_TOLERANCE = 0.15
+INT8_TOLERANCE = 0.1
 # Box centre drift from the fp32 track over the clip, pixels (mean, max).
 BF16_DRIFT_PX = (0.5, 2.0)
 INT8_DRIFT_PX = (1.5, 5.0)
@@ -250,9 +251,12 @@ def test_manifest_lists_int8_graphs_with_hashes(demo_int8_dir, demo_dir):
     files = variant_graph_files(demo_int8_dir, manifest, "int8")
     assert files["temporal_correlation"].name == "temporal_correlation.int8.onnx"
     assert files["template_embed"].name == "template_embed.onnx"  # runs once per track: fp32
+    assert files["mutual_transformer"].name == "mutual_transformer.onnx"  # a tenth of the time
     info = manifest.extra["variants"]["int8"]
-    assert info["fp32_nodes"]["mutual_transformer"], "the heads' last convs stay fp32"
-    assert info["fp32_nodes"]["temporal_correlation"], "the correlation-map conv stays fp32"
+    assert info["quantized_graphs"] == ["temporal_correlation"]
+    kept = info["fp32_nodes"]["temporal_correlation"]
+    assert "/conv2/conv2.0/Conv" in kept, "the correlation-map conv stays fp32"
+    assert {"/fc/Conv", "/temporalconv/Conv"} <= set(kept), "the descriptor convs stay fp32"
     # A manifest without int8 graphs stays valid, and so does one with them (schema).
     jsonschema = pytest.importorskip("jsonschema")
     schema = json.loads((ROOT / "tests" / "data" / "manifest.schema.json").read_text())
@@ -263,7 +267,7 @@ def test_manifest_lists_int8_graphs_with_hashes(demo_int8_dir, demo_dir):
 def test_a_changed_int8_graph_is_refused(demo_int8_dir, tmp_path):
     copy = tmp_path / "m"
     shutil.copytree(demo_int8_dir, copy)
-    with open(copy / "mutual_transformer.int8.onnx", "ab") as f:
+    with open(copy / "temporal_correlation.int8.onnx", "ab") as f:
         f.write(b"\0")
     with pytest.raises(ModelError, match="does not match the SHA-256"):
         make_engine(copy, precision="int8")
@@ -300,34 +304,37 @@ def test_bf16_outputs_match_fp32_within_tolerance(demo_dir, calib_clip):
     assert max(worst.values()) < BF16_TOLERANCE, worst
 
 
-# The temporal-correlation graph's outputs that only later frames read: the backbone's
-# descriptor states and the search feature (read by the region of interest).
-INT8_STATE_OUTPUTS = ("temporal_correlation:backbone_state1_next",
-                      "temporal_correlation:backbone_state2_next",
-                      "temporal_correlation:search_feature")
-
-
 @pytest.mark.parametrize("backend", ["onnxruntime",
                                      pytest.param("openvino", marks=needs_openvino)])
 def test_int8_outputs_match_fp32_within_tolerance(demo_int8_dir, drift_clip, backend):
+    """Every output, the states later frames read included (the backbone's descriptors and the
+    search feature), on a clip the graphs were not calibrated on."""
     engine = make_engine(demo_int8_dir, "int8", threads=1, backend=backend)
     worst = _worst(OnnxEngine(demo_int8_dir, SessionConfig(1)), engine,
                    _inputs(demo_int8_dir, drift_clip))
-    embed = {k: v for k, v in worst.items() if k.startswith("template_embed")}
-    assert max(embed.values()) < 1e-4, embed  # the fp32 graph
-    frame = {k: v for k, v in worst.items() if k not in INT8_STATE_OUTPUTS}
-    assert max(frame.values()) < INT8_TOLERANCE, frame  # the heads and the correlation map
+    exact = {k: v for k, v in worst.items() if not k.startswith("temporal_correlation")}
+    assert max(exact.values()) < 1e-4, exact  # the fp32 graphs
+    frame = {k: v for k, v in worst.items() if k.startswith("temporal_correlation")}
+    assert max(frame.values()) < INT8_TOLERANCE, frame
 
 
-@pytest.mark.xfail(strict=True, reason="with the real-imagery demo weights the int8 graph's "
-                   "second backbone descriptor is 0.68 of its scale off and the search feature "
-                   "saturates (0.47): a known int8 accuracy gap, not yet mended")
-def test_int8_backbone_states_match_fp32_within_tolerance(demo_int8_dir, drift_clip):
-    engine = make_engine(demo_int8_dir, "int8", threads=1)
-    worst = _worst(OnnxEngine(demo_int8_dir, SessionConfig(1)), engine,
-                   _inputs(demo_int8_dir, drift_clip))
-    states = {k: worst[k] for k in INT8_STATE_OUTPUTS}
-    assert max(states.values()) < INT8_TOLERANCE, states
+def test_calibrated_ranges_are_widened_and_products_signed():
+    from mtt_export.quantize import widened_ranges
+
+    ranges = {"relu": (0.0, 2.0), "conv": (-1.0, 0.5), "product": (0.0, 4.0)}
+    got = {k: (float(v[0]["rmin"]), float(v[0]["rmax"]))
+           for k, v in widened_ranges(ranges, 1.5, signed={"product"}).items()}
+    assert got == {"relu": (0.0, 3.0), "conv": (-1.5, 0.75), "product": (-6.0, 6.0)}
+
+
+def test_descriptor_convs_are_the_pooled_ones(demo_dir):
+    import onnx
+
+    from mtt_export.quantize import descriptor_convs
+
+    proto = onnx.load(str(demo_dir / "temporal_correlation.onnx"))
+    assert sorted(descriptor_convs(proto)) == sorted(
+        ["/temporalconv/Conv", "/fc/Conv", "/temporalconv_1/Conv", "/fc_1/Conv"])
 
 
 @needs_openvino
