@@ -422,6 +422,10 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
 @click.option("--still-share", type=float, default=0.0, show_default=True,
               help="Share of still pairs: one real photograph seen twice, the second view "
                    "under a random similarity and photometric change.")
+@click.option("--large-target-share", type=float, default=0.0, show_default=True,
+              help="Of the real sequences, the share that shows a large target (a fifth to two "
+                   "thirds of the short side) in a 176x144 frame, where the search crop "
+                   "reaches far past the frame.")
 @click.option("--data-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Real imagery folder [default: $MTT_HOME/data, where make data puts it].")
 @click.option("--data-worker/--no-data-worker", default=True, show_default=True,
@@ -431,8 +435,8 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
 def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_start: float,
                lr_end: float, stop_after: int | None, resume: bool, init_from: Path | None,
                mix: str, crops: str, scale_jitter: float, precision: str,
-               real_share: float, still_share: float, data_dir: Path | None,
-               data_worker: bool) -> None:
+               real_share: float, still_share: float, large_target_share: float,
+               data_dir: Path | None, data_worker: bool) -> None:
     """Train MT-Track on generated sequences into OUT (model.pt, resume.pt, log.jsonl).
 
     Runs on the CPU; OUT/model.pt is a checkpoint mtt-export takes. Interrupt and rerun to
@@ -452,6 +456,7 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
     cfg = TrainConfig(width=width, steps=steps, batch=batch, seed=seed, lr_start=lr_start,
                       lr_end=lr_end, mix=mix, crops=crops, scale_jitter=scale_jitter,
                       precision=precision, real_share=real_share, still_share=still_share,
+                      large_target_share=large_target_share,
                       data_dir=str(data_dir) if data_dir else "")
     start = _load(init_from, False) if init_from is not None else None
     train(cfg, out, resume=resume, log=lambda line: click.echo(line, err=True),

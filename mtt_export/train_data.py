@@ -73,6 +73,9 @@ class TrainConfig:
     # are generated from ``mix``.
     real_share: float = 0.0
     still_share: float = 0.0
+    # Of the real sequences, the share that shows a large target (LARGE_TARGET_SIDES of the
+    # short side) in a small frame, whose search crop is mostly padding beyond the frame.
+    large_target_share: float = 0.0
     data_dir: str = ""  # the real imagery's folder; "" is $MTT_HOME/data
 
     def __post_init__(self) -> None:
@@ -82,6 +85,8 @@ class TrainConfig:
                 and self.real_share + self.still_share <= 1.0):
             raise InputError(f"--real-share {self.real_share} and --still-share "
                              f"{self.still_share}: each in 0..1, together at most 1")
+        if not 0.0 <= self.large_target_share <= 1.0:  # also false for nan
+            raise InputError(f"--large-target-share {self.large_target_share}: must lie in 0..1")
         if self.precision not in ("auto", "fp32", "bf16"):
             raise InputError(f"unknown precision {self.precision!r} (auto, fp32 or bf16)")
         if self.crops not in ("tracking", "centred"):
@@ -146,6 +151,9 @@ SPEC_MIXES: dict[str, Callable[[np.random.Generator, int, int], ClipSpec]] = {
 # face in a car's webcam): the search crop is then larger than the frame, and the size answer
 # must not grow into the padding.
 SMALL_FRAME_SHARE = 0.2
+# Target sides of the large-target sequences, as shares of a 176x144 frame's short side: from a
+# fifth to two thirds (the real suites' large targets are 64 to 90 px there).
+LARGE_TARGET_SIDES = (0.2, 0.65)
 
 
 class SequencePool:
@@ -176,6 +184,12 @@ class SequencePool:
             if kind < cfg.still_share + cfg.real_share:
                 # Half as long as the generated ones: a real clip costs a few times more to make.
                 frames = max(cfg.clip_frames // 2, cfg.previous_frames + 3)
+                # No extra draw at share 0, so earlier phases replay as they ran.
+                if cfg.large_target_share and self.rng.random() < cfg.large_target_share:
+                    low, high = LARGE_TARGET_SIDES
+                    return training_clip(self.rng, data_dir, frames=frames, width=176,
+                                         height=144, min_side_share=low,
+                                         max_side_share=high), None
                 if self.rng.random() < SMALL_FRAME_SHARE:
                     # A small frame with a large target: its search crop overhangs the frame.
                     return training_clip(self.rng, data_dir, frames=frames, width=176,

@@ -360,3 +360,21 @@ def test_real_and_still_shares_are_bounded() -> None:
         TrainConfig(real_share=0.7, still_share=0.4)
     with pytest.raises(InputError, match="each in 0..1"):
         TrainConfig(real_share=-0.1)
+    with pytest.raises(InputError, match="--large-target-share"):
+        TrainConfig(real_share=0.5, large_target_share=1.5)
+
+
+def test_large_target_specs_fill_the_stated_share_of_a_small_frame() -> None:
+    from mtt_export.train_data import LARGE_TARGET_SIDES
+    from mtt_runtime.realdata.training import random_real_spec
+
+    low, high = LARGE_TARGET_SIDES
+    rng = np.random.default_rng(0)
+    sides = [random_real_spec(rng, 12, 176, 144, seed=1, min_side_share=low,
+                              max_side_share=high).target_side for _ in range(200)]
+    assert low * 144 <= min(sides) and max(sides) <= high * 144
+    # Without a lower share the sides start at 8 px, as the earlier phases drew them.
+    rng = np.random.default_rng(0)
+    free = [random_real_spec(rng, 12, 176, 144, seed=1, max_side_share=high).target_side
+            for _ in range(200)]
+    assert min(free) < low * 144 and min(free) >= 8

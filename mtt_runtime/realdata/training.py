@@ -38,10 +38,13 @@ def training_library(data_dir: str | os.PathLike[str] | None = None,
 
 
 def random_real_spec(rng: np.random.Generator, frames: int, width: int, height: int,
-                     seed: int, max_side_share: float = 0.28) -> RealClipSpec:
-    """A random mix of the conditions the real suites test (sizes as a UAV sees them, up to
-    ``max_side_share`` of the frame's short side)."""
-    side = float(np.exp(rng.uniform(np.log(8), np.log(max_side_share * min(width, height)))))
+                     seed: int, max_side_share: float = 0.28,
+                     min_side_share: float = 0.0) -> RealClipSpec:
+    """A random mix of the conditions the real suites test (sizes as a UAV sees them, from
+    ``min_side_share`` (at least 8 px) up to ``max_side_share`` of the frame's short side)."""
+    short = min(width, height)
+    side = float(np.exp(rng.uniform(np.log(max(8.0, min_side_share * short)),
+                                    np.log(max_side_share * short))))
     return RealClipSpec(
         frames=frames, width=width, height=height, target_side=side,
         target=str(rng.choice(["cutout", "cutout", "crop"])),
@@ -63,12 +66,14 @@ def random_real_spec(rng: np.random.Generator, frames: int, width: int, height: 
 
 def training_clip(rng: np.random.Generator, data_dir: str | os.PathLike[str] | None = None,
                   split: str = TRAIN, frames: int = 80, width: int = 640,
-                  height: int = 360, max_side_share: float = 0.28) -> Clip:
+                  height: int = 360, max_side_share: float = 0.28,
+                  min_side_share: float = 0.0) -> Clip:
     """A random real-imagery clip from ``split`` (default train) of the data folder."""
     library = training_library(data_dir, split)
     for _ in range(100):
         seed = int(rng.integers(REAL_TRAIN_SEEDS.start, REAL_TRAIN_SEEDS.stop))
-        spec = random_real_spec(rng, frames, width, height, seed, max_side_share)
+        spec = random_real_spec(rng, frames, width, height, seed, max_side_share,
+                                min_side_share)
         try:
             return compose(spec, library).clip
         except MttError:  # a spec that cannot be composed here: draw another
