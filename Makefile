@@ -39,7 +39,7 @@ BENCH_VENV := .venv-bench
 BENCH_STAMP := $(BENCH_VENV)/.installed
 EVAL_DIR := eval_out
 
-.PHONY: install test lint demo eval bench bench-env train-demo tau-ablation data clean
+.PHONY: install test lint demo eval eval-marked bench bench-env train-demo tau-ablation data clean
 
 install: $(STAMP)
 
@@ -123,6 +123,20 @@ eval: install data $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 	$(BIN)/python -m benchmarks.box_error --suite uav-test --with MT-Track=$(EVAL_DIR)/uav-test \
 		--with CSRT=$(EVAL_DIR)/uav-test/rivals/CSRT --model $(DEMO_MODEL) \
 		--out benchmarks/results/uav-test --quiet
+	$(MAKE) --no-print-directory eval-marked
+
+# Two real hand-held clips of make data's opencv-doc with the target marked on every 10th frame
+# (benchmarks/marked/README.md): MT-Track and the OpenCV rivals, scored on the key frames.
+MARKED_DIR := $(EVAL_DIR)/marked
+MARKED_SOURCE := $(MTT_HOME)/data/opencv-doc/usr/share/doc/opencv-doc/opencv4/html
+eval-marked: install data $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
+	mkdir -p $(MARKED_DIR)/clips
+	cp $(MARKED_SOURCE)/cup.mp4 $(MARKED_SOURCE)/box.mp4 benchmarks/marked/*.gt.txt \
+		$(MARKED_DIR)/clips/
+	$(BIN)/mtt-eval $(MARKED_DIR)/clips --layout video --model $(DEMO_MODEL) --out $(MARKED_DIR)
+	$(BENCH_VENV)/bin/python -m benchmarks.rivals $(MARKED_DIR)/clips --layout video \
+		--trackers MIL,KCF,CSRT --with MT-Track=$(MARKED_DIR) --work $(MARKED_DIR)/rivals \
+		--out benchmarks/results/marked
 
 # The paper's threshold analysis on the uav suite: memory update off, tau 1..5, and taus
 # inside the range of confidences the demo weights give (weights/README.md).
