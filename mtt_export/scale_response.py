@@ -46,25 +46,39 @@ def _windows(pool: SequencePool, count: int, length: int, max_gap: int,
     raise InputError(f"found only {len(picked)} of {count} windows that show the target")
 
 
+# Where the windows come from: generated training-mix sequences, real-imagery training sequences
+# (make data's train split), or those with a large target in a small frame.
+WINDOW_SOURCES: dict[str, dict[str, float]] = {
+    "generated": {},
+    "real": {"real_share": 1.0},
+    "large": {"real_share": 1.0, "large_target_share": 1.0},
+}
+
+
 @torch.no_grad()
 def scale_response(model: MTTrack, jitters: Sequence[float] = (-0.4, -0.2, 0.0, 0.2, 0.4),
-                   samples: int = 48, seed: int = 99, mix: str = "uav") -> list[ScaleRow]:
-    """One row per scale error, over ``samples`` windows of generated training-mix sequences
-    (seeds drawn from ``TRAIN_SEEDS``: this is a property of the network, not a benchmark)."""
+                   samples: int = 48, seed: int = 99, mix: str = "uav",
+                   windows: str = "generated") -> list[ScaleRow]:
+    """One row per scale error, over ``samples`` windows of training sequences of the
+    ``windows`` source (training seeds and the train split: this is a property of the network,
+    not a benchmark)."""
     if samples < 1:
         raise InputError("samples must be at least 1")
+    if windows not in WINDOW_SOURCES:
+        raise InputError(f"unknown window source {windows!r} (one of {', '.join(WINDOW_SOURCES)})")
     was_training = model.training
     model.eval()  # batch norm on its running statistics, as in tracking
     try:
-        return _rows(model, jitters, samples, seed, mix)
+        return _rows(model, jitters, samples, seed, mix, windows)
     finally:
         model.train(was_training)
 
 
 def _rows(model: MTTrack, jitters: Sequence[float], samples: int, seed: int,
-          mix: str) -> list[ScaleRow]:
+          mix: str, windows: str) -> list[ScaleRow]:
     c = tracking_constants(model)
-    cfg = TrainConfig(mix=mix, seed=seed, pool=min(32, samples))  # only its sequences
+    cfg = TrainConfig(mix=mix, seed=seed, pool=min(32, samples),  # only its sequences
+                      **WINDOW_SOURCES[windows])
     rng = np.random.default_rng(seed)
     length = cfg.previous_frames + 1
     windows = _windows(SequencePool(cfg, rng), samples, length, cfg.max_gap, rng)
