@@ -7,15 +7,17 @@ MTT_HOME ?= $(HOME)/.cache/mtt
 export MTT_HOME
 DEMO_MODEL := $(MTT_HOME)/demo-model
 DEMO_DIR := demo_out
-# The committed demo checkpoint (quarter width, trained on generated sequences: weights/README.md)
+# The committed demo checkpoint (quarter width, trained on generated sequences and real imagery:
+# weights/README.md)
 DEMO_WEIGHTS := weights/demo.pt
-# Tracking constants chosen for the demo weights on the uav-val suite (weights/README.md): a
-# weaker window, a box size that changes more slowly than TCTrack's defaults let it, a search
+# Tracking constants chosen for the demo weights on the uav-val and real-val suites
+# (weights/README.md): a weaker window, a box size that follows the network's answer slowly
+# (its size answer on real imagery is the weak part), a search
 # crop that leads the target by half its last step, and is at least four of those steps wide
 # (at most twice its usual side: max_search_widening keeps its default, 2).
-DEMO_CONSTANTS := --constant window_influence=0.2 --constant penalty_k=1 --constant lr=0.08 \
+DEMO_CONSTANTS := --constant window_influence=0.2 --constant penalty_k=1 --constant lr=0.01 \
 	--constant motion_lead=0.5 --constant search_per_step=4
-# How weights/demo.pt was made, in three phases: the first 800 steps of a 3000-step schedule on
+# How weights/demo.pt was made: the first 800 steps of a 3000-step schedule on
 # the base sequences, then 1200 steps from there on the uav mix (tiny targets, blur, darkness,
 # full occlusion, leaving the view) with a schedule that continues the first one's lr, then 400
 # steps with a wide crop scale error.
@@ -33,6 +35,10 @@ TRAIN4_ARGS := --mix uav --real-share 0.5 --still-share 0.1 --steps 4000 --batch
 # A fifth phase raises the real share to 0.7 at a lower learning rate.
 TRAIN5_ARGS := --mix uav --real-share 0.7 --still-share 0.1 --steps 2500 --batch 8 --width 0.25 \
 	--seed 4 --lr-start 1.5e-3 --lr-end 1.5e-4 --scale-jitter 0.4
+# A sixth phase: 80 % real, a wider crop scale error, and a quarter of the real sequences with a
+# large target in a small frame (on real imagery the size answer followed the crop's scale).
+TRAIN6_ARGS := --mix uav --real-share 0.8 --still-share 0.1 --large-target-share 0.25 \
+	--steps 3000 --batch 8 --width 0.25 --seed 5 --lr-start 2e-3 --lr-end 2e-4 --scale-jitter 0.6
 # KCF and CSRT live in opencv-contrib-python-headless, which installs the same `cv2` module as
 # the runtime's opencv-python-headless: the two must not share a venv, so rivals get their own.
 BENCH_VENV := .venv-bench
@@ -74,7 +80,7 @@ demo: install
 		--output $(DEMO_DIR)/boxes.txt --json $(DEMO_DIR)/track.json \
 		--save-video $(DEMO_DIR)/tracked.mp4 --gt $(DEMO_DIR)/clip.mp4.gt.txt
 
-# Retrain the demo checkpoint from scratch (seeded) into demo_out/train5/model.pt; the real-imagery
+# Retrain the demo checkpoint from scratch (seeded) into demo_out/train6/model.pt; the real-imagery
 # phases (they need make data) resume where they stopped.
 train-demo: install data
 	$(BIN)/mtt-train $(DEMO_DIR)/train $(TRAIN_ARGS) --no-resume
@@ -84,7 +90,8 @@ train-demo: install data
 		--no-resume
 	$(BIN)/mtt-train $(DEMO_DIR)/train4 --init-from $(DEMO_DIR)/train3/model.pt $(TRAIN4_ARGS)
 	$(BIN)/mtt-train $(DEMO_DIR)/train5 --init-from $(DEMO_DIR)/train4/model.pt $(TRAIN5_ARGS)
-	@echo "to use it: cp $(DEMO_DIR)/train5/model.pt $(DEMO_WEIGHTS) && make demo"
+	$(BIN)/mtt-train $(DEMO_DIR)/train6 --init-from $(DEMO_DIR)/train5/model.pt $(TRAIN6_ARGS)
+	@echo "to use it: cp $(DEMO_DIR)/train6/model.pt $(DEMO_WEIGHTS) && make demo"
 
 $(BENCH_STAMP): pyproject.toml
 	$(PY) -m venv $(BENCH_VENV)

@@ -154,7 +154,7 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
       mtt-checkpoint random ckpt.pt && mtt-export ckpt.pt model/
       mtt-export tctrack.pth tctrack-model/ --arch tctrack
       mtt-export weights/demo.pt model/ --constant window_influence=0.2 \\
-          --constant penalty_k=1 --constant lr=0.08 --constant motion_lead=0.5 \\
+          --constant penalty_k=1 --constant lr=0.01 --constant motion_lead=0.5 \\
           --constant search_per_step=4  # the demo's constants
     """
     from .export import ExportError, export_model, prepare_destination
