@@ -3,9 +3,9 @@
 Parity runs on the committed demo weights (a trained quarter-width network): a random network's
 activations have no structure for int8 ranges to fit, so its int8 error says little about a real
 model's. Tolerances are relative to each output's scale (``verify.relative_difference``), with a
-margin over the worst output the demo weights gave on this machine (bf16: 1.3e-2 on cls; int8
-calibrated on the 16 frames of ``calib_clip``: 3.1e-2 on the search feature). Speed is never
-asserted.
+margin over the worst output the demo weights gave on this machine (bf16: 7.6e-3 on the second
+backbone state; int8 calibrated on the 16 frames of ``calib_clip``: 3.1e-2 on the search
+feature). Speed is never asserted.
 """
 
 from __future__ import annotations
