@@ -290,13 +290,16 @@ def quantize_model(
     manifest, which is replaced atomically; the fp32 graphs are left as they are.
 
     ``op_types``: the op types quantized (None: all that onnxruntime can); ``exclude``: more
-    node names kept fp32; ``graphs``: which graphs get an int8 version."""
+    node names kept fp32; ``graphs``: which graphs get an int8 version; ``headroom``: how far
+    past the calibrated ranges the int8 ranges reach (at least 1)."""
     model_dir = Path(model_dir)
     manifest = load_manifest(model_dir)
     methods = {"minmax": CalibrationMethod.MinMax, "percentile": CalibrationMethod.Percentile,
                "entropy": CalibrationMethod.Entropy}
     if method not in methods:
         raise QuantizeError(f"calibration method {method!r}: not one of {', '.join(methods)}")
+    if not headroom >= 1.0:  # also false for nan
+        raise QuantizeError(f"headroom {headroom}: must be at least 1")
     progress("tracking the calibration frames with the fp32 graphs")
     feeds = collect_feeds(model_dir, frames, boxes)
     report = QuantizeReport()
@@ -319,6 +322,7 @@ def quantize_model(
         keep = [*head_nodes(proto, exact.get(name, [])), *descriptor_convs(proto)]
         progress(f"quantizing {name} ({len(calib)} calibration feeds, fp32: {', '.join(keep)})")
         try:
+            # quantize_static calibrates again; these overrides replace the ranges it finds.
             overrides = widened_ranges(
                 calibrated_ranges(fp32, calib, methods[method], op_types), headroom,
                 product_tensors(proto))

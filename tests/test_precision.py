@@ -327,6 +327,18 @@ def test_calibrated_ranges_are_widened_and_products_signed():
     assert got == {"relu": (0.0, 3.0), "conv": (-1.5, 0.75), "product": (-6.0, 6.0)}
 
 
+@pytest.mark.parametrize("options, message", [({"headroom": 0.5}, "headroom 0.5"),
+                                              ({"method": "kl"}, "calibration method 'kl'")])
+def test_bad_quantize_options_are_refused_before_anything_is_written(demo_dir, calib_clip,
+                                                                     options, message):
+    from mtt_export.quantize import QuantizeError, quantize_model
+
+    before = sorted(p.name for p in demo_dir.iterdir())
+    with pytest.raises(QuantizeError, match=message):
+        quantize_model(demo_dir, list(calib_clip.frames[:4]), **options)
+    assert sorted(p.name for p in demo_dir.iterdir()) == before
+
+
 def test_descriptor_convs_are_the_pooled_ones(demo_dir):
     import onnx
 
