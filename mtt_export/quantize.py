@@ -19,14 +19,16 @@ int8 weights, uint8 activations), on convolutions only. These stay fp32:
   frame's graph time: the variant lists their fp32 graphs (quantized, they moved the demo's
   boxes for little per-frame gain).
 
-Calibrated ranges are widened (``HEADROOM``), and products (the temporal convolutions' scaled
-inputs) get ranges symmetric about zero: ranges fitted tightly to the calibration frames clipped
-what other footage gives, and the backbone's descriptor states were then 0.68 of their scale off.
+Calibrated ranges are widened (``HEADROOM``), and products that a convolution reads (the
+temporal convolutions' scaled inputs) get ranges symmetric about zero: ranges fitted tightly to
+a few calibration frames clip what other footage gives, and the clipped descriptors and search
+feature feed every later frame.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Collection, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -76,9 +78,11 @@ CALIBRATION_FRAMES = 64
 # At most this many feeds of each graph, one in four, are held out of calibration to measure
 # the int8 graph against fp32.
 HELD_OUT = 4
-# Activation ranges are stretched this much past what calibration saw: calibrated on a few dozen
-# frames, the search feature of another clip reached 1.7 times its calibrated maximum, and the
-# clipped feature carried the error into every later frame's memory.
+# Activation ranges are stretched this much past what calibration saw: footage other than the
+# calibration frames reaches past the calibrated maxima (the search feature by up to 1.7x on one
+# clip), and a clipped feature carries its error into every later frame's memory. 1.5 clips
+# such peaks a little and keeps more resolution than wider ranges did (2 and 3 put the heads
+# further from fp32 on the test clips).
 HEADROOM = 1.5
 
 
@@ -178,7 +182,8 @@ class _Feeds(CalibrationDataReader):
 def calibrated_ranges(fp32: Path, feeds: Sequence[dict[str, np.ndarray]],
                       method: CalibrationMethod, op_types: Sequence[str] | None,
                       ) -> dict[str, tuple[float, float]]:
-    """Every calibrated tensor's (min, max) over ``feeds``, as quantize_static measures it."""
+    """The (min, max) over ``feeds`` of every tensor the calibrator records for ``op_types``
+    (with the default ``("Conv",)``, the tensors quantize_static quantizes)."""
     import tempfile
 
     with tempfile.TemporaryDirectory(prefix="mtt-calib.") as work:
@@ -206,10 +211,12 @@ def widened_ranges(ranges: dict[str, tuple[float, float]], headroom: float,
 
 
 def product_tensors(graph: onnx.ModelProto) -> set[str]:
-    """Outputs of Mul nodes: the temporal convolutions' inputs scaled by their calibration,
-    whose sign follows the frame's descriptor, not the pixels (a few calibration frames can
-    show only positive values where other footage gives negative ones)."""
-    return {o for n in graph.graph.node if n.op_type == "Mul" for o in n.output}
+    """Outputs of Mul nodes that a convolution reads: the temporal convolutions' inputs scaled
+    by their calibration, whose sign follows the frame's descriptor, not the pixels (a few
+    calibration frames can show only positive values where other footage gives negative ones)."""
+    conv_inputs = {i for n in graph.graph.node if n.op_type == "Conv" for i in n.input}
+    return {o for n in graph.graph.node if n.op_type == "Mul" for o in n.output
+            if o in conv_inputs}
 
 
 def descriptor_convs(graph: onnx.ModelProto) -> list[str]:
@@ -298,7 +305,7 @@ def quantize_model(
                "entropy": CalibrationMethod.Entropy}
     if method not in methods:
         raise QuantizeError(f"calibration method {method!r}: not one of {', '.join(methods)}")
-    if not headroom >= 1.0:  # also false for nan
+    if not (math.isfinite(headroom) and headroom >= 1.0):
         raise QuantizeError(f"headroom {headroom}: must be at least 1")
     progress("tracking the calibration frames with the fp32 graphs")
     feeds = collect_feeds(model_dir, frames, boxes)

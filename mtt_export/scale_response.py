@@ -81,13 +81,13 @@ def _rows(model: MTTrack, jitters: Sequence[float], samples: int, seed: int,
                       **WINDOW_SOURCES[windows])
     rng = np.random.default_rng(seed)
     length = cfg.previous_frames + 1
-    windows = _windows(SequencePool(cfg, rng), samples, length, cfg.max_gap, rng)
+    picked = _windows(SequencePool(cfg, rng), samples, length, cfg.max_gap, rng)
     template = torch.from_numpy(np.stack([template_crop(clip, t_idx, c)
-                                          for clip, _, t_idx in windows]))
+                                          for clip, _, t_idx in picked]))
     rows = []
     for jitter in jitters:
         searches, true_sizes = [], []
-        for clip, current, _ in windows:
+        for clip, current, _ in picked:
             seq = []
             for idx in range(current - length + 1, current + 1):
                 cx, cy, w, h = box_to_center(tuple(clip.boxes[idx]))

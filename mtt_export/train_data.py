@@ -87,6 +87,9 @@ class TrainConfig:
                              f"{self.still_share}: each in 0..1, together at most 1")
         if not 0.0 <= self.large_target_share <= 1.0:  # also false for nan
             raise InputError(f"--large-target-share {self.large_target_share}: must lie in 0..1")
+        if self.large_target_share and not self.real_share:
+            raise InputError("--large-target-share is a share of the real sequences: it needs "
+                             "--real-share above 0")
         if self.precision not in ("auto", "fp32", "bf16"):
             raise InputError(f"unknown precision {self.precision!r} (auto, fp32 or bf16)")
         if self.crops not in ("tracking", "centred"):

@@ -40,9 +40,11 @@ ROOT = Path(__file__).resolve().parents[1]
 DEMO_WEIGHTS = ROOT / "weights" / "demo.pt"
 BF16_TOLERANCE = 3e-2  # of each output's scale, per graph call
 INT8_TOLERANCE = 0.1
-# Box centre drift from the fp32 track over the clip, pixels (mean, max).
+# Box centre drift from the fp32 track over the clip, pixels (mean, max); measured here with the
+# demo weights: bf16 0.08 / 0.94, int8 0.03 / 0.08. int8 keeps more margin: CPUs without VNNI
+# run other int8 kernels.
 BF16_DRIFT_PX = (0.5, 2.0)
-INT8_DRIFT_PX = (1.5, 5.0)
+INT8_DRIFT_PX = (1.0, 3.0)
 
 needs_openvino = pytest.mark.skipif(
     __import__("importlib").util.find_spec("openvino") is None,
@@ -321,10 +323,26 @@ def test_int8_outputs_match_fp32_within_tolerance(demo_int8_dir, drift_clip, bac
 def test_calibrated_ranges_are_widened_and_products_signed():
     from mtt_export.quantize import widened_ranges
 
-    ranges = {"relu": (0.0, 2.0), "conv": (-1.0, 0.5), "product": (0.0, 4.0)}
+    ranges = {"relu": (0.0, 2.0), "conv": (-1.0, 0.5), "product": (0.0, 4.0),
+              "shifted": (0.5, 2.0)}
     got = {k: (float(v[0]["rmin"]), float(v[0]["rmax"]))
            for k, v in widened_ranges(ranges, 1.5, signed={"product"}).items()}
-    assert got == {"relu": (0.0, 3.0), "conv": (-1.5, 0.75), "product": (-6.0, 6.0)}
+    assert got == {"relu": (0.0, 3.0), "conv": (-1.5, 0.75), "product": (-6.0, 6.0),
+                   "shifted": (0.0, 3.0)}
+
+
+def test_the_written_int8_graph_holds_signed_products_and_unsigned_relus(demo_int8_dir):
+    """The overrides reach the graph: a scaled temporal-convolution input is quantized around
+    the middle of uint8 (127 or 128: negative values kept), a ReLU output from zero point 0."""
+    import onnx
+    from onnx import numpy_helper
+
+    proto = onnx.load(str(demo_int8_dir / "temporal_correlation.int8.onnx"))
+    init = {i.name: numpy_helper.to_array(i) for i in proto.graph.initializer}
+    zero_points = {n.input[0]: int(init[n.input[2]]) for n in proto.graph.node
+                   if n.op_type == "QuantizeLinear" and n.input[2] in init}
+    assert {zero_points["/Mul_output_0"], zero_points["/Mul_2_output_0"]} <= {127, 128}
+    assert zero_points["/block1/block1.3/Relu_output_0"] == 0
 
 
 @pytest.mark.parametrize("options, message", [({"headroom": 0.5}, "headroom 0.5"),

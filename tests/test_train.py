@@ -362,6 +362,8 @@ def test_real_and_still_shares_are_bounded() -> None:
         TrainConfig(real_share=-0.1)
     with pytest.raises(InputError, match="--large-target-share"):
         TrainConfig(real_share=0.5, large_target_share=1.5)
+    with pytest.raises(InputError, match="needs --real-share"):
+        TrainConfig(large_target_share=0.25)
 
 
 def test_large_target_specs_fill_the_stated_share_of_a_small_frame() -> None:
@@ -373,8 +375,12 @@ def test_large_target_specs_fill_the_stated_share_of_a_small_frame() -> None:
     sides = [random_real_spec(rng, 12, 176, 144, seed=1, min_side_share=low,
                               max_side_share=high).target_side for _ in range(200)]
     assert low * 144 <= min(sides) and max(sides) <= high * 144
-    # Without a lower share the sides start at 8 px, as the earlier phases drew them.
-    rng = np.random.default_rng(0)
-    free = [random_real_spec(rng, 12, 176, 144, seed=1, max_side_share=high).target_side
-            for _ in range(200)]
-    assert min(free) < low * 144 and min(free) >= 8
+    # Without a lower share the side is the earlier phases' draw: log-uniform from 8 px, the
+    # first draw of the stream.
+    for seed in range(5):
+        side = random_real_spec(np.random.default_rng(seed), 12, 176, 144, seed=1,
+                                max_side_share=high).target_side
+        expected = np.exp(np.random.default_rng(seed).uniform(np.log(8), np.log(high * 144)))
+        assert side == pytest.approx(float(expected), rel=1e-12)
+    with pytest.raises(InputError, match="target side shares"):
+        random_real_spec(rng, 12, 176, 144, seed=1, min_side_share=0.5, max_side_share=0.3)

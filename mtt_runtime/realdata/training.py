@@ -42,6 +42,9 @@ def random_real_spec(rng: np.random.Generator, frames: int, width: int, height: 
                      min_side_share: float = 0.0) -> RealClipSpec:
     """A random mix of the conditions the real suites test (sizes as a UAV sees them, from
     ``min_side_share`` (at least 8 px) up to ``max_side_share`` of the frame's short side)."""
+    if not 0.0 <= min_side_share <= max_side_share:
+        raise InputError(f"target side shares {min_side_share}..{max_side_share}: need "
+                         "0 <= min <= max")
     short = min(width, height)
     side = float(np.exp(rng.uniform(np.log(max(8.0, min_side_share * short)),
                                     np.log(max_side_share * short))))
