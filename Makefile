@@ -17,7 +17,7 @@ DEMO_WEIGHTS := weights/demo.pt
 # (at most twice its usual side: max_search_widening keeps its default, 2).
 DEMO_CONSTANTS := --constant window_influence=0.2 --constant penalty_k=1 --constant lr=0.01 \
 	--constant motion_lead=0.5 --constant search_per_step=4
-# How weights/demo.pt was made: the first 800 steps of a 3000-step schedule on
+# Phases 1 to 3 of weights/demo.pt: the first 800 steps of a 3000-step schedule on
 # the base sequences, then 1200 steps from there on the uav mix (tiny targets, blur, darkness,
 # full occlusion, leaving the view) with a schedule that continues the first one's lr, then 400
 # steps with a wide crop scale error.
