@@ -39,6 +39,9 @@ TRAIN5_ARGS := --mix uav --real-share 0.7 --still-share 0.1 --steps 2500 --batch
 # large target in a small frame (on real imagery the size answer followed the crop's scale).
 TRAIN6_ARGS := --mix uav --real-share 0.8 --still-share 0.1 --large-target-share 0.25 \
 	--steps 3000 --batch 8 --width 0.25 --seed 5 --lr-start 2e-3 --lr-end 2e-4 --scale-jitter 0.6
+# A seventh phase: the same mix, the crop scale error up to e^0.7, a lower learning rate.
+TRAIN7_ARGS := --mix uav --real-share 0.8 --still-share 0.1 --large-target-share 0.25 \
+	--steps 1500 --batch 8 --width 0.25 --seed 6 --lr-start 1.5e-3 --lr-end 1.5e-4 --scale-jitter 0.7
 # KCF and CSRT live in opencv-contrib-python-headless, which installs the same `cv2` module as
 # the runtime's opencv-python-headless: the two must not share a venv, so rivals get their own.
 BENCH_VENV := .venv-bench
@@ -80,7 +83,7 @@ demo: install
 		--output $(DEMO_DIR)/boxes.txt --json $(DEMO_DIR)/track.json \
 		--save-video $(DEMO_DIR)/tracked.mp4 --gt $(DEMO_DIR)/clip.mp4.gt.txt
 
-# Retrain the demo checkpoint from scratch (seeded) into demo_out/train6/model.pt; the real-imagery
+# Retrain the demo checkpoint from scratch (seeded) into demo_out/train7/model.pt; the real-imagery
 # phases (they need make data) resume where they stopped.
 train-demo: install data
 	$(BIN)/mtt-train $(DEMO_DIR)/train $(TRAIN_ARGS) --no-resume
@@ -91,7 +94,8 @@ train-demo: install data
 	$(BIN)/mtt-train $(DEMO_DIR)/train4 --init-from $(DEMO_DIR)/train3/model.pt $(TRAIN4_ARGS)
 	$(BIN)/mtt-train $(DEMO_DIR)/train5 --init-from $(DEMO_DIR)/train4/model.pt $(TRAIN5_ARGS)
 	$(BIN)/mtt-train $(DEMO_DIR)/train6 --init-from $(DEMO_DIR)/train5/model.pt $(TRAIN6_ARGS)
-	@echo "to use it: cp $(DEMO_DIR)/train6/model.pt $(DEMO_WEIGHTS) && make demo"
+	$(BIN)/mtt-train $(DEMO_DIR)/train7 --init-from $(DEMO_DIR)/train6/model.pt $(TRAIN7_ARGS)
+	@echo "to use it: cp $(DEMO_DIR)/train7/model.pt $(DEMO_WEIGHTS) && make demo"
 
 $(BENCH_STAMP): pyproject.toml
 	$(PY) -m venv $(BENCH_VENV)
