@@ -3,8 +3,8 @@
 Parity runs on the committed demo weights (a trained quarter-width network): a random network's
 activations have no structure for int8 ranges to fit, so its int8 error says little about a real
 model's. Tolerances are relative to each output's scale (``verify.relative_difference``), with a
-margin over the worst output the demo weights gave on this machine (bf16: 7.6e-3 on the second
-backbone state; int8 calibrated on the 16 frames of ``calib_clip``: 3.1e-2 on the search
+margin over the worst output the phase 6 demo weights gave on this machine (bf16: 7.6e-3 on the
+second backbone state; int8 calibrated on the 16 frames of ``calib_clip``: 3.1e-2 on the search
 feature). Speed is never asserted.
 """
 
@@ -41,8 +41,8 @@ DEMO_WEIGHTS = ROOT / "weights" / "demo.pt"
 BF16_TOLERANCE = 3e-2  # of each output's scale, per graph call
 INT8_TOLERANCE = 0.1
 # Box centre drift from the fp32 track over the clip, pixels (mean, max); measured here with the
-# demo weights: bf16 0.08 / 0.94, int8 0.03 / 0.08. int8 keeps more margin: CPUs without VNNI
-# run other int8 kernels.
+# phase 6 demo weights: bf16 0.08 / 0.94, int8 0.03 / 0.08. int8 keeps more margin: CPUs
+# without VNNI run other int8 kernels.
 BF16_DRIFT_PX = (0.5, 2.0)
 INT8_DRIFT_PX = (1.0, 3.0)
 
