@@ -43,7 +43,7 @@ from .heads import decode_heads, hanning_window, select_box, update_target
 from .manifest import GRAPH_NAMES
 from .memory import push_memory, should_update
 from .snapshot import STATE_PREFIX, SnapshotError
-from .state_wiring import TAU_RULE, State
+from .state_wiring import TAU_RULE, State, StateWiring
 
 __all__ = ["STAGES", "Box", "SnapshotError", "TargetState", "TrackResult", "Tracker"]
 
@@ -342,7 +342,7 @@ class Tracker:
                     f"{value.shape}, the model's is {self._dtypes[name]} {shape}")
 
 
-def _tau_rule_states(wiring) -> tuple[str, str] | None:
+def _tau_rule_states(wiring: StateWiring) -> tuple[str, str] | None:
     """(memory, previous) state names where the manifest leaves them to the tau rule; None for
     a model without the rule; ModelError for a manifest the rule cannot work with."""
     owned = wiring.runtime_owned(TAU_RULE)
