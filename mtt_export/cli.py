@@ -426,6 +426,12 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
               help="Of the real sequences, the share that shows a large target (a fifth to two "
                    "thirds of the short side) in a 176x144 frame, where the search crop "
                    "reaches far past the frame.")
+@click.option("--aspect-change-share", type=float, default=0.3, show_default=True,
+              help="Of the real sequences, the share whose target changes its aspect over the "
+                   "clip, as an object that turns.")
+@click.option("--iou-weight", type=float, default=1.0, show_default=True,
+              help="Weight of the box (IoU) loss; the classification and quality losses "
+                   "weigh 1. Above 1 the training leans on the size answer.")
 @click.option("--data-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Real imagery folder [default: $MTT_HOME/data, where make data puts it].")
 @click.option("--data-worker/--no-data-worker", default=True, show_default=True,
@@ -436,6 +442,7 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
                lr_end: float, stop_after: int | None, resume: bool, init_from: Path | None,
                mix: str, crops: str, scale_jitter: float, precision: str,
                real_share: float, still_share: float, large_target_share: float,
+               aspect_change_share: float, iou_weight: float,
                data_dir: Path | None, data_worker: bool) -> None:
     """Train MT-Track on generated sequences into OUT (model.pt, resume.pt, log.jsonl).
 
@@ -457,6 +464,7 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
                       lr_end=lr_end, mix=mix, crops=crops, scale_jitter=scale_jitter,
                       precision=precision, real_share=real_share, still_share=still_share,
                       large_target_share=large_target_share,
+                      aspect_change_share=aspect_change_share, iou_weight=iou_weight,
                       data_dir=str(data_dir) if data_dir else "")
     start = _load(init_from, False) if init_from is not None else None
     train(cfg, out, resume=resume, log=lambda line: click.echo(line, err=True),

@@ -32,6 +32,9 @@ from .model import MTTrack, tracking_constants
 from .train_data import Batch, TrainConfig
 
 
+GRAD_CLIP_NORM = 10.0  # the gradient's norm is clipped to this before each step
+
+
 def cell_centers(c: TrackingConstants) -> Tensor:
     """(S,) crop-pixel positions of the head cells along one axis."""
     return torch.arange(c.score_size, dtype=torch.float32) * c.head_stride + c.head_offset
@@ -106,16 +109,16 @@ def _save(model: MTTrack, opt: torch.optim.Optimizer, state: TrainState, cfg: Tr
 
 
 def _step(model: MTTrack, opt: torch.optim.Optimizer, batch: Batch, c: TrackingConstants,
-          bf16: bool) -> dict[str, float]:
+          bf16: bool, iou_weight: float = 1.0) -> dict[str, float]:
     """One optimiser step; returns the losses. Under bf16 the network runs in autocast and the
     losses in fp32 (their logs and ratios lose too much in bf16)."""
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
         cls, quality, loc = model.forward_clip(batch.template, batch.search, batch.roi_centers)
     losses = tracking_losses(cls.float(), quality.float(), loc.float(), batch.target, c)
-    total = losses["cls"] + losses["quality"] + losses["iou"]
+    total = losses["cls"] + losses["quality"] + iou_weight * losses["iou"]
     opt.zero_grad(set_to_none=True)
     total.backward()
-    torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+    torch.nn.utils.clip_grad_norm_(model.parameters(), GRAD_CLIP_NORM)
     opt.step()
     return {k: float(v.detach()) for k, v in losses.items()}
 
@@ -187,10 +190,11 @@ def train(cfg: TrainConfig, folder: Path, resume: bool = True,
                 for group in opt.param_groups:
                     group["lr"] = lr
                 batch = batches.next()
-                losses = _step(model, opt, batch, c, bf16)
+                losses = _step(model, opt, batch, c, bf16, cfg.iou_weight)
                 state.step += 1
                 record = {"step": state.step, "lr": lr,
-                          "loss": sum(losses.values()),
+                          "loss": (losses["cls"] + losses["quality"]
+                                   + cfg.iou_weight * losses["iou"]),
                           **losses,
                           "elapsed_s": round(time.perf_counter() - start, 1)}
                 state.history.append(record)

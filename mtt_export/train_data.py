@@ -10,6 +10,7 @@ always at the crop centre.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -21,7 +22,11 @@ from mtt_runtime.constants import TrackingConstants
 from mtt_runtime.crop import box_to_center, channel_mean, crop, crop_sides
 from mtt_runtime.errors import InputError, MttError
 from mtt_runtime.realdata.stills import StillPair
-from mtt_runtime.realdata.training import training_clip, training_still_pair
+from mtt_runtime.realdata.training import (
+    ASPECT_CHANGE_SHARE,
+    training_clip,
+    training_still_pair,
+)
 from mtt_runtime.synthetic.clips import Clip, ClipSpec, generate_clip
 
 from .config import ModelConfig
@@ -76,6 +81,11 @@ class TrainConfig:
     # Of the real sequences, the share that shows a large target (LARGE_TARGET_SIDES of the
     # short side) in a small frame, whose search crop is mostly padding beyond the frame.
     large_target_share: float = 0.0
+    # Of the real sequences, the share whose target changes its aspect (as an object that
+    # turns does); random_real_spec's draw, so 0.3 replays the earlier phases.
+    aspect_change_share: float = ASPECT_CHANGE_SHARE
+    # Weight of the IoU loss against the classification and quality losses (both weigh 1).
+    iou_weight: float = 1.0
     data_dir: str = ""  # the real imagery's folder; "" is $MTT_HOME/data
 
     def __post_init__(self) -> None:
@@ -87,6 +97,11 @@ class TrainConfig:
                              f"{self.still_share}: each in 0..1, together at most 1")
         if not 0.0 <= self.large_target_share <= 1.0:  # also false for nan
             raise InputError(f"--large-target-share {self.large_target_share}: must lie in 0..1")
+        if not 0.0 <= self.aspect_change_share <= 1.0:
+            raise InputError(f"--aspect-change-share {self.aspect_change_share}: must lie in "
+                             "0..1")
+        if not 0.0 < self.iou_weight < math.inf:
+            raise InputError(f"--iou-weight {self.iou_weight}: must be positive and finite")
         if self.large_target_share and not self.real_share:
             raise InputError("--large-target-share is a share of the real sequences: it needs "
                              "--real-share above 0")
@@ -187,17 +202,20 @@ class SequencePool:
             if kind < cfg.still_share + cfg.real_share:
                 # Half as long as the generated ones: a real clip costs a few times more to make.
                 frames = max(cfg.clip_frames // 2, cfg.previous_frames + 3)
+                turning = cfg.aspect_change_share
                 # No extra draw at share 0, so earlier phases replay as they ran.
                 if cfg.large_target_share and self.rng.random() < cfg.large_target_share:
                     low, high = LARGE_TARGET_SIDES
                     return training_clip(self.rng, data_dir, frames=frames, width=176,
                                          height=144, min_side_share=low,
-                                         max_side_share=high), None
+                                         max_side_share=high, aspect_change_share=turning), None
                 if self.rng.random() < SMALL_FRAME_SHARE:
                     # A small frame with a large target: its search crop overhangs the frame.
                     return training_clip(self.rng, data_dir, frames=frames, width=176,
-                                         height=144, max_side_share=0.45), None
-                return training_clip(self.rng, data_dir, frames=frames), None
+                                         height=144, max_side_share=0.45,
+                                         aspect_change_share=turning), None
+                return training_clip(self.rng, data_dir, frames=frames,
+                                     aspect_change_share=turning), None
         return self._generated(), None
 
     def _generated(self) -> Clip:

@@ -143,6 +143,10 @@ def test_training_starts_from_the_given_network_and_leaves_it_alone(small_model,
     ({"crops": "Tracking"}, "unknown crop policy"),
     ({"clip_frames": 4}, "too short"),
     ({"scale_jitter": -0.1}, "--scale-jitter"),
+    ({"aspect_change_share": 1.2}, "--aspect-change-share"),
+    ({"aspect_change_share": float("nan")}, "--aspect-change-share"),
+    ({"iou_weight": 0.0}, "--iou-weight"),
+    ({"iou_weight": float("inf")}, "--iou-weight"),
 ])
 def test_bad_training_options_are_refused(changes: dict, message: str) -> None:
     with pytest.raises(InputError, match=message):
@@ -384,3 +388,60 @@ def test_large_target_specs_fill_the_stated_share_of_a_small_frame() -> None:
         assert side == pytest.approx(float(expected), rel=1e-12)
     with pytest.raises(InputError, match="target side shares"):
         random_real_spec(rng, 12, 176, 144, seed=1, min_side_share=0.5, max_side_share=0.3)
+
+
+def test_the_aspect_change_share_sets_how_many_targets_turn_and_nothing_else() -> None:
+    from mtt_runtime.realdata.training import ASPECT_CHANGE_SHARE, random_real_spec
+
+    def specs(share: float) -> list:
+        rng = np.random.default_rng(3)
+        return [random_real_spec(rng, 12, 640, 360, seed=1, aspect_change_share=share)
+                for _ in range(200)]
+
+    never, default, always = specs(0.0), specs(ASPECT_CHANGE_SHARE), specs(1.0)
+    assert all(s.aspect_change == 0.0 for s in never)
+    assert all(s.aspect_change != 0.0 for s in always)
+    assert 0.2 < np.mean([s.aspect_change != 0.0 for s in default]) < 0.4
+    # The share moves a threshold: what is drawn before the aspect is drawn alike (the first
+    # spec of each stream), so the default replays the earlier phases' clips.
+    a, b = never[0], always[0]
+    assert (a.target_side, a.target, a.background, a.motion, a.scale_change) == (
+        b.target_side, b.target, b.background, b.motion, b.scale_change)
+    with pytest.raises(InputError, match="aspect change share"):
+        random_real_spec(np.random.default_rng(0), 12, 640, 360, seed=1, aspect_change_share=2)
+
+
+def test_the_iou_weight_scales_the_box_loss_in_the_step_and_the_log(
+        small_model, tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import copy
+    import json
+    import math
+
+    from mtt_export import train as train_module
+    from mtt_export.train import _step, train
+
+    cfg = TrainConfig(width=0.25, steps=1, batch=2, clip_frames=12, pool=2, precision="fp32")
+    c = tracking_constants(small_model)
+    batch = sample_batch(SequencePool(cfg, np.random.default_rng(0)), cfg, c)
+
+    # Unclipped, so that the gradient left on the parameters is the loss's own.
+    monkeypatch.setattr(train_module, "GRAD_CLIP_NORM", math.inf)
+
+    def gradient(weight: float) -> torch.Tensor:
+        model = copy.deepcopy(small_model)
+        _step(model, torch.optim.SGD(model.parameters(), lr=1e-3), batch, c, bf16=False,
+              iou_weight=weight)
+        return torch.cat([p.grad.flatten() for p in model.parameters() if p.grad is not None])
+
+    # The total is cls + quality + weight * iou: its gradient is linear in the weight.
+    one, two, three = gradient(1.0), gradient(2.0), gradient(3.0)
+    step = two - one  # the box loss's own gradient
+    assert step.abs().max() > 1e-3
+    assert torch.allclose(three - two, step, atol=1e-5 * float(step.abs().max()), rtol=1e-4)
+
+    monkeypatch.undo()
+    run = dataclasses.replace(cfg, iou_weight=3.0)
+    train(run, tmp_path / "run", init_from=small_model, log=lambda _: None, data_worker=False)
+    record = json.loads((tmp_path / "run" / "log.jsonl").read_text().splitlines()[0])
+    assert record["loss"] == pytest.approx(record["cls"] + record["quality"]
+                                           + 3.0 * record["iou"], rel=1e-6)

@@ -26,6 +26,7 @@ _LIBRARIES: dict[tuple[Path, str], SourceLibrary] = {}
 # Seeds of training clips; the real suites use seeds below this, so that no training clip
 # repeats a suite's random draws (their source files differ too: other splits).
 REAL_TRAIN_SEEDS = range(1_000_000, 2**31)
+ASPECT_CHANGE_SHARE = 0.3  # of random real clips, those whose target turns (its aspect changes)
 
 
 def training_library(data_dir: str | os.PathLike[str] | None = None,
@@ -39,9 +40,13 @@ def training_library(data_dir: str | os.PathLike[str] | None = None,
 
 def random_real_spec(rng: np.random.Generator, frames: int, width: int, height: int,
                      seed: int, max_side_share: float = 0.28,
-                     min_side_share: float = 0.0) -> RealClipSpec:
+                     min_side_share: float = 0.0,
+                     aspect_change_share: float = ASPECT_CHANGE_SHARE) -> RealClipSpec:
     """A random mix of the conditions the real suites test (sizes as a UAV sees them, from
-    ``min_side_share`` (at least 8 px) up to ``max_side_share`` of the frame's short side)."""
+    ``min_side_share`` (at least 8 px) up to ``max_side_share`` of the frame's short side;
+    ``aspect_change_share`` of the targets change their aspect, as an object that turns)."""
+    if not 0.0 <= aspect_change_share <= 1.0:
+        raise InputError(f"aspect change share {aspect_change_share}: must lie in 0..1")
     if not 0.0 <= min_side_share <= max_side_share:
         raise InputError(f"target side shares {min_side_share}..{max_side_share}: need "
                          "0 <= min <= max")
@@ -54,7 +59,8 @@ def random_real_spec(rng: np.random.Generator, frames: int, width: int, height: 
         background="video" if rng.random() < 0.2 else "image",
         motion=str(rng.choice(["static", "smooth", "smooth", "fast"])),
         scale_change=float(rng.uniform(-0.3, 0.4)),
-        aspect_change=float(rng.uniform(-0.4, 0.5)) if rng.random() < 0.3 else 0.0,
+        aspect_change=(float(rng.uniform(-0.4, 0.5)) if rng.random() < aspect_change_share
+                       else 0.0),
         camera_pan=float(rng.uniform(0, 150)),
         camera_jitter=float(rng.uniform(0, 2.5)),
         camera_zoom=float(rng.uniform(-0.3, 0.5)) if rng.random() < 0.4 else 0.0,
@@ -70,13 +76,14 @@ def random_real_spec(rng: np.random.Generator, frames: int, width: int, height: 
 def training_clip(rng: np.random.Generator, data_dir: str | os.PathLike[str] | None = None,
                   split: str = TRAIN, frames: int = 80, width: int = 640,
                   height: int = 360, max_side_share: float = 0.28,
-                  min_side_share: float = 0.0) -> Clip:
+                  min_side_share: float = 0.0,
+                  aspect_change_share: float = ASPECT_CHANGE_SHARE) -> Clip:
     """A random real-imagery clip from ``split`` (default train) of the data folder."""
     library = training_library(data_dir, split)
     for _ in range(100):
         seed = int(rng.integers(REAL_TRAIN_SEEDS.start, REAL_TRAIN_SEEDS.stop))
         spec = random_real_spec(rng, frames, width, height, seed, max_side_share,
-                                min_side_share)
+                                min_side_share, aspect_change_share)
         try:
             return compose(spec, library).clip
         except MttError:  # a spec that cannot be composed here: draw another
