@@ -602,3 +602,18 @@ def test_interrupt_after_k_frames_in_process(
     assert doc["summary"]["interrupted"] is True and len(doc["frames"]) == 3
     assert "frames: 3 (interrupted)" in result.stdout
     assert not math.isnan(doc["summary"]["fps"])
+
+
+def test_ctrl_c_inside_a_frame_waits_for_the_frame_to_reach_every_output() -> None:
+    import os
+
+    from mtt_runtime.frontends.run_cli import _ctrl_c_deferred
+
+    done: list[str] = []
+    with pytest.raises(KeyboardInterrupt):
+        with _ctrl_c_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the signal is handled here, between two outputs
+            done.append("video")
+    assert done == ["video"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -11,7 +11,9 @@ from __future__ import annotations
 import json
 import math
 import re
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -253,6 +255,23 @@ def _draw(image: np.ndarray, entry: _Entry) -> np.ndarray:
 
 
 @contextmanager
+def _ctrl_c_deferred() -> Iterator[None]:
+    """Hold a Ctrl-C that arrives inside the block until it ends (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[object] = []
+    previous = signal.signal(signal.SIGINT, lambda *args: caught.append(args))
+    try:
+        yield
+    finally:
+        # None: a handler not set from Python; restore Python's own then.
+        signal.signal(signal.SIGINT, signal.default_int_handler if previous is None else previous)
+    if caught and previous is not signal.SIG_IGN:
+        raise KeyboardInterrupt
+
+
+@contextmanager
 def _progress(quiet: bool, total: int | None, label: str) -> Iterator[Callable[[int], None]]:
     """Yields ``tick(frames_done)``: a bar on a terminal, else a "frame k/N" line now and then."""
     if quiet:
@@ -313,8 +332,9 @@ def _track(
 
     def record(entry: _Entry, image: np.ndarray | None) -> bool:
         """Append one entry; False once the --frames limit is reached."""
-        run.entries.append(entry)
-        outputs.add(entry, image)
+        with _ctrl_c_deferred():  # a frame is in every output or in none
+            run.entries.append(entry)
+            outputs.add(entry, image)
         return limit is None or len(run.entries) < limit
 
     def fill_gap(up_to: int) -> bool:
