@@ -53,12 +53,7 @@ from mtt_runtime.evaluation.scoring import PRECISION_PX, box_centers, center_err
 from mtt_runtime.frontends.video import open_source
 from mtt_runtime.tracker import Tracker
 
-from .harness_cli import (
-    add_dataset_arguments,
-    dataset_from_args,
-    run_reporting_errors,
-    write_together,
-)
+from .harness_cli import dataset_from_args, run_reporting_errors, scoring_parser, write_together
 
 PROG = "box_error.py"
 
@@ -268,10 +263,7 @@ def markdown(title: str, analysed: str, model: str, rows: list[SequenceRow],
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataset_arguments(parser)
-    parser.add_argument("--cache", type=Path, help="suite cache folder")
+    parser = scoring_parser(PROG, __doc__)
     parser.add_argument("--with", dest="ran", action="append", default=[], metavar="NAME=DIR",
                         required=True,
                         help="result folder (repeatable): the first is --model's, analysed; "

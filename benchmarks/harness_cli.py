@@ -54,6 +54,16 @@ def add_dataset_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--layout", help="force a dataset layout")
 
 
+def scoring_parser(prog: str, doc: str) -> argparse.ArgumentParser:
+    """A parser for a script that scores result folders on a dataset: the script's whole
+    docstring as its help, DATASET or --suite, --layout and --cache."""
+    parser = argparse.ArgumentParser(prog=prog, description=doc,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_dataset_arguments(parser)
+    parser.add_argument("--cache", type=Path, help="suite cache folder")
+    return parser
+
+
 def backend_from_args(args: argparse.Namespace) -> Backend:
     """The backend --backend, --workers and --address name (checked, not started)."""
     return make_backend(args.backend, args.workers, args.address)

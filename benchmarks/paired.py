@@ -22,16 +22,13 @@ from mtt_runtime.evaluation.cli import parse_compare
 from mtt_runtime.evaluation.ope import evaluate, load_results
 from mtt_runtime.evaluation.paired import METRICS, paired_difference, paired_markdown
 
-from .harness_cli import add_dataset_arguments, dataset_from_args, run_reporting_errors
+from .harness_cli import dataset_from_args, run_reporting_errors, scoring_parser
 
 PROG = "python -m benchmarks.paired"
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataset_arguments(parser)
-    parser.add_argument("--cache", type=Path, help="suite cache folder")
+    parser = scoring_parser(PROG, __doc__)
     parser.add_argument("--with", dest="ran", action="append", default=[], metavar="NAME=DIR",
                         help="a result folder; give it twice, A first, then B")
     parser.add_argument("--metric", choices=METRICS, default="success_auc",
