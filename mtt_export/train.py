@@ -31,7 +31,6 @@ from .checkpoint import build_model, save_checkpoint
 from .model import MTTrack, tracking_constants
 from .train_data import Batch, TrainConfig
 
-
 GRAD_CLIP_NORM = 10.0  # the gradient's norm is clipped to this before each step
 
 
