@@ -609,11 +609,23 @@ def test_ctrl_c_inside_a_frame_waits_for_the_frame_to_reach_every_output() -> No
 
     from mtt_runtime.frontends.run_cli import _ctrl_c_deferred
 
-    done: list[str] = []
-    with pytest.raises(KeyboardInterrupt):
+    # A background job may start with SIGINT ignored: set Python's handler for the test.
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        done: list[str] = []
+        with pytest.raises(KeyboardInterrupt):
+            with _ctrl_c_deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)  # the signal is handled here, between two outputs
+                done.append("video")
+        assert done == ["video"]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+        # Where SIGINT is ignored, it stays ignored.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         with _ctrl_c_deferred():
             os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)  # the signal is handled here, between two outputs
-            done.append("video")
-    assert done == ["video"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+            time.sleep(0.05)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, outer)
