@@ -450,6 +450,21 @@ def test_real_suites_are_listed_and_say_make_data_without_data(tmp_path: Path,
     assert "Traceback" not in done.stderr
 
 
+def test_real_suites_draw_their_own_seeds_below_trainings() -> None:
+    from mtt_runtime.realdata.split import TEST, VAL
+    from mtt_runtime.realdata.suites import REAL_SUITES
+    from mtt_runtime.realdata.training import REAL_TRAIN_SEEDS
+
+    seeds = {name: {e.spec.seed for e in entries} for name, (_, entries) in REAL_SUITES.items()}
+    assert all(max(s) < REAL_TRAIN_SEEDS.start for s in seeds.values())
+    assert not seeds["real"] & seeds["real-val-96"]
+    # The wide validation suite holds real-val whole, and each of its draws once.
+    assert seeds["real-val"] < seeds["real-val-96"]
+    assert len(REAL_SUITES["real-val-96"][1]) == 3 * len(REAL_SUITES["real-val"][1]) == 96
+    assert REAL_SUITES["real"][0] == TEST
+    assert REAL_SUITES["real-val"][0] == REAL_SUITES["real-val-96"][0] == VAL
+
+
 def test_split_reads_the_manifest_or_says_make_data(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="make data"):
         read_manifest(tmp_path)

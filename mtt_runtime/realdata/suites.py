@@ -1,11 +1,14 @@
-"""The real-imagery suites: ``real-val`` (for choosing) and ``real`` (the benchmark).
+"""The real-imagery suites: ``real-val`` and ``real-val-96`` (for choosing) and ``real`` (the
+benchmark).
 
-Each is 16 conditions twice over (32 sequences, 80 to 150 frames), composed from its own split
-of the fetched files: ``real-val`` from the val split, ``real`` from the test split, neither
-from anything training sees. Conditions: small and tiny targets from a panning UAV camera,
-crop targets, zoom in and out, scale and aspect change, fast motion with blur, pan and shake,
-look-alike stamps and look-alike crops, a cutout passing in front, night, real video as the
-ground, large targets filling a third of a 176x144 frame, and several at once.
+``real`` and ``real-val`` are 16 conditions twice over (32 sequences, 80 to 150 frames),
+``real-val-96`` the same conditions six times over (``real-val``'s 32 among them), composed
+from their own split of the fetched files: the validation suites from the val split, ``real``
+from the test split, neither from anything training sees. Conditions: small and tiny targets
+from a panning UAV camera, crop targets, zoom in and out, scale and aspect change, fast motion
+with blur, pan and shake, look-alike stamps and look-alike crops, a cutout passing in front,
+night, real video as the ground, large targets filling a third of a 176x144 frame, and several
+at once.
 
 Rendered on demand into ``$MTT_HOME/suites/<name>-<digest>`` in the OTB layout (plus
 ``attributes.txt`` and ``sources.txt``, the data files each sequence shows). The digest covers
@@ -89,6 +92,10 @@ def _suite(offsets: dict[str, int]) -> tuple[RealSuiteSequence, ...]:
 # suite name -> (the split it draws from, its sequences)
 REAL_SUITES: dict[str, tuple[str, tuple[RealSuiteSequence, ...]]] = {
     "real-val": (VAL, _suite({"a": 500_000, "b": 510_000})),
+    # real-val's 32 plus four more draws of each condition: 96 sequences, for choices that
+    # 32 sequences cannot resolve (their bootstrap intervals span about +-0.05 AUC).
+    "real-val-96": (VAL, _suite({"a": 500_000, "b": 510_000, "c": 520_000, "d": 530_000,
+                                 "e": 540_000, "f": 550_000})),
     "real": (TEST, _suite({"t1": 600_000, "t2": 610_000})),
 }
 
