@@ -123,10 +123,8 @@ eval: install data $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 		--with MT-Track=$(EVAL_DIR)/real --work $(EVAL_DIR)/real/rivals \
 		--out benchmarks/results/real
 	$(BIN)/python -m benchmarks.paired --suite real --with CSRT=$(EVAL_DIR)/real/rivals/CSRT \
-		--with MT-Track=$(EVAL_DIR)/real --out benchmarks/results/real/paired_csrt_auc.md
-	$(BIN)/python -m benchmarks.paired --suite real --with CSRT=$(EVAL_DIR)/real/rivals/CSRT \
-		--with MT-Track=$(EVAL_DIR)/real --metric precision \
-		--out benchmarks/results/real/paired_csrt_precision.md
+		--with MT-Track=$(EVAL_DIR)/real --metric success_auc --metric precision \
+		--out benchmarks/results/real/paired_csrt.md
 	$(BIN)/mtt-eval --suite uav --model $(DEMO_MODEL) --out $(EVAL_DIR)
 	$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite uav --trackers MIL,KCF,CSRT \
 		--with MT-Track=$(EVAL_DIR) --work $(EVAL_DIR)/rivals --out benchmarks/results

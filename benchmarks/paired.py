@@ -2,7 +2,7 @@
 suite as a whole, or did a few sequences flip?
 
     python -m benchmarks.paired --suite real-val --with phase7=ev7 --with phase8=ev8
-        [--metric success_auc] [--level 0.9] [--out FILE.md]
+        [--metric success_auc] [--metric precision] [--level 0.9] [--out FILE.md]
 
 Each ``--with`` folder is an ``mtt-eval --out`` folder (or any pysot result folder) on the same
 dataset. Prints B's mean minus A's, a bootstrap interval over sequences (both trackers'
@@ -22,7 +22,7 @@ from mtt_runtime.evaluation.cli import parse_compare
 from mtt_runtime.evaluation.ope import evaluate, load_results
 from mtt_runtime.evaluation.paired import METRICS, paired_difference, paired_markdown
 
-from .harness_cli import dataset_from_args, run_reporting_errors, scoring_parser
+from .harness_cli import dataset_from_args, run_reporting_errors, scoring_parser, write_together
 
 PROG = "python -m benchmarks.paired"
 
@@ -31,8 +31,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = scoring_parser(PROG, __doc__)
     parser.add_argument("--with", dest="ran", action="append", default=[], metavar="NAME=DIR",
                         help="a result folder; give it twice, A first, then B")
-    parser.add_argument("--metric", choices=METRICS, default="success_auc",
-                        help="the per-sequence score compared (default: %(default)s)")
+    parser.add_argument("--metric", choices=METRICS, action="append", dest="metrics",
+                        help="a per-sequence score compared, repeatable: one section each "
+                             "(default: success_auc)")
     parser.add_argument("--level", type=float, default=0.9,
                         help="the bootstrap interval's coverage (default: %(default)s)")
     parser.add_argument("--shown", type=int, default=8,
@@ -50,18 +51,12 @@ def _run(args: argparse.Namespace) -> int:
     dataset = dataset_from_args(args)
     a = evaluate(name_a, dataset, load_results(folder_a, dataset))
     b = evaluate(name_b, dataset, load_results(folder_b, dataset))
-    result = paired_difference(a, b, args.metric, level=args.level)
-    text = paired_markdown(result, name_a, name_b, dataset.name, shown=args.shown)
+    text = "\n".join(
+        paired_markdown(paired_difference(a, b, metric, level=args.level), name_a, name_b,
+                        dataset.name, shown=args.shown)
+        for metric in args.metrics or ["success_auc"])
     if args.out is not None:
-        from mtt_runtime.atomic_output import StagedFile, commit_all
-
-        staged = StagedFile(args.out, "--out")
-        try:
-            staged.tmp.write_text(text, "utf-8")
-        except OSError as exc:
-            staged.discard()
-            raise MttError(f"--out {args.out}: cannot write ({exc.strerror or exc})") from None
-        commit_all([staged])
+        write_together(args.out.parent, {args.out.name: lambda p: p.write_text(text, "utf-8")})
     print(text, end="")
     return 0
 

@@ -16,6 +16,7 @@ from mtt_runtime.frontends.cli_support import (
     parse_box_option,
     user_errors,
 )
+from mtt_runtime.realdata.training import ASPECT_CHANGE_SHARE
 
 from .checkpoint import (
     ARCHITECTURE_NAMES,
@@ -426,7 +427,8 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
               help="Of the real sequences, the share that shows a large target (a fifth to two "
                    "thirds of the short side) in a 176x144 frame, where the search crop "
                    "reaches far past the frame.")
-@click.option("--aspect-change-share", type=float, default=0.3, show_default=True,
+@click.option("--aspect-change-share", type=float, default=ASPECT_CHANGE_SHARE,
+              show_default=True,
               help="Of the real sequences, the share whose target changes its aspect over the "
                    "clip, as an object that turns.")
 @click.option("--iou-weight", type=float, default=1.0, show_default=True,

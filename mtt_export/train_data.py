@@ -202,20 +202,18 @@ class SequencePool:
             if kind < cfg.still_share + cfg.real_share:
                 # Half as long as the generated ones: a real clip costs a few times more to make.
                 frames = max(cfg.clip_frames // 2, cfg.previous_frames + 3)
-                turning = cfg.aspect_change_share
                 # No extra draw at share 0, so earlier phases replay as they ran.
                 if cfg.large_target_share and self.rng.random() < cfg.large_target_share:
                     low, high = LARGE_TARGET_SIDES
-                    return training_clip(self.rng, data_dir, frames=frames, width=176,
-                                         height=144, min_side_share=low,
-                                         max_side_share=high, aspect_change_share=turning), None
-                if self.rng.random() < SMALL_FRAME_SHARE:
+                    view = {"width": 176, "height": 144, "min_side_share": low,
+                            "max_side_share": high}
+                elif self.rng.random() < SMALL_FRAME_SHARE:
                     # A small frame with a large target: its search crop overhangs the frame.
-                    return training_clip(self.rng, data_dir, frames=frames, width=176,
-                                         height=144, max_side_share=0.45,
-                                         aspect_change_share=turning), None
+                    view = {"width": 176, "height": 144, "max_side_share": 0.45}
+                else:
+                    view = {}
                 return training_clip(self.rng, data_dir, frames=frames,
-                                     aspect_change_share=turning), None
+                                     aspect_change_share=cfg.aspect_change_share, **view), None
         return self._generated(), None
 
     def _generated(self) -> Clip:

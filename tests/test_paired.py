@@ -80,11 +80,13 @@ def test_the_command_reports_the_difference_and_writes_it(tmp_path: Path, capsys
         np.savetxt(shifted / f"{seq.name}.txt", boxes, fmt="%.3f", delimiter=",")
     out = tmp_path / "report.md"
     code = paired.main(["--suite", "tiny", "--cache", str(cache), "--with", f"Shifted={shifted}",
-                        "--with", f"Perfect={perfect}", "--out", str(out)])
+                        "--with", f"Perfect={perfect}", "--metric", "success_auc",
+                        "--metric", "precision", "--out", str(out)])
     assert code == 0
     text = out.read_text()
     assert text == capsys.readouterr().out
     assert "Perfect against Shifted on tiny suite: success_auc" in text
+    assert "Perfect against Shifted on tiny suite: precision" in text
     assert "the interval excludes 0" in text
     assert "| tiny_a |" in text and "| tiny_b |" in text
 
