@@ -127,7 +127,9 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
                    "window_influence, lr (size smoothing), tau, min_size, motion_lead (0..1: how "
                    "far the search crop leads the target along its last step), search_per_step "
                    "(the search side is at least this many times the last step's length), "
-                   "max_search_widening (... and at most this many times the usual side; 2).")
+                   "max_search_widening (... and at most this many times the usual side; 2), "
+                   "camera_zoom (1: sizes follow the camera's zoom, measured on the "
+                   "background).")
 @user_errors("mtt-export")
 def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
                 arch: str | None, check_frames: int, precision: str, calibrate: Path | None,
@@ -156,7 +158,7 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
       mtt-export tctrack.pth tctrack-model/ --arch tctrack
       mtt-export weights/demo.pt model/ --constant window_influence=0.2 \\
           --constant penalty_k=1 --constant lr=0.01 --constant motion_lead=0.5 \\
-          --constant search_per_step=4  # the demo's constants
+          --constant search_per_step=4 --constant camera_zoom=1  # the demo's
     """
     from .export import ExportError, export_model, prepare_destination
 

@@ -108,6 +108,11 @@ class TrackingConstants:
     max_search_widening: float = _const(2.0, "the widened search side is at most this many "
                                              "times the spec's side", low=1, tunable=True,
                                         optional=True)
+    # 0 is the spec's rule, where only the network's answer changes a size; the background's
+    # zoom is measured on frames downscaled to camera_zoom.ZOOM_SIDE (a few ms a frame).
+    camera_zoom: int = _const(0, "1: each target's size is scaled by the camera's zoom, "
+                                 "measured frame to frame on the background", low=0, high=1,
+                              tunable=True, optional=True)
 
     def __post_init__(self) -> None:
         # Coerce to plain Python numbers so to_dict() is always JSON-serialisable, even when the

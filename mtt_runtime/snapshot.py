@@ -2,12 +2,13 @@
 
 Format 3: ``MAGIC``, one version byte, the SHA-256 of the payload, then the payload: NumPy's
 .npz of the state's arrays (no pickle): the geometry, the frame count, what the first frame
-fixed (its context side and channel mean) and every state tensor under ``state:<name>``, the
-names the model's manifest gives them. The digest makes any damaged byte an error rather than a
-silently different state; the values are then checked (finite, pixel-sized, positive sizes),
-since a snapshot may come from anywhere. Whether the tensors fit a model is the tracker's check
-(``Tracker.advance``), as only it knows the model. Formats 1 and 2 (MT-Track's state by role,
-without the first frame's values) are still read.
+fixed (its context side and channel mean), under the camera zoom the last frame in grey
+(``zoom_gray``, uint8, and its downscale ``zoom_factor``), and every state tensor under
+``state:<name>``, the names the model's manifest gives them. The digest makes any damaged
+byte an error rather than a silently different state; the values are then checked (finite,
+pixel-sized, positive sizes), since a snapshot may come from anywhere. Whether the tensors fit
+a model is the tracker's check (``Tracker.advance``), as only it knows the model. Formats 1
+and 2 (MT-Track's state by role, without the first frame's values) are still read.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ _ZIP_MAGIC = b"PK\x03\x04"
 # Centre, size and step in frame pixels: far beyond any frame, a number is damage, not a state.
 MAX_PIXELS = 1e7
 _GEOMETRY = ("center", "size", "velocity")
+_ZOOM = ("zoom_gray", "zoom_factor")  # both or neither: the camera zoom's last frame
 STATE_PREFIX = "state:"
 # Formats 1 and 2 stored MT-Track's tensors by role; these are their manifest names.
 _ROLE_NAMES = {"template": "template", "memory": "memory", "previous": "previous",
@@ -101,7 +103,7 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     tensors = [k for k in arrays if k.startswith(STATE_PREFIX)]
     expected = {*_GEOMETRY, "frames", "context", *tensors}
     missing = sorted(expected - set(arrays))
-    extra = sorted(set(arrays) - expected - {"fill"})
+    extra = sorted(set(arrays) - expected - {"fill", *_ZOOM})
     if missing or extra or not tensors:
         raise SnapshotError(f"not a target-state snapshot (missing {missing or 'nothing'}, "
                             f"unexpected {extra or 'nothing'}"
@@ -121,6 +123,7 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         raise SnapshotError(f"target-state snapshot: context {context!r} is not a side")
     if "fill" in arrays and arrays["fill"].shape != (3,):
         raise SnapshotError(f"target-state snapshot: fill {arrays['fill']!r} is not 3 values")
+    _check_zoom(arrays)
     frames = arrays["frames"]
     if frames.shape != () or frames.dtype.kind not in "iu" or int(frames) < 0:
         raise SnapshotError(f"target-state snapshot: frames {frames!r} is not a count")
@@ -129,3 +132,18 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     if empty:
         raise SnapshotError(f"target-state snapshot: empty tensors ({'; '.join(empty)})")
     return arrays
+
+
+def _check_zoom(arrays: dict[str, np.ndarray]) -> None:
+    present = [k for k in _ZOOM if k in arrays]
+    if not present:
+        return
+    if len(present) != len(_ZOOM):
+        raise SnapshotError(f"target-state snapshot: {present[0]} without its pair")
+    gray, factor = arrays["zoom_gray"], arrays["zoom_factor"]
+    if gray.dtype != np.uint8 or gray.ndim != 2 or 0 in gray.shape:
+        raise SnapshotError(f"target-state snapshot: zoom_gray {gray.dtype} {gray.shape} is "
+                            "not a grey image")
+    if (factor.shape != () or factor.dtype.kind != "f"
+            or not 0.0 < float(factor) <= 1.0):
+        raise SnapshotError(f"target-state snapshot: zoom_factor {factor!r} is not in (0, 1]")

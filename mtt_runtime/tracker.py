@@ -1,7 +1,8 @@
 """The tracking state machine: one frame through crop, the graphs, decoding and the memory rule.
 
 Per target and frame (``Tracker.advance``):
-  crop the search region around the last centre, led by ``motion_lead`` times the last step and
+  under ``camera_zoom``, scale the size by the background's zoom since the last frame -> crop
+  the search region around the last centre, led by ``motion_lead`` times the last step and
   widened to ``search_per_step`` times that step's length when this is larger -> the per-frame
   graphs, each fed its states and what the earlier graph of the frame gave it, as the manifest
   wires them -> decode the heads and select a box -> move the target -> the runtime's own state
@@ -25,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from . import snapshot
+from .camera_zoom import ZoomFrame, frame_zoom, zoom_frame
 from .constants import TUNABLE_CONSTANTS
 from .crop import (
     box_problem,
@@ -67,6 +69,9 @@ class TargetState:
     # ``crop_fill: first_frame_mean``.
     context: float = 0.0
     fill: np.ndarray | None = None
+    # Under ``camera_zoom``: the last frame, downscaled in grey, that the next frame's zoom is
+    # measured against (one object shared by the targets of a frame; None when off).
+    zoom_frame: ZoomFrame | None = None
 
     @property
     def step_length(self) -> float:
@@ -92,6 +97,9 @@ class TargetState:
             "velocity": self.velocity,
             "context": np.array(float(self.context)),
             **({} if self.fill is None else {"fill": self.fill}),
+            **({} if self.zoom_frame is None else {
+                "zoom_gray": self.zoom_frame.gray,
+                "zoom_factor": np.array(float(self.zoom_frame.factor))}),
         }
         arrays.update({STATE_PREFIX + k: v for k, v in self.tensors.items()})
         return snapshot.encode(arrays)
@@ -111,6 +119,8 @@ class TargetState:
             velocity=z["velocity"],
             context=float(z["context"]),
             fill=z.get("fill"),
+            zoom_frame=(ZoomFrame(z["zoom_gray"], float(z["zoom_factor"]))
+                        if "zoom_gray" in z else None),
         )
 
 
@@ -227,8 +237,10 @@ class Tracker:
             targets.append((np.array([cx, cy], np.float64), np.array([w, h], np.float64), s_z))
         outputs = self.engine.run(GRAPH_NAMES[0], self.wiring.embed_feeds(templates, searches))
         batch = self.wiring.initial(outputs)
+        zoom = zoom_frame(frame) if c.camera_zoom else None
         return [
-            TargetState(center, size, _row(batch, i), context=s_z, fill=fill.copy())
+            TargetState(center, size, _row(batch, i), context=s_z, fill=fill.copy(),
+                        zoom_frame=zoom)
             for i, (center, size, s_z) in enumerate(targets)
         ]
 
@@ -244,6 +256,10 @@ class Tracker:
         for s in states:
             self._check_state(s)
         frame_fill = _frame_fill(frame)
+        current_zoom = None
+        if c.camera_zoom:
+            current_zoom = zoom_frame(frame)
+            states = _zoomed(states, current_zoom)
         first_fill = rules.crop_fill == "first_frame_mean"
         searches = self._scratch.get(n, c.search_size)
         scales = np.empty(n)
@@ -297,7 +313,8 @@ class Tracker:
         for i, s in enumerate(states):
             new_states.append(
                 replace(s, center=centers[i], size=sizes[i], tensors=_row(new_batch, i),
-                        frames=s.frames + 1, velocity=centers[i] - s.center)
+                        frames=s.frames + 1, velocity=centers[i] - s.center,
+                        zoom_frame=current_zoom)
             )
             box = report_box(centers[i][0], centers[i][1], sizes[i][0], sizes[i][1], rules)
             results.append(
@@ -367,6 +384,27 @@ def _frame_fill(frame: np.ndarray) -> np.ndarray:
     if frame.dtype != np.uint8 and not np.isfinite(fill).all():
         raise ValueError("frame has NaN or infinite pixels")
     return fill
+
+
+def _zoomed(states: Sequence[TargetState], current: ZoomFrame) -> list[TargetState]:
+    """The states with each size scaled by the camera's zoom since the frame it last saw. The
+    zoom is measured once per such frame, with every target that saw it left out of the
+    background; a state without one (a snapshot from a tracker with the zoom off) keeps its
+    size."""
+    groups: dict[int, list[int]] = {}
+    for i, s in enumerate(states):
+        if s.zoom_frame is not None:
+            groups.setdefault(id(s.zoom_frame), []).append(i)
+    out = list(states)
+    for members in groups.values():
+        previous = states[members[0]].zoom_frame
+        assert previous is not None
+        zoom = frame_zoom(previous, current, [(states[i].center, states[i].size)
+                                              for i in members])
+        if zoom != 1.0:
+            for i in members:
+                out[i] = replace(states[i], size=states[i].size * zoom)
+    return out
 
 
 def _row(batch: State, i: int) -> dict[str, np.ndarray]:

@@ -8,6 +8,8 @@ import io
 import numpy as np
 import pytest
 
+from mtt_runtime import snapshot
+from mtt_runtime.camera_zoom import ZoomFrame
 from mtt_runtime.snapshot import MAX_PIXELS
 from mtt_runtime.tracker import SnapshotError, TargetState
 
@@ -40,6 +42,25 @@ def _same(a: TargetState, b: TargetState, first_frame: bool = True) -> None:
 def test_round_trip_restores_every_array() -> None:
     state = _state()
     _same(TargetState.from_bytes(state.to_bytes()), state)
+
+
+def test_round_trip_restores_the_camera_zooms_frame() -> None:
+    gray = np.arange(20, dtype=np.uint8).reshape(4, 5)
+    state = _with(zoom_frame=ZoomFrame(gray, 0.25))
+    restored = TargetState.from_bytes(state.to_bytes())
+    _same(restored, state)
+    assert restored.zoom_frame is not None and restored.zoom_frame.factor == 0.25
+    np.testing.assert_array_equal(restored.zoom_frame.gray, gray)
+    assert restored.zoom_frame.gray.dtype == np.uint8
+    assert TargetState.from_bytes(_state().to_bytes()).zoom_frame is None
+
+
+def test_half_of_the_zoom_pair_is_refused() -> None:
+    arrays = snapshot.decode(_with(zoom_frame=ZoomFrame(np.zeros((4, 5), np.uint8),
+                                                        0.5)).to_bytes())
+    del arrays["zoom_factor"]
+    with pytest.raises(SnapshotError, match="zoom_gray without its pair"):
+        TargetState.from_bytes(snapshot.encode(arrays))
 
 
 def test_every_sampled_bit_flip_is_refused() -> None:
@@ -96,6 +117,9 @@ def _with(**changes) -> TargetState:
         ({"context": -1.0}, "context"),
         ({"fill": np.zeros(2)}, "fill"),
         ({"frames": -1}, "frames"),
+        ({"zoom_frame": ZoomFrame(np.zeros((4, 5), np.float32), 0.5)}, "zoom_gray"),
+        ({"zoom_frame": ZoomFrame(np.zeros((4, 5), np.uint8), 0.0)}, "zoom_factor"),
+        ({"zoom_frame": ZoomFrame(np.zeros((4, 5), np.uint8), 1.5)}, "zoom_factor"),
     ],
 )
 def test_intact_bytes_of_an_impossible_state_are_refused(changes: dict, problem: str) -> None:

@@ -1,0 +1,88 @@
+"""The camera's zoom from one frame to the next, measured on the background.
+
+A camera that zooms, or a drone that climbs or sinks over flat ground, scales the whole image;
+the network's size answer follows such a change only slowly (``lr``), so under
+``camera_zoom: 1`` each target's size is scaled by the background's own change before the frame
+is tracked. The change is the scale of a similarity transform fitted (RANSAC) to corners
+tracked by pyramidal Lucas-Kanade flow from the previous frame, with every target's region left
+out, on frames downscaled to ``ZOOM_SIDE``. Where too few corners agree (a flat or dark frame, a
+cut), or the fit is beyond ``MAX_ZOOM_STEP``, the zoom is 1: the target keeps its size.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["MAX_ZOOM_STEP", "ZOOM_SIDE", "ZoomFrame", "frame_zoom", "zoom_frame"]
+
+# Frames are measured at most this many pixels on their longer side: the flow's cost stays a
+# few milliseconds whatever the video, and a zoom shows in the whole image's geometry anyway.
+ZOOM_SIDE = 320
+# Fewer agreeing corners than this is no measurement (RANSAC on a handful fits noise).
+MIN_CORNERS = 20
+MAX_CORNERS = 200
+# A zoom of more than a quarter between two frames is a cut or a failed fit, not a camera.
+MAX_ZOOM_STEP = 1.25
+# Each target's region, this many times its size, is left out: the target's own growth or
+# motion must not count as the camera's.
+TARGET_MARGIN = 1.5
+# Corners whose flow disagrees with the fit by more than this (measured pixels) are outliers.
+RANSAC_THRESHOLD = 1.0
+
+
+@dataclass(frozen=True)
+class ZoomFrame:
+    """What the next frame's zoom is measured against: the frame in grey, downscaled by
+    ``factor`` (at most 1) so that its longer side is at most ``ZOOM_SIDE``."""
+
+    gray: np.ndarray  # (h, w) uint8
+    factor: float
+
+
+def zoom_frame(frame: np.ndarray) -> ZoomFrame:
+    """The :class:`ZoomFrame` of an HxWx3 BGR frame (uint8, or float in 0..255)."""
+    h, w = frame.shape[:2]
+    factor = min(1.0, ZOOM_SIDE / max(h, w))
+    image = frame if frame.dtype == np.uint8 else np.clip(frame, 0, 255).astype(np.uint8)
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if factor < 1.0:
+        size = (max(1, round(w * factor)), max(1, round(h * factor)))
+        gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+    return ZoomFrame(gray=gray, factor=factor)
+
+
+def frame_zoom(previous: ZoomFrame, current: ZoomFrame,
+               targets: Sequence[tuple[np.ndarray, np.ndarray]]) -> float:
+    """The scale from ``previous`` to ``current`` of the background, outside every target's
+    region (``targets``: (centre, size) pairs in frame pixels of ``previous``); 1.0 where it
+    cannot be measured."""
+    if previous.gray.shape != current.gray.shape or previous.factor != current.factor:
+        return 1.0  # another video's frame, or a resized one: nothing to compare
+    f = previous.factor
+    mask = np.full(previous.gray.shape, 255, dtype=np.uint8)
+    for center, size in targets:
+        half_w, half_h = (TARGET_MARGIN * f / 2.0) * np.asarray(size, dtype=np.float64)
+        cx, cy = f * np.asarray(center, dtype=np.float64)
+        x0, y0 = max(0, math.floor(cx - half_w)), max(0, math.floor(cy - half_h))
+        mask[y0:max(y0, math.ceil(cy + half_h) + 1), x0:max(x0, math.ceil(cx + half_w) + 1)] = 0
+    corners = cv2.goodFeaturesToTrack(previous.gray, MAX_CORNERS, 0.01, 6, mask=mask)
+    if corners is None or len(corners) < MIN_CORNERS:
+        return 1.0
+    moved, found, _ = cv2.calcOpticalFlowPyrLK(previous.gray, current.gray, corners, None,
+                                               winSize=(15, 15), maxLevel=3)
+    found = found.ravel() == 1
+    if found.sum() < MIN_CORNERS:
+        return 1.0
+    fit, inliers = cv2.estimateAffinePartial2D(corners[found], moved[found], method=cv2.RANSAC,
+                                               ransacReprojThreshold=RANSAC_THRESHOLD)
+    if fit is None or inliers is None or int(inliers.sum()) < MIN_CORNERS:
+        return 1.0
+    zoom = math.hypot(float(fit[0, 0]), float(fit[1, 0]))
+    if not (math.isfinite(zoom) and 1.0 / MAX_ZOOM_STEP < zoom < MAX_ZOOM_STEP):
+        return 1.0
+    return zoom

@@ -1,0 +1,110 @@
+"""The camera's zoom measured on the background, and the tracker's sizes under ``camera_zoom``."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from mtt_runtime.camera_zoom import ZOOM_SIDE, frame_zoom, zoom_frame
+from mtt_runtime.tracker import TargetState, Tracker
+
+SCENE_WH = (320, 240)
+TARGET = (140.0, 105.0, 40.0, 30.0)  # x, y, w, h: the frame's middle
+
+
+def _scene(seed: int = 0, wh: tuple[int, int] = SCENE_WH) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    noise = rng.integers(0, 256, (wh[1], wh[0], 3), dtype=np.uint8)
+    return cv2.GaussianBlur(noise, (5, 5), 0)
+
+
+def _zoomed(image: np.ndarray, zoom: float) -> np.ndarray:
+    h, w = image.shape[:2]
+    m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), 0.0, zoom)
+    return cv2.warpAffine(image, m, (w, h), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REFLECT)
+
+
+@pytest.mark.parametrize("zoom", [1.0, 1.06, 0.94])
+def test_a_zoomed_scene_gives_its_zoom(zoom: float) -> None:
+    scene = _scene()
+    measured = frame_zoom(zoom_frame(scene), zoom_frame(_zoomed(scene, zoom)), [])
+    assert measured == pytest.approx(zoom, abs=2e-3)
+
+
+def test_a_large_frame_is_measured_downscaled() -> None:
+    scene = _scene(1, (1280, 720))
+    small = zoom_frame(scene)
+    assert max(small.gray.shape) == ZOOM_SIDE and small.factor == pytest.approx(0.25)
+    assert frame_zoom(small, zoom_frame(_zoomed(scene, 1.05)), []) == pytest.approx(1.05,
+                                                                                   abs=3e-3)
+
+
+def test_a_target_growing_over_a_still_background_is_no_zoom() -> None:
+    scene = _scene(2)
+    grown = scene.copy()
+    x, y, w, h = (int(v) for v in TARGET)
+    patch = cv2.resize(scene[y:y + h, x:x + w], None, fx=1.2, fy=1.2)
+    ph, pw = patch.shape[:2]
+    top, left = y - (ph - h) // 2, x - (pw - w) // 2
+    grown[top:top + ph, left:left + pw] = patch
+    center = np.array([x + (w - 1) / 2.0, y + (h - 1) / 2.0])
+    assert frame_zoom(zoom_frame(scene), zoom_frame(grown),
+                      [(center, np.array([w, h], float))]) == pytest.approx(1.0, abs=1e-3)
+
+
+@pytest.mark.parametrize("current", [
+    np.full((240, 320, 3), 128, np.uint8),  # flat: no corners to follow
+    _scene(3, (300, 240)),  # another frame size: nothing to compare
+])
+def test_what_cannot_be_measured_is_no_zoom(current: np.ndarray) -> None:
+    flat = np.full((240, 320, 3), 128, np.uint8)
+    previous = zoom_frame(flat if current.shape == flat.shape else _scene())
+    assert frame_zoom(previous, zoom_frame(current), []) == 1.0
+
+
+def _zoom_clip(steps: int = 5, zoom: float = 1.03) -> list[np.ndarray]:
+    scene = _scene(4)
+    return [_zoomed(scene, zoom ** k) for k in range(steps + 1)]
+
+
+def _tracker(model_dir, camera_zoom: int) -> Tracker:
+    # lr 0: the network's size answer is never taken, so only the camera can change a size.
+    return Tracker(model_dir, constants={"camera_zoom": camera_zoom, "lr": 0.0})
+
+
+def test_sizes_follow_the_cameras_zoom(small_model_dir) -> None:
+    frames = _zoom_clip()
+    zoomed, still = _tracker(small_model_dir, 1), _tracker(small_model_dir, 0)
+    for tracker in (zoomed, still):
+        tracker.init(frames[0], TARGET)
+    for k, frame in enumerate(frames[1:], start=1):
+        w, h = zoomed.update(frame).box[2:]
+        assert (w, h) == pytest.approx((40.0 * 1.03 ** k, 30.0 * 1.03 ** k), rel=5e-3)
+        assert still.update(frame).box[2:] == (40.0, 30.0)
+
+
+def test_a_snapshot_under_the_zoom_continues_identically(small_model_dir) -> None:
+    frames = _zoom_clip(6)
+    tracker = _tracker(small_model_dir, 1)
+    tracker.init(frames[0], TARGET)
+    for frame in frames[1:3]:
+        tracker.update(frame)
+    saved = tracker.states[0].to_bytes()
+    straight = [tracker.update(f).box for f in frames[3:]]
+    restored = _tracker(small_model_dir, 1)
+    restored.states = [TargetState.from_bytes(saved)]
+    assert [restored.update(f).box for f in frames[3:]] == straight
+
+
+def test_a_state_without_a_zoom_frame_keeps_its_size_for_one_frame(small_model_dir) -> None:
+    # A snapshot taken with the zoom off holds no frame to measure against.
+    frames = _zoom_clip(2)
+    off = _tracker(small_model_dir, 0)
+    off.init(frames[0], TARGET)
+    assert off.states[0].zoom_frame is None
+    on = _tracker(small_model_dir, 1)
+    on.states = off.states
+    assert on.update(frames[1]).box[2:] == (40.0, 30.0)
+    assert on.update(frames[2]).box[2:] == pytest.approx((40.0 * 1.03, 30.0 * 1.03), rel=5e-3)
