@@ -113,11 +113,13 @@ $(DEMO_MODEL)/manifest.json: $(DEMO_WEIGHTS) Makefile | $(STAMP)
 	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force $(DEMO_CONSTANTS)
 
 # The held-out benchmarks: `real` (32 sequences of real imagery from sources training never
-# sees; make data), then the generated `uav` (12 sequences) and `uav-test` (the same conditions
-# on 36 other seeds; seeds in mtt_runtime/evaluation/suite.py), each through mtt-eval, then the
-# OpenCV rivals through the same harness; tables and plots go to benchmarks/results/real/,
-# benchmarks/results/ (uav) and benchmarks/results/uav-test/. Last, where MT-Track's box error comes from on each (its network's
-# own centre bias, and oracle AUCs with the true size or centre): box_error.md beside them.
+# sees; make data) and `real-96` (the same conditions six times over, beside CSRT), then the
+# generated `uav` (12 sequences) and `uav-test` (the same conditions on 36 other seeds; seeds in
+# mtt_runtime/evaluation/suite.py), each through mtt-eval, then the OpenCV rivals through the
+# same harness; tables and plots go to benchmarks/results/real/, real-96/, benchmarks/results/
+# (uav) and benchmarks/results/uav-test/. Last, where MT-Track's box error comes from on each
+# (its network's own centre bias, and oracle AUCs with the true size or centre): box_error.md
+# beside them.
 eval: install data $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 	$(BIN)/mtt-eval --suite real --model $(DEMO_MODEL) --out $(EVAL_DIR)/real
 	$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite real --trackers MIL,KCF,CSRT \
@@ -126,6 +128,13 @@ eval: install data $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 	$(BIN)/python -m benchmarks.paired --suite real --with CSRT=$(EVAL_DIR)/real/rivals/CSRT \
 		--with MT-Track=$(EVAL_DIR)/real --metric success_auc --metric precision \
 		--out benchmarks/results/real/paired_csrt.md
+	$(BIN)/mtt-eval --suite real-96 --model $(DEMO_MODEL) --out $(EVAL_DIR)/real-96
+	$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite real-96 --trackers CSRT \
+		--with MT-Track=$(EVAL_DIR)/real-96 --work $(EVAL_DIR)/real-96/rivals \
+		--out benchmarks/results/real-96
+	$(BIN)/python -m benchmarks.paired --suite real-96 \
+		--with CSRT=$(EVAL_DIR)/real-96/rivals/CSRT --with MT-Track=$(EVAL_DIR)/real-96 \
+		--metric success_auc --metric precision --out benchmarks/results/real-96/paired_csrt.md
 	$(BIN)/mtt-eval --suite uav --model $(DEMO_MODEL) --out $(EVAL_DIR)
 	$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite uav --trackers MIL,KCF,CSRT \
 		--with MT-Track=$(EVAL_DIR) --work $(EVAL_DIR)/rivals --out benchmarks/results

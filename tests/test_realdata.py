@@ -457,11 +457,12 @@ def test_real_suites_draw_their_own_seeds_below_trainings() -> None:
 
     seeds = {name: {e.spec.seed for e in entries} for name, (_, entries) in REAL_SUITES.items()}
     assert all(max(s) < REAL_TRAIN_SEEDS.start for s in seeds.values())
-    assert not seeds["real"] & seeds["real-val-96"]
-    # The wide validation suite holds real-val whole, and each of its draws once.
-    assert seeds["real-val"] < seeds["real-val-96"]
-    assert len(REAL_SUITES["real-val-96"][1]) == 3 * len(REAL_SUITES["real-val"][1]) == 96
-    assert REAL_SUITES["real"][0] == TEST
+    assert not seeds["real-96"] & seeds["real-val-96"]
+    # The wide suites hold their 32-sequence suites whole, and each of their draws once.
+    for narrow, wide in (("real-val", "real-val-96"), ("real", "real-96")):
+        assert seeds[narrow] < seeds[wide]
+        assert len(REAL_SUITES[wide][1]) == 3 * len(REAL_SUITES[narrow][1]) == 96
+    assert REAL_SUITES["real"][0] == REAL_SUITES["real-96"][0] == TEST
     assert REAL_SUITES["real-val"][0] == REAL_SUITES["real-val-96"][0] == VAL
 
 

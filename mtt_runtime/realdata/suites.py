@@ -1,10 +1,12 @@
-"""The real-imagery suites: ``real-val`` and ``real-val-96`` (for choosing) and ``real`` (the
-benchmark).
+"""The real-imagery suites: ``real-val`` and ``real-val-96`` (for choosing), ``real`` (the
+benchmark) and ``real-96``.
 
 ``real`` and ``real-val`` are 16 conditions twice over (32 sequences, 80 to 150 frames),
-``real-val-96`` the same conditions six times over (``real-val``'s 32 among them), composed
-from their own split of the fetched files: the validation suites from the val split, ``real``
-from the test split, neither from anything training sees. Conditions: small and tiny targets
+``real-val-96`` and ``real-96`` the same conditions six times over (``real-val``'s and
+``real``'s 32 among them), composed from their own split of the fetched files: the validation
+suites from the val split, ``real`` and ``real-96`` from the test split, neither from anything
+training sees. ``real-96`` tells apart trackers that ``real``'s 32 sequences cannot; like
+``real``, it is never used for a choice. Conditions: small and tiny targets
 from a panning UAV camera, crop targets, zoom in and out, scale and aspect change, fast motion
 with blur, pan and shake, look-alike stamps and look-alike crops, a cutout passing in front,
 night, real video as the ground, large targets filling a third of a 176x144 frame, and several
@@ -97,6 +99,9 @@ REAL_SUITES: dict[str, tuple[str, tuple[RealSuiteSequence, ...]]] = {
     "real-val-96": (VAL, _suite({"a": 500_000, "b": 510_000, "c": 520_000, "d": 530_000,
                                  "e": 540_000, "f": 550_000})),
     "real": (TEST, _suite({"t1": 600_000, "t2": 610_000})),
+    # real's 32 plus four more draws of each condition, from the test split.
+    "real-96": (TEST, _suite({"t1": 600_000, "t2": 610_000, "t3": 620_000, "t4": 630_000,
+                              "t5": 640_000, "t6": 650_000})),
 }
 
 
