@@ -20,6 +20,8 @@ import zlib
 
 import numpy as np
 
+from .camera_zoom import ZOOM_SIDE
+
 MAGIC = b"MTTS"
 VERSION = 3
 _DIGEST = hashlib.sha256().digest_size
@@ -141,9 +143,10 @@ def _check_zoom(arrays: dict[str, np.ndarray]) -> None:
     if len(present) != len(_ZOOM):
         raise SnapshotError(f"target-state snapshot: {present[0]} without its pair")
     gray, factor = arrays["zoom_gray"], arrays["zoom_factor"]
-    if gray.dtype != np.uint8 or gray.ndim != 2 or 0 in gray.shape:
+    if (gray.dtype != np.uint8 or gray.ndim != 2 or 0 in gray.shape
+            or max(gray.shape) > ZOOM_SIDE):
         raise SnapshotError(f"target-state snapshot: zoom_gray {gray.dtype} {gray.shape} is "
-                            "not a grey image")
-    if (factor.shape != () or factor.dtype.kind != "f"
+                            f"not a grey image of at most {ZOOM_SIDE} pixels a side")
+    if (factor.shape != () or factor.dtype not in (np.float32, np.float64)
             or not 0.0 < float(factor) <= 1.0):
         raise SnapshotError(f"target-state snapshot: zoom_factor {factor!r} is not in (0, 1]")

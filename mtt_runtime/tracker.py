@@ -391,20 +391,31 @@ def _zoomed(states: Sequence[TargetState], current: ZoomFrame) -> list[TargetSta
     zoom is measured once per such frame, with every target that saw it left out of the
     background; a state without one (a snapshot from a tracker with the zoom off) keeps its
     size."""
-    groups: dict[int, list[int]] = {}
+    # States restored from snapshots hold equal frames in separate objects: grouped by content,
+    # they are measured together (each target masked) as if they had never been saved.
+    groups: list[tuple[ZoomFrame, list[int]]] = []
     for i, s in enumerate(states):
-        if s.zoom_frame is not None:
-            groups.setdefault(id(s.zoom_frame), []).append(i)
+        frame = s.zoom_frame
+        if frame is None:
+            continue
+        for seen, members in groups:
+            if seen is frame or _same_frame(seen, frame):
+                members.append(i)
+                break
+        else:
+            groups.append((frame, [i]))
     out = list(states)
-    for members in groups.values():
-        previous = states[members[0]].zoom_frame
-        assert previous is not None
+    for previous, members in groups:
         zoom = frame_zoom(previous, current, [(states[i].center, states[i].size)
                                               for i in members])
         if zoom != 1.0:
             for i in members:
                 out[i] = replace(states[i], size=states[i].size * zoom)
     return out
+
+
+def _same_frame(a: ZoomFrame, b: ZoomFrame) -> bool:
+    return a.factor == b.factor and np.array_equal(a.gray, b.gray)
 
 
 def _row(batch: State, i: int) -> dict[str, np.ndarray]:

@@ -41,17 +41,25 @@ def test_a_large_frame_is_measured_downscaled() -> None:
                                                                                    abs=3e-3)
 
 
-def test_a_target_growing_over_a_still_background_is_no_zoom() -> None:
-    scene = _scene(2)
-    grown = scene.copy()
-    x, y, w, h = (int(v) for v in TARGET)
-    patch = cv2.resize(scene[y:y + h, x:x + w], None, fx=1.2, fy=1.2)
-    ph, pw = patch.shape[:2]
-    top, left = y - (ph - h) // 2, x - (pw - w) // 2
-    grown[top:top + ph, left:left + pw] = patch
-    center = np.array([x + (w - 1) / 2.0, y + (h - 1) / 2.0])
-    assert frame_zoom(zoom_frame(scene), zoom_frame(grown),
-                      [(center, np.array([w, h], float))]) == pytest.approx(1.0, abs=1e-3)
+@pytest.mark.parametrize("wh, box", [((320, 240), (80, 60, 160, 120)),
+                                     ((1280, 720), (400, 200, 480, 320))])  # measured at 1/4
+def test_the_background_zooms_not_the_growing_target(wh, box) -> None:
+    # A strongly textured target holds most corners; it grows by 1.2 while the camera zooms
+    # by 1.05. Only with the target masked (in the measured frame's scale) does 1.05 come out.
+    rng = np.random.default_rng(5)
+    noise = cv2.GaussianBlur(rng.integers(0, 256, (wh[1], wh[0], 3), dtype=np.uint8), (5, 5), 0)
+    background = (128 + (noise.astype(np.float32) - 128) * 0.3).astype(np.uint8)
+    x, y, w, h = box
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (h, w, 3), dtype=np.uint8), (5, 5), 0)
+    before, after = background.copy(), _zoomed(background, 1.05)
+    before[y:y + h, x:x + w] = texture
+    grown = cv2.resize(texture, None, fx=1.2, fy=1.2)
+    top, left = (grown.shape[0] - h) // 2, (grown.shape[1] - w) // 2
+    after[y:y + h, x:x + w] = grown[top:top + h, left:left + w]
+    target = (np.array([x + (w - 1) / 2.0, y + (h - 1) / 2.0]), np.array([w, h], float))
+    a, b = zoom_frame(before), zoom_frame(after)
+    assert frame_zoom(a, b, [target]) == pytest.approx(1.05, abs=3e-3)
+    assert frame_zoom(a, b, []) > 1.15  # unmasked, the target's growth wins
 
 
 @pytest.mark.parametrize("current", [
@@ -96,6 +104,21 @@ def test_a_snapshot_under_the_zoom_continues_identically(small_model_dir) -> Non
     restored = _tracker(small_model_dir, 1)
     restored.states = [TargetState.from_bytes(saved)]
     assert [restored.update(f).box for f in frames[3:]] == straight
+
+
+def test_targets_restored_from_snapshots_are_measured_together(small_model_dir) -> None:
+    # Each restored state holds its own copy of the same frame: it must still be measured
+    # once with every target masked, as in the run that was never saved.
+    frames = _zoom_clip(5)
+    boxes = [TARGET, (40.0, 40.0, 60.0, 50.0), (220.0, 150.0, 50.0, 40.0)]
+    tracker = _tracker(small_model_dir, 1)
+    tracker.init_many(frames[0], boxes)
+    tracker.update_many(frames[1])
+    saved = [s.to_bytes() for s in tracker.states]
+    straight = [[r.box for r in tracker.update_many(f)] for f in frames[2:]]
+    restored = _tracker(small_model_dir, 1)
+    restored.states = [TargetState.from_bytes(b) for b in saved]
+    assert [[r.box for r in restored.update_many(f)] for f in frames[2:]] == straight
 
 
 def test_a_state_without_a_zoom_frame_keeps_its_size_for_one_frame(small_model_dir) -> None:

@@ -120,6 +120,7 @@ def _with(**changes) -> TargetState:
         ({"zoom_frame": ZoomFrame(np.zeros((4, 5), np.float32), 0.5)}, "zoom_gray"),
         ({"zoom_frame": ZoomFrame(np.zeros((4, 5), np.uint8), 0.0)}, "zoom_factor"),
         ({"zoom_frame": ZoomFrame(np.zeros((4, 5), np.uint8), 1.5)}, "zoom_factor"),
+        ({"zoom_frame": ZoomFrame(np.zeros((4, 400), np.uint8), 1.0)}, "zoom_gray"),
     ],
 )
 def test_intact_bytes_of_an_impossible_state_are_refused(changes: dict, problem: str) -> None:
