@@ -15,8 +15,11 @@ import time
 
 import numpy as np
 
+from mtt_runtime.cpu_features import speed_flags_text
+from mtt_runtime.errors import InputError
+from mtt_runtime.frontends.cli_support import parse_box_option
 from mtt_runtime.frontends.video import open_source
-from mtt_runtime.profiler.bench import SPEED_FLAGS, machine_info
+from mtt_runtime.profiler.bench import machine_info
 from mtt_runtime.tracker import Tracker
 
 
@@ -40,11 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     try:
-        init = tuple(float(v) for v in args.init.split(","))
-        if len(init) != 4:
-            raise ValueError
-    except ValueError:
-        print(f"camera_zoom_cost: --init must be x,y,w,h, got {args.init!r}", file=sys.stderr)
+        init = parse_box_option(args.init)
+    except InputError as exc:
+        print(f"camera_zoom_cost: {exc}", file=sys.stderr)
         return 2
     with open_source(args.clip) as source:
         frames = [frame.image for frame in source]
@@ -54,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
             runs[zoom].append(_fps(args.model, frames, init, zoom, args.threads))
     off, on = (statistics.median(runs[z]) for z in (0, 1))
     machine = machine_info()
-    flags = ", ".join(f"{f} {'yes' if f in machine['cpu_flags'] else 'no'}" for f in SPEED_FLAGS)
+    flags = speed_flags_text(machine["cpu_flags"])
     h, w = frames[0].shape[:2]
     print(f"camera_zoom 0: {off:.1f} FPS; camera_zoom 1: {on:.1f} FPS; ratio {on / off:.3f}")
     print(f"(median of {args.rounds} rounds, {len(frames) - 1} frames of {w}x{h}, "

@@ -65,7 +65,7 @@ from mtt_export.quantize import quantize_model  # noqa: E402
 from mtt_export.random_init import seeded_random_model  # noqa: E402
 from mtt_export.reference import reference_tracker  # noqa: E402
 from mtt_runtime.atomic_output import write_text  # noqa: E402
-from mtt_runtime.cpu_features import SPEED_FLAGS  # noqa: E402
+from mtt_runtime.cpu_features import speed_flags_text  # noqa: E402
 from mtt_runtime.engine import (  # noqa: E402
     Engine,  # noqa: E402
     OnnxEngine,
@@ -397,8 +397,7 @@ def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
 
 def machine_line(machine: dict[str, Any], torch_version: str) -> str:
-    flags = set(machine.get("cpu_flags") or [])
-    shown = ", ".join(f"{f} {'yes' if f in flags else 'no'}" for f in SPEED_FLAGS)
+    shown = speed_flags_text(machine.get("cpu_flags") or [])
     return (f"{machine['cpu']} ({shown}), {machine['usable_cores']} cores, "
             f"{machine['platform']}; onnxruntime {machine['onnxruntime']}, OpenVINO "
             f"{machine.get('openvino') or 'not installed'}, torch {torch_version}, numpy "

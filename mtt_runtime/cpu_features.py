@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from collections.abc import Iterable
 from pathlib import Path
 
 # The flags that decide between fp32, bf16 and int8 on x86: wide vectors, int8 dot products,
@@ -36,3 +37,9 @@ def speed_flags() -> list[str]:
     """Which of :data:`SPEED_FLAGS` this CPU has, in that order."""
     flags = cpu_flags()
     return [flag for flag in SPEED_FLAGS if flag in flags]
+
+
+def speed_flags_text(present: Iterable[str]) -> str:
+    """Every one of :data:`SPEED_FLAGS` with yes or no, for the line beside a speed figure."""
+    have = set(present)
+    return ", ".join(f"{flag} {'yes' if flag in have else 'no'}" for flag in SPEED_FLAGS)

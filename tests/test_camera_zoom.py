@@ -19,7 +19,7 @@ def _scene(seed: int = 0, wh: tuple[int, int] = SCENE_WH) -> np.ndarray:
     return cv2.GaussianBlur(noise, (5, 5), 0)
 
 
-def _zoomed(image: np.ndarray, zoom: float) -> np.ndarray:
+def _zoomed_about_centre(image: np.ndarray, zoom: float) -> np.ndarray:
     h, w = image.shape[:2]
     m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), 0.0, zoom)
     return cv2.warpAffine(image, m, (w, h), flags=cv2.INTER_LINEAR,
@@ -29,7 +29,7 @@ def _zoomed(image: np.ndarray, zoom: float) -> np.ndarray:
 @pytest.mark.parametrize("zoom", [1.0, 1.06, 0.94])
 def test_a_zoomed_scene_gives_its_zoom(zoom: float) -> None:
     scene = _scene()
-    measured = frame_zoom(zoom_frame(scene), zoom_frame(_zoomed(scene, zoom)), [])
+    measured = frame_zoom(zoom_frame(scene), zoom_frame(_zoomed_about_centre(scene, zoom)), [])
     assert measured == pytest.approx(zoom, abs=2e-3)
 
 
@@ -37,8 +37,8 @@ def test_a_large_frame_is_measured_downscaled() -> None:
     scene = _scene(1, (1280, 720))
     small = zoom_frame(scene)
     assert max(small.gray.shape) == ZOOM_SIDE and small.factor == pytest.approx(0.25)
-    assert frame_zoom(small, zoom_frame(_zoomed(scene, 1.05)), []) == pytest.approx(1.05,
-                                                                                   abs=3e-3)
+    zoomed = zoom_frame(_zoomed_about_centre(scene, 1.05))
+    assert frame_zoom(small, zoomed, []) == pytest.approx(1.05, abs=3e-3)
 
 
 @pytest.mark.parametrize("wh, box", [((320, 240), (80, 60, 160, 120)),
@@ -51,7 +51,7 @@ def test_the_background_zooms_not_the_growing_target(wh, box) -> None:
     background = (128 + (noise.astype(np.float32) - 128) * 0.3).astype(np.uint8)
     x, y, w, h = box
     texture = cv2.GaussianBlur(rng.integers(0, 256, (h, w, 3), dtype=np.uint8), (5, 5), 0)
-    before, after = background.copy(), _zoomed(background, 1.05)
+    before, after = background.copy(), _zoomed_about_centre(background, 1.05)
     before[y:y + h, x:x + w] = texture
     grown = cv2.resize(texture, None, fx=1.2, fy=1.2)
     top, left = (grown.shape[0] - h) // 2, (grown.shape[1] - w) // 2
@@ -62,19 +62,20 @@ def test_the_background_zooms_not_the_growing_target(wh, box) -> None:
     assert frame_zoom(a, b, []) > 1.15  # unmasked, the target's growth wins
 
 
-@pytest.mark.parametrize("current", [
-    np.full((240, 320, 3), 128, np.uint8),  # flat: no corners to follow
-    _scene(3, (300, 240)),  # another frame size: nothing to compare
-])
-def test_what_cannot_be_measured_is_no_zoom(current: np.ndarray) -> None:
-    flat = np.full((240, 320, 3), 128, np.uint8)
-    previous = zoom_frame(flat if current.shape == flat.shape else _scene())
-    assert frame_zoom(previous, zoom_frame(current), []) == 1.0
+def test_a_flat_frame_is_no_zoom() -> None:
+    flat = zoom_frame(np.full((240, 320, 3), 128, np.uint8))  # no corners to follow
+    assert frame_zoom(flat, flat, []) == 1.0
+
+
+def test_another_frame_size_is_no_zoom() -> None:
+    # A frame of another size (another video, a resize) has nothing to compare against,
+    # however well textured both are.
+    assert frame_zoom(zoom_frame(_scene(3)), zoom_frame(_scene(3, (300, 240))), []) == 1.0
 
 
 def _zoom_clip(steps: int = 5, zoom: float = 1.03) -> list[np.ndarray]:
     scene = _scene(4)
-    return [_zoomed(scene, zoom ** k) for k in range(steps + 1)]
+    return [_zoomed_about_centre(scene, zoom ** k) for k in range(steps + 1)]
 
 
 def _tracker(model_dir, camera_zoom: int) -> Tracker:
