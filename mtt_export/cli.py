@@ -129,7 +129,8 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
                    "(the search side is at least this many times the last step's length), "
                    "max_search_widening (... and at most this many times the usual side; 2), "
                    "camera_zoom (1: sizes follow the camera's zoom, measured on the "
-                   "background).")
+                   "background), box_refine (1: each box moves toward a strong match of the "
+                   "target's first-frame patch nearby).")
 @user_errors("mtt-export")
 def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
                 arch: str | None, check_frames: int, precision: str, calibrate: Path | None,
@@ -158,7 +159,8 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
       mtt-export tctrack.pth tctrack-model/ --arch tctrack
       mtt-export weights/demo.pt model/ --constant window_influence=0.2 \\
           --constant penalty_k=1 --constant lr=0.01 --constant motion_lead=0.5 \\
-          --constant search_per_step=4 --constant camera_zoom=1  # the demo's
+          --constant search_per_step=4 --constant camera_zoom=1 \\
+          --constant box_refine=1  # the demo's
     """
     from .export import ExportError, export_model, prepare_destination
 

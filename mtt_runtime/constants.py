@@ -113,6 +113,11 @@ class TrackingConstants:
     camera_zoom: int = _const(0, "1: each target's size is scaled by the camera's zoom, "
                                  "measured frame to frame on the background", low=0, high=1,
                               tunable=True, optional=True)
+    # 0 is the spec's rule, where the network's answer alone places the box; the match costs a
+    # fraction of a millisecond per target (box_refine.MATCH_SIDE).
+    box_refine: int = _const(0, "1: each box moves toward a strong match of the target's "
+                                "first-frame patch (grey, normalised cross-correlation) near it",
+                             low=0, high=1, tunable=True, optional=True)
 
     def __post_init__(self) -> None:
         # Coerce to plain Python numbers so to_dict() is always JSON-serialisable, even when the

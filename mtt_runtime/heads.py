@@ -231,10 +231,17 @@ def update_target(
     w = _finite_or(w, _finite_or(w0, constants.min_size))
     h = _finite_or(h, _finite_or(h0, constants.min_size))
 
-    cx = min(max(cx, 0.0), frame_w)
-    cy = min(max(cy, 0.0), frame_h)
-    w = max(constants.min_size, min(w, frame_w))
-    h = max(constants.min_size, min(h, frame_h))
+    return clip_box((cx, cy), (w, h), frame_wh, constants.min_size)
+
+
+def clip_box(center: tuple[float, float], size: tuple[float, float], frame_wh: tuple[int, int],
+             min_size: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The centre clipped to [0, W] x [0, H], each side to [min_size, frame side]."""
+    frame_w, frame_h = float(frame_wh[0]), float(frame_wh[1])
+    cx = min(max(float(center[0]), 0.0), frame_w)
+    cy = min(max(float(center[1]), 0.0), frame_h)
+    w = max(min_size, min(float(size[0]), frame_w))
+    h = max(min_size, min(float(size[1]), frame_h))
     return (cx, cy), (w, h)
 
 

@@ -3,7 +3,8 @@
 Format 3: ``MAGIC``, one version byte, the SHA-256 of the payload, then the payload: NumPy's
 .npz of the state's arrays (no pickle): the geometry, the frame count, what the first frame
 fixed (its context side and channel mean), under the camera zoom the last frame in grey
-(``zoom_gray``, uint8, and its downscale ``zoom_factor``), and every state tensor under
+(``zoom_gray``, uint8, and its downscale ``zoom_factor``), under the box refinement the first
+frame's box in grey (``first_patch``, uint8), and every state tensor under
 ``state:<name>``, the names the model's manifest gives them. The digest makes any damaged
 byte an error rather than a silently different state; the values are then checked (finite,
 pixel-sized, positive sizes), since a snapshot may come from anywhere. Whether the tensors fit
@@ -20,6 +21,7 @@ import zlib
 
 import numpy as np
 
+from .box_refine import STORE_SIDE
 from .camera_zoom import ZOOM_SIDE
 
 MAGIC = b"MTTS"
@@ -105,7 +107,7 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     tensors = [k for k in arrays if k.startswith(STATE_PREFIX)]
     expected = {*_GEOMETRY, "frames", "context", *tensors}
     missing = sorted(expected - set(arrays))
-    extra = sorted(set(arrays) - expected - {"fill", *_ZOOM})
+    extra = sorted(set(arrays) - expected - {"fill", "first_patch", *_ZOOM})
     if missing or extra or not tensors:
         raise SnapshotError(f"not a target-state snapshot (missing {missing or 'nothing'}, "
                             f"unexpected {extra or 'nothing'}"
@@ -126,6 +128,7 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     if "fill" in arrays and arrays["fill"].shape != (3,):
         raise SnapshotError(f"target-state snapshot: fill {arrays['fill']!r} is not 3 values")
     _check_zoom(arrays)
+    _check_first_patch(arrays)
     frames = arrays["frames"]
     if frames.shape != () or frames.dtype.kind not in "iu" or int(frames) < 0:
         raise SnapshotError(f"target-state snapshot: frames {frames!r} is not a count")
@@ -150,3 +153,11 @@ def _check_zoom(arrays: dict[str, np.ndarray]) -> None:
     if (factor.shape != () or factor.dtype not in (np.float32, np.float64)
             or not 0.0 < float(factor) <= 1.0):
         raise SnapshotError(f"target-state snapshot: zoom_factor {factor!r} is not in (0, 1]")
+
+
+def _check_first_patch(arrays: dict[str, np.ndarray]) -> None:
+    patch = arrays.get("first_patch")
+    if patch is not None and (patch.dtype != np.uint8 or patch.ndim != 2 or 0 in patch.shape
+                              or max(patch.shape) > STORE_SIDE):
+        raise SnapshotError(f"target-state snapshot: first_patch {patch.dtype} {patch.shape} is "
+                            f"not a grey image of at most {STORE_SIDE} pixels a side")

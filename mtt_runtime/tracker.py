@@ -5,7 +5,8 @@ Per target and frame (``Tracker.advance``):
   the search region around the last centre, led by ``motion_lead`` times the last step and
   widened to ``search_per_step`` times that step's length when this is larger -> the per-frame
   graphs, each fed its states and what the earlier graph of the frame gave it, as the manifest
-  wires them -> decode the heads and select a box -> move the target -> the runtime's own state
+  wires them -> decode the heads and select a box -> move the target (under ``box_refine``, then
+  toward a strong match of its first-frame patch nearby) -> the runtime's own state
   rule where the manifest names one (MT-Track's tau rule: if the confidence beats tau, the region
   of interest of the search feature becomes ``T_prev`` and its descriptor is pushed into the MTF
   memory). What differs between architectures (the crop, the score, the state) comes from the
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from . import snapshot
+from .box_refine import first_patch, refined_box
 from .camera_zoom import ZoomFrame, frame_zoom, zoom_frame
 from .constants import TUNABLE_CONSTANTS
 from .crop import (
@@ -41,7 +43,7 @@ from .crop import (
 from .engine import Engine
 from .engine_factory import make_engine
 from .errors import ModelError, SettingError
-from .heads import decode_heads, hanning_window, select_box, update_target
+from .heads import clip_box, decode_heads, hanning_window, select_box, update_target
 from .manifest import GRAPH_NAMES
 from .memory import push_memory, should_update
 from .snapshot import STATE_PREFIX, SnapshotError
@@ -72,6 +74,9 @@ class TargetState:
     # Under ``camera_zoom``: the last frame, downscaled in grey, that the next frame's zoom is
     # measured against (one object shared by the targets of a frame; None when off).
     zoom_frame: ZoomFrame | None = None
+    # Under ``box_refine``: the first frame's box in grey (uint8, never changed), which each
+    # frame's box is matched against (None when off).
+    first_patch: np.ndarray | None = None
 
     @property
     def step_length(self) -> float:
@@ -100,6 +105,7 @@ class TargetState:
             **({} if self.zoom_frame is None else {
                 "zoom_gray": self.zoom_frame.gray,
                 "zoom_factor": np.array(float(self.zoom_frame.factor))}),
+            **({} if self.first_patch is None else {"first_patch": self.first_patch}),
         }
         arrays.update({STATE_PREFIX + k: v for k, v in self.tensors.items()})
         return snapshot.encode(arrays)
@@ -121,6 +127,7 @@ class TargetState:
             fill=z.get("fill"),
             zoom_frame=(ZoomFrame(z["zoom_gray"], float(z["zoom_factor"]))
                         if "zoom_gray" in z else None),
+            first_patch=z.get("first_patch"),
         )
 
 
@@ -240,7 +247,8 @@ class Tracker:
         zoom = zoom_frame(frame) if c.camera_zoom else None
         return [
             TargetState(center, size, _row(batch, i), context=s_z, fill=fill.copy(),
-                        zoom_frame=zoom)
+                        zoom_frame=zoom,
+                        first_patch=first_patch(frame, center, size) if c.box_refine else None)
             for i, (center, size, s_z) in enumerate(targets)
         ]
 
@@ -307,6 +315,11 @@ class Tracker:
         update = np.zeros(n, dtype=bool)
         if self._tau_states is not None:
             update = self._tau_rule(new_batch, outputs, confidences, crop_centers, widened)
+        for i, s in enumerate(states):
+            if s.first_patch is not None and c.box_refine:
+                center, size = clip_box(*refined_box(frame, centers[i], sizes[i], s.first_patch),
+                                        frame_wh, c.min_size)
+                centers[i], sizes[i] = np.array(center), np.array(size)
         timings["decode_update"] = time.perf_counter() - t3
 
         new_states, results = [], []

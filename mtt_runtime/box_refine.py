@@ -1,0 +1,129 @@
+"""The network's box refined against the target's first-frame appearance, matched nearby in grey.
+
+On a held target the network's box sits a few pixels off, and its size follows the network's
+answer only slowly (``lr``); a correlation tracker places a rigid target to a pixel. Under
+``box_refine: 1`` the grey patch of the first frame's box (``first_patch``) is matched by
+normalised cross-correlation over a small neighbourhood of each frame's box, at a few sizes
+around the box's own; where the best match is strong, the centre moves part of the way to it and
+the size takes the matched scale. The neighbourhood is a fraction of the target's size, so the
+network still decides which object is the target: a look-alike further off, an occluder or a
+turned target gives a weak match, and the network's box stands.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+__all__ = ["MIN_PEAK", "STORE_SIDE", "first_patch", "match_box", "refined_box"]
+
+# The stored patch's longer side: enough detail to be matched at MATCH_SIDE after the target
+# doubles, a few kB per target in a snapshot.
+STORE_SIDE = 64
+# The box's longer side when matched: the correlation's cost is the same for every target.
+MATCH_SIDE = 32
+# How far the match may lie from the network's box, as a fraction of its size on each side.
+SEARCH_MARGIN = 0.2
+# Sizes tried, relative to the box's: one step of 3 % a frame follows a steady zoom or approach.
+SCALES = (0.97, 1.0, 1.03)
+# A weaker best match than this (TM_CCOEFF_NORMED) leaves the network's box as it is.
+MIN_PEAK = 0.8
+# The centre moves this fraction of the way to the match: the network's answer keeps a say.
+CENTER_WEIGHT = 0.5
+# Patches flatter than this (grey-level standard deviation) have nothing to match.
+MIN_CONTRAST = 1.0
+
+
+def first_patch(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """The grey patch of the box (center, size) in ``frame``, its longer side ``STORE_SIDE``."""
+    return _grey_patch(frame, center, (float(size[0]), float(size[1])),
+                       _scaled_size(size, STORE_SIDE))[0]
+
+
+def match_box(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: np.ndarray
+              ) -> tuple[np.ndarray, float, float] | None:
+    """(centre, scale, peak) of the best match of ``patch`` near the box (center, size) in
+    ``frame``; None where every match is weaker than ``MIN_PEAK`` or there is nothing to match."""
+    w, h = float(size[0]), float(size[1])
+    k = MATCH_SIDE / max(w, h)
+    region = (w * (1.0 + 2.0 * SEARCH_MARGIN), h * (1.0 + 2.0 * SEARCH_MARGIN))
+    out = (max(4, round(region[0] * k)), max(4, round(region[1] * k)))
+    grey, x0, y0, sx, sy = _grey_patch(frame, center, region, out)
+    if float(grey.std()) < MIN_CONTRAST:
+        return None
+    best: tuple[float, float, float, float] | None = None
+    for s in SCALES:
+        tw, th = max(3, round(w * k * s)), max(3, round(h * k * s))
+        if tw >= out[0] or th >= out[1]:
+            continue
+        shrink = patch.shape[1] > tw
+        template = cv2.resize(patch, (tw, th),
+                              interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        if float(template.std()) < MIN_CONTRAST:
+            continue
+        response = cv2.matchTemplate(grey, template, cv2.TM_CCOEFF_NORMED)
+        _, peak, _, (px, py) = cv2.minMaxLoc(response)
+        fx = px + _peak_offset(response[py, :], px)
+        fy = py + _peak_offset(response[:, px], py)
+        # The matched window's centre, from matched pixels back to frame pixels.
+        mx = x0 + (fx + (tw - 1) / 2.0 + 0.5) * sx - 0.5
+        my = y0 + (fy + (th - 1) / 2.0 + 0.5) * sy - 0.5
+        scale = math.sqrt((tw / (w * k)) * (th / (h * k)))
+        if best is None or peak > best[0]:
+            best = (float(peak), mx, my, scale)
+    if best is None or not best[0] >= MIN_PEAK:
+        return None
+    return np.array([best[1], best[2]]), best[3], best[0]
+
+
+def refined_box(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The box (center, size) moved toward the best strong match of ``patch`` nearby."""
+    match = match_box(frame, center, size, patch)
+    if match is None:
+        return center, size
+    matched, scale, _ = match
+    return center + CENTER_WEIGHT * (matched - center), size * scale
+
+
+def _grey_patch(frame: np.ndarray, center: np.ndarray, region: tuple[float, float],
+                out_size: tuple[int, int]) -> tuple[np.ndarray, int, int, float, float]:
+    """The grey patch of ``frame`` of side ``region`` (frame pixels) about ``center``, resized to
+    ``out_size`` (w, h), edges replicated; with (x0, y0, sx, sy) such that patch pixel u lies at
+    frame x = x0 + (u + 0.5) sx - 0.5 (and likewise y)."""
+    h, w = frame.shape[:2]
+    cx, cy = float(center[0]), float(center[1])
+    x0 = math.floor(cx - region[0] / 2.0 + 0.5)
+    y0 = math.floor(cy - region[1] / 2.0 + 0.5)
+    x1 = max(x0 + 1, math.floor(cx + region[0] / 2.0 + 0.5))
+    y1 = max(y0 + 1, math.floor(cy + region[1] / 2.0 + 0.5))
+    cut = frame[max(0, y0):max(0, min(h, y1)), max(0, x0):max(0, min(w, x1))]
+    if cut.size == 0:  # the whole region off the frame
+        cut = np.zeros((y1 - y0, x1 - x0) + frame.shape[2:], frame.dtype)
+    elif x0 < 0 or y0 < 0 or x1 > w or y1 > h:
+        cut = cv2.copyMakeBorder(cut, max(0, -y0), max(0, y1 - h), max(0, -x0), max(0, x1 - w),
+                                 cv2.BORDER_REPLICATE)
+    if cut.dtype != np.uint8:
+        cut = np.clip(cut, 0, 255).astype(np.uint8)
+    shrink = cut.shape[1] > out_size[0] and cut.shape[0] > out_size[1]
+    small = cv2.resize(np.ascontiguousarray(cut), out_size,
+                       interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    grey = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY) if small.ndim == 3 else small
+    return grey, x0, y0, (x1 - x0) / out_size[0], (y1 - y0) / out_size[1]
+
+
+def _scaled_size(size: np.ndarray, longer: int) -> tuple[int, int]:
+    k = longer / max(float(size[0]), float(size[1]))
+    return max(4, round(float(size[0]) * k)), max(4, round(float(size[1]) * k))
+
+
+def _peak_offset(line: np.ndarray, i: int) -> float:
+    """Sub-pixel offset of the peak at ``i`` of ``line``, from a parabola through it and its
+    neighbours (0 at an edge or where the three are not a peak)."""
+    if i <= 0 or i >= len(line) - 1:
+        return 0.0
+    a, b, c = float(line[i - 1]), float(line[i]), float(line[i + 1])
+    d = a - 2.0 * b + c
+    return 0.0 if d >= 0 else float(np.clip(0.5 * (a - c) / d, -0.5, 0.5))

@@ -1,0 +1,118 @@
+"""The box refined against the first frame's patch: where a match lies, when there is none, and
+the tracker's state under ``box_refine``."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from mtt_runtime.box_refine import MIN_PEAK, STORE_SIDE, first_patch, match_box, refined_box
+from mtt_runtime.tracker import TargetState, Tracker
+
+FRAME_WH = (320, 240)
+CENTER = np.array([150.5, 110.5])  # the target's true centre, frame pixels
+SIZE = np.array([48.0, 36.0])
+
+
+def _texture(seed: int, wh: tuple[int, int]) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return cv2.GaussianBlur(rng.integers(0, 256, (wh[1], wh[0], 3), dtype=np.uint8), (7, 7), 0)
+
+
+def _frame(target_scale: float = 1.0, seed: int = 0) -> np.ndarray:
+    """A low-contrast background with a strongly textured target at CENTER, SIZE * scale."""
+    frame = (96 + _texture(100 + seed, FRAME_WH) // 4).astype(np.uint8)
+    w, h = (round(float(v) * target_scale) for v in SIZE)
+    target = cv2.resize(_texture(seed, (48, 36)), (w, h), interpolation=cv2.INTER_LINEAR)
+    x0, y0 = round(CENTER[0] - (w - 1) / 2.0), round(CENTER[1] - (h - 1) / 2.0)
+    frame[y0:y0 + h, x0:x0 + w] = target
+    return frame
+
+
+def _true_centre(target_scale: float) -> np.ndarray:
+    w, h = (round(float(v) * target_scale) for v in SIZE)
+    x0, y0 = round(CENTER[0] - (w - 1) / 2.0), round(CENTER[1] - (h - 1) / 2.0)
+    return np.array([x0 + (w - 1) / 2.0, y0 + (h - 1) / 2.0])
+
+
+def test_the_first_patch_is_the_box_in_grey_at_its_stored_side() -> None:
+    patch = first_patch(_frame(), CENTER, SIZE)
+    assert patch.dtype == np.uint8 and patch.shape == (STORE_SIDE * 36 // 48, STORE_SIDE)
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.0), (4.0, -3.0), (-6.5, 2.0)])
+def test_a_box_a_few_pixels_off_finds_the_target(offset) -> None:
+    frame = _frame()
+    patch = first_patch(frame, CENTER, SIZE)
+    match = match_box(frame, CENTER + np.array(offset), SIZE, patch)
+    assert match is not None
+    centre, scale, peak = match
+    np.testing.assert_allclose(centre, CENTER, atol=0.75)
+    assert scale == 1.0 and peak > 0.95
+
+
+def test_the_centre_moves_half_way_and_the_size_takes_the_matched_scale() -> None:
+    patch = first_patch(_frame(), CENTER, SIZE)
+    grown = _frame(target_scale=1.03)
+    off = _true_centre(1.03) + np.array([5.0, 0.0])
+    match = match_box(grown, off, SIZE * 1.03, patch)
+    assert match is not None
+    np.testing.assert_allclose(match[0], _true_centre(1.03), atol=0.75)
+    centre, size = refined_box(grown, off, SIZE * 1.03, patch)
+    np.testing.assert_allclose(centre, off + 0.5 * (match[0] - off), rtol=1e-12)
+    np.testing.assert_allclose(size, SIZE * 1.03 * match[1], rtol=1e-12)
+
+
+@pytest.mark.parametrize("box_scale, expected", [(1.0, 1.03), (1.03 * 1.03, 1 / 1.03)])
+def test_a_box_of_the_wrong_size_takes_the_targets(box_scale: float, expected: float) -> None:
+    # The target grew by 3 %: a box of its first size grows, one 3 % too large shrinks.
+    patch = first_patch(_frame(), CENTER, SIZE)
+    match = match_box(_frame(target_scale=1.03), _true_centre(1.03), SIZE * box_scale, patch)
+    assert match is not None and match[1] == pytest.approx(expected, rel=0.01)
+
+
+def test_another_object_is_no_match_and_the_box_stands() -> None:
+    patch = first_patch(_frame(seed=0), CENTER, SIZE)
+    other = _frame(seed=1)  # another texture where the target was
+    assert match_box(other, CENTER, SIZE, patch) is None
+    centre, size = refined_box(other, CENTER + 3.0, SIZE, patch)
+    np.testing.assert_array_equal(centre, CENTER + 3.0)
+    np.testing.assert_array_equal(size, SIZE)
+    assert MIN_PEAK > 0.5  # a chance correlation of unrelated textures stays below it
+
+
+def test_a_flat_frame_or_a_box_off_the_frame_is_no_match() -> None:
+    patch = first_patch(_frame(), CENTER, SIZE)
+    assert match_box(np.full((240, 320, 3), 90, np.uint8), CENTER, SIZE, patch) is None
+    assert match_box(_frame(), np.array([-200.0, -200.0]), SIZE, patch) is None
+
+
+def _still_clip(frames: int = 6) -> list[np.ndarray]:
+    return [_frame() for _ in range(frames)]
+
+
+def test_the_tracker_keeps_the_first_patch_only_under_box_refine(small_model_dir) -> None:
+    box = (CENTER[0] - 23.5, CENTER[1] - 17.5, 48.0, 36.0)
+    on = Tracker(small_model_dir, constants={"box_refine": 1})
+    on.init(_frame(), box)
+    np.testing.assert_array_equal(on.states[0].first_patch, first_patch(_frame(), CENTER, SIZE))
+    off = Tracker(small_model_dir)
+    off.init(_frame(), box)
+    assert off.states[0].first_patch is None
+
+
+def test_a_snapshot_under_box_refine_continues_identically(small_model_dir) -> None:
+    frames = _still_clip(7)
+    tracker = Tracker(small_model_dir, constants={"box_refine": 1})
+    tracker.init(frames[0], (CENTER[0] - 29.5, CENTER[1] - 15.5, 48.0, 36.0))  # 6 px off
+    for frame in frames[1:3]:
+        tracker.update(frame)
+    saved = tracker.states[0].to_bytes()
+    straight = [tracker.update(f).box for f in frames[3:]]
+    restored = Tracker(small_model_dir, constants={"box_refine": 1})
+    restored.states = [TargetState.from_bytes(saved)]
+    assert [restored.update(f).box for f in frames[3:]] == straight
+    plain = Tracker(small_model_dir)  # the refinement did move the boxes
+    plain.init(frames[0], (CENTER[0] - 29.5, CENTER[1] - 15.5, 48.0, 36.0))
+    assert [plain.update(f).box for f in frames[1:]][2:] != straight
