@@ -51,7 +51,7 @@ def match_box(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: np
     region = (w * (1.0 + 2.0 * SEARCH_MARGIN), h * (1.0 + 2.0 * SEARCH_MARGIN))
     out = (max(4, round(region[0] * k)), max(4, round(region[1] * k)))
     grey, x0, y0, sx, sy = _grey_patch(frame, center, region, out)
-    if float(grey.std()) < MIN_CONTRAST:
+    if _contrast(grey) < MIN_CONTRAST:
         return None
     best: tuple[float, float, float, float] | None = None
     for s in SCALES:
@@ -61,7 +61,7 @@ def match_box(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: np
         shrink = patch.shape[1] > tw
         template = cv2.resize(patch, (tw, th),
                               interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-        if float(template.std()) < MIN_CONTRAST:
+        if _contrast(template) < MIN_CONTRAST:
             continue
         response = cv2.matchTemplate(grey, template, cv2.TM_CCOEFF_NORMED)
         _, peak, _, (px, py) = cv2.minMaxLoc(response)
@@ -114,6 +114,11 @@ def _grey_patch(frame: np.ndarray, center: np.ndarray, region: tuple[float, floa
     return grey, x0, y0, (x1 - x0) / out_size[0], (y1 - y0) / out_size[1]
 
 
+def _contrast(grey: np.ndarray) -> float:
+    """The grey levels' standard deviation (OpenCV's: a tenth of NumPy's time on a small patch)."""
+    return float(cv2.meanStdDev(grey)[1][0, 0])
+
+
 def _scaled_size(size: np.ndarray, longer: int) -> tuple[int, int]:
     k = longer / max(float(size[0]), float(size[1]))
     return max(4, round(float(size[0]) * k)), max(4, round(float(size[1]) * k))
@@ -126,4 +131,4 @@ def _peak_offset(line: np.ndarray, i: int) -> float:
         return 0.0
     a, b, c = float(line[i - 1]), float(line[i]), float(line[i + 1])
     d = a - 2.0 * b + c
-    return 0.0 if d >= 0 else float(np.clip(0.5 * (a - c) / d, -0.5, 0.5))
+    return 0.0 if d >= 0 else min(0.5, max(-0.5, 0.5 * (a - c) / d))
