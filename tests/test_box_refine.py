@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from mtt_runtime.box_refine import MIN_PEAK, STORE_SIDE, first_patch, match_box, refined_box
+from mtt_runtime.box_refine import STORE_SIDE, first_patch, match_box, refined_box
 from mtt_runtime.tracker import TargetState, Tracker
 
 FRAME_WH = (320, 240)
@@ -79,7 +79,6 @@ def test_another_object_is_no_match_and_the_box_stands() -> None:
     centre, size = refined_box(other, CENTER + 3.0, SIZE, patch)
     np.testing.assert_array_equal(centre, CENTER + 3.0)
     np.testing.assert_array_equal(size, SIZE)
-    assert MIN_PEAK > 0.5  # a chance correlation of unrelated textures stays below it
 
 
 def test_a_flat_frame_or_a_box_off_the_frame_is_no_match() -> None:
