@@ -1,9 +1,10 @@
-"""What a runtime constant costs: one clip tracked with it at two values, side by side.
+"""What runtime constants cost: one clip tracked at two settings of them, side by side.
 
     python -m benchmarks.constant_cost MODEL_DIR CLIP --init x,y,w,h \
-        [--constant camera_zoom=0,1] [--rounds 3] [--threads 2]
+        [--constant camera_zoom=0,1 [--constant box_refine=0,1]] [--rounds 3] [--threads 2]
 
-The other constants stay as the model's manifest sets them. Both settings run on the same
+Setting A takes every constant's first value, setting B its second; the other constants stay as
+the model's manifest sets them. Both settings run on the same
 decoded frames in alternating rounds; the median FPS of each and their ratio are printed with
 the machine (CPU and the flags that matter).
 """
@@ -26,9 +27,9 @@ from mtt_runtime.profiler.bench import machine_info
 from mtt_runtime.tracker import Tracker
 
 
-def _fps(model: str, frames: list[np.ndarray], init: tuple[float, ...], name: str, value: float,
-         threads: int) -> float:
-    tracker = Tracker(model, threads=threads, constants={name: value})
+def _fps(model: str, frames: list[np.ndarray], init: tuple[float, ...],
+         setting: dict[str, float], threads: int) -> float:
+    tracker = Tracker(model, threads=threads, constants=setting)
     tracker.init(frames[0], init)
     start = time.perf_counter()
     for frame in frames[1:]:
@@ -42,31 +43,34 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("model", help="exported model folder")
     parser.add_argument("clip", help="a video or a folder of frames")
     parser.add_argument("--init", required=True, help="first box x,y,w,h")
-    parser.add_argument("--constant", default="camera_zoom=0,1",
-                        help="NAME=A,B: the tunable constant and its two values")
+    parser.add_argument("--constant", action="append", metavar="NAME=A,B",
+                        help="a tunable constant and its values in settings A and B "
+                             "(repeatable; camera_zoom=0,1 when none is given)")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     try:
         init = parse_box_option(args.init)
-        ((name, (_, values)),) = parse_constant_options((args.constant,), lists=True).items()
-        if len(values) != 2:
-            raise InputError(f"--constant {args.constant}: give two values, NAME=A,B")
+        options = parse_constant_options(args.constant or ["camera_zoom=0,1"], lists=True)
+        for name, (_, values) in options.items():
+            if len(values) != 2:
+                raise InputError(f"--constant {name}: give two values, NAME=A,B")
+        settings = [{name: values[k] for name, (_, values) in options.items()} for k in (0, 1)]
         with open_source(args.clip) as source:
             frames = [frame.image for frame in source]
-        runs: dict[float, list[float]] = {v: [] for v in values}
+        runs: list[list[float]] = [[], []]
         for _ in range(args.rounds):
-            for value in values:
-                runs[value].append(_fps(args.model, frames, init, name, value, args.threads))
+            for k, setting in enumerate(settings):
+                runs[k].append(_fps(args.model, frames, init, setting, args.threads))
     except (InputError, ModelError) as exc:
         print(f"constant_cost: {exc}", file=sys.stderr)
         return 2
-    off, on = (statistics.median(runs[v]) for v in values)
+    a, b = (statistics.median(r) for r in runs)
+    labels = [", ".join(f"{n} {v:g}" for n, v in setting.items()) for setting in settings]
     machine = machine_info()
     flags = speed_flags_text(machine["cpu_flags"])
     h, w = frames[0].shape[:2]
-    print(f"{name} {values[0]:g}: {off:.1f} FPS; {name} {values[1]:g}: {on:.1f} FPS; "
-          f"ratio {on / off:.3f}")
+    print(f"A ({labels[0]}): {a:.1f} FPS; B ({labels[1]}): {b:.1f} FPS; ratio B/A {b / a:.3f}")
     print(f"(median of {args.rounds} rounds, {len(frames) - 1} frames of {w}x{h}, "
           f"{args.threads} engine threads; {machine['cpu']}: {flags})")
     return 0
