@@ -115,3 +115,14 @@ def test_a_snapshot_under_box_refine_continues_identically(small_model_dir) -> N
     plain = Tracker(small_model_dir)  # the refinement did move the boxes
     plain.init(frames[0], (CENTER[0] - 29.5, CENTER[1] - 15.5, 48.0, 36.0))
     assert [plain.update(f).box for f in frames[1:]][2:] != straight
+
+
+def test_a_target_cut_by_the_frame_edge_is_still_found() -> None:
+    # The neighbourhood reaches past the frame (edges replicated): the match must come back in
+    # frame pixels, not in the padded patch's.
+    frame = _frame()[86:, 120:]  # the target's top-left corner 7 px from the left, 7 from the top
+    centre = CENTER - np.array([120.0, 86.0])
+    patch = first_patch(frame, centre, SIZE)
+    match = match_box(frame, centre + np.array([-4.0, -3.0]), SIZE, patch)
+    assert match is not None
+    np.testing.assert_allclose(match[0], centre, atol=0.75)
