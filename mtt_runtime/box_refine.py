@@ -49,7 +49,7 @@ def match_box(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: np
     w, h = float(size[0]), float(size[1])
     k = MATCH_SIDE / max(w, h)
     region = (w * (1.0 + 2.0 * SEARCH_MARGIN), h * (1.0 + 2.0 * SEARCH_MARGIN))
-    out = (max(4, round(region[0] * k)), max(4, round(region[1] * k)))
+    out = _scaled_size(region, MATCH_SIDE * (1.0 + 2.0 * SEARCH_MARGIN))
     grey, x0, y0, sx, sy = _grey_patch(frame, center, region, out)
     if _contrast(grey) < MIN_CONTRAST:
         return None
@@ -119,7 +119,8 @@ def _contrast(grey: np.ndarray) -> float:
     return float(cv2.meanStdDev(grey)[1][0, 0])
 
 
-def _scaled_size(size: np.ndarray, longer: int) -> tuple[int, int]:
+def _scaled_size(size: np.ndarray | tuple[float, float], longer: float) -> tuple[int, int]:
+    """(w, h) in whole pixels, at least 4, scaled so that the longer side is ``longer``."""
     k = longer / max(float(size[0]), float(size[1]))
     return max(4, round(float(size[0]) * k)), max(4, round(float(size[1]) * k))
 
