@@ -53,26 +53,35 @@ def match_box(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: np
     grey, x0, y0, sx, sy = _grey_patch(frame, center, region, out)
     if _contrast(grey) < MIN_CONTRAST:
         return None
+    tw, th = max(3, round(w * k)), max(3, round(h * k))
+    if tw >= out[0] or th >= out[1]:
+        return None
+    shrink = patch.shape[1] > tw
+    template = cv2.resize(patch, (tw, th),
+                          interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    if _contrast(template) < MIN_CONTRAST:
+        return None
+    cu, cv = (out[0] - 1) / 2.0, (out[1] - 1) / 2.0
     best: tuple[float, float, float, float] | None = None
     for s in SCALES:
-        tw, th = max(3, round(w * k * s)), max(3, round(h * k * s))
-        if tw >= out[0] or th >= out[1]:
-            continue
-        shrink = patch.shape[1] > tw
-        template = cv2.resize(patch, (tw, th),
-                              interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-        if _contrast(template) < MIN_CONTRAST:
-            continue
-        response = cv2.matchTemplate(grey, template, cv2.TM_CCOEFF_NORMED)
+        # The region is zoomed about its centre so that a target s times the box's size fills
+        # the template exactly: resizing the template instead would round each size to whole
+        # pixels, which on a small box makes the steps uneven (0.96 / 1.01 / 1.02 for 15 px).
+        zx, zy = tw * sx / (w * s), th * sy / (h * s)
+        tx, ty = (1.0 - zx) * cu, (1.0 - zy) * cv
+        zoomed = cv2.warpAffine(grey, np.array([[zx, 0.0, tx], [0.0, zy, ty]]), out,
+                                flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        response = cv2.matchTemplate(zoomed, template, cv2.TM_CCOEFF_NORMED)
         _, peak, _, (px, py) = cv2.minMaxLoc(response)
         fx = px + _peak_offset(response[py, :], px)
         fy = py + _peak_offset(response[:, px], py)
-        # The matched window's centre, from matched pixels back to frame pixels.
-        mx = x0 + (fx + (tw - 1) / 2.0 + 0.5) * sx - 0.5
-        my = y0 + (fy + (th - 1) / 2.0 + 0.5) * sy - 0.5
-        scale = math.sqrt((tw / (w * k)) * (th / (h * k)))
+        # The matched window's centre: zoomed pixels -> region pixels -> frame pixels.
+        u = (fx + (tw - 1) / 2.0 - tx) / zx
+        v = (fy + (th - 1) / 2.0 - ty) / zy
+        mx = x0 + (u + 0.5) * sx - 0.5
+        my = y0 + (v + 0.5) * sy - 0.5
         if best is None or peak > best[0]:
-            best = (float(peak), mx, my, scale)
+            best = (float(peak), mx, my, s)
     if best is None or not best[0] >= MIN_PEAK:
         return None
     return np.array([best[1], best[2]]), best[3], best[0]

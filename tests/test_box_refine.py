@@ -21,19 +21,18 @@ def _texture(seed: int, wh: tuple[int, int]) -> np.ndarray:
 
 
 def _frame(target_scale: float = 1.0, seed: int = 0) -> np.ndarray:
-    """A low-contrast background with a strongly textured target at CENTER, SIZE * scale."""
+    """A low-contrast background with a strongly textured target at CENTER, SIZE * scale (the
+    whole view zoomed about CENTER, so the target's scale is exact)."""
     frame = (96 + _texture(100 + seed, FRAME_WH) // 4).astype(np.uint8)
-    w, h = (round(float(v) * target_scale) for v in SIZE)
-    target = cv2.resize(_texture(seed, (48, 36)), (w, h), interpolation=cv2.INTER_LINEAR)
+    w, h = (round(float(v)) for v in SIZE)
     x0, y0 = round(CENTER[0] - (w - 1) / 2.0), round(CENTER[1] - (h - 1) / 2.0)
-    frame[y0:y0 + h, x0:x0 + w] = target
-    return frame
-
-
-def _true_centre(target_scale: float) -> np.ndarray:
-    w, h = (round(float(v) * target_scale) for v in SIZE)
-    x0, y0 = round(CENTER[0] - (w - 1) / 2.0), round(CENTER[1] - (h - 1) / 2.0)
-    return np.array([x0 + (w - 1) / 2.0, y0 + (h - 1) / 2.0])
+    frame[y0:y0 + h, x0:x0 + w] = _texture(seed, (w, h))
+    if target_scale == 1.0:
+        return frame
+    t = (1.0 - target_scale) * CENTER
+    zoom = np.array([[target_scale, 0.0, t[0]], [0.0, target_scale, t[1]]])
+    return cv2.warpAffine(frame, zoom, FRAME_WH, flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REFLECT)
 
 
 def test_the_first_patch_is_the_box_in_grey_at_its_stored_side() -> None:
@@ -55,10 +54,10 @@ def test_a_box_a_few_pixels_off_finds_the_target(offset) -> None:
 def test_the_centre_moves_half_way_and_the_size_takes_the_matched_scale() -> None:
     patch = first_patch(_frame(), CENTER, SIZE)
     grown = _frame(target_scale=1.03)
-    off = _true_centre(1.03) + np.array([5.0, 0.0])
+    off = CENTER + np.array([5.0, 0.0])
     match = match_box(grown, off, SIZE * 1.03, patch)
     assert match is not None
-    np.testing.assert_allclose(match[0], _true_centre(1.03), atol=0.75)
+    np.testing.assert_allclose(match[0], CENTER, atol=0.75)
     centre, size = refined_box(grown, off, SIZE * 1.03, patch)
     np.testing.assert_allclose(centre, off + 0.5 * (match[0] - off), rtol=1e-12)
     np.testing.assert_allclose(size, SIZE * 1.03 * match[1], rtol=1e-12)
@@ -68,8 +67,27 @@ def test_the_centre_moves_half_way_and_the_size_takes_the_matched_scale() -> Non
 def test_a_box_of_the_wrong_size_takes_the_targets(box_scale: float, expected: float) -> None:
     # The target grew by 3 %: a box of its first size grows, one 3 % too large shrinks.
     patch = first_patch(_frame(), CENTER, SIZE)
-    match = match_box(_frame(target_scale=1.03), _true_centre(1.03), SIZE * box_scale, patch)
+    match = match_box(_frame(target_scale=1.03), CENTER, SIZE * box_scale, patch)
     assert match is not None and match[1] == pytest.approx(expected, rel=0.01)
+
+
+@pytest.mark.parametrize("growth", [1.0, 1.03])
+def test_sizes_that_do_not_scale_to_whole_pixels_still_give_exact_steps(growth: float) -> None:
+    # A 19x41 box is matched at 15x32 px: scaling the template there would round its steps to
+    # 0.96 / 1.01 / 1.02. A still target keeps its size, a grown one takes exactly 1.03.
+    box = np.array([19.0, 41.0])
+    frame = (96 + _texture(100, FRAME_WH) // 4).astype(np.uint8)
+    x0, y0 = 140, 90
+    frame[y0:y0 + 41, x0:x0 + 19] = _texture(7, (19, 41))
+    centre = np.array([x0 + 9.0, y0 + 20.0])
+    patch = first_patch(frame, centre, box)
+    if growth != 1.0:
+        frame = cv2.resize(frame, None, fx=growth, fy=growth, interpolation=cv2.INTER_LINEAR)
+        centre = (centre + 0.5) * growth - 0.5
+    match = match_box(frame, centre, box, patch)
+    assert match is not None
+    assert match[1] == growth
+    np.testing.assert_allclose(match[0], centre, atol=0.5)
 
 
 def test_another_object_is_no_match_and_the_box_stands() -> None:
