@@ -1,10 +1,11 @@
-"""The network's box refined against the target's first-frame appearance, matched nearby in grey.
+"""The network's box refined against the target's first-frame appearance, matched nearby.
 
 On a held target the network's box sits a few pixels off, and its size follows the network's
 answer only slowly (``lr``); a correlation tracker places a rigid target to a pixel. Under
-``box_refine: 1`` the grey patch of the first frame's box (``first_patch``) is matched by
-normalised cross-correlation over a small neighbourhood of each frame's box, at a few sizes
-around the box's own; where the best match is strong, the centre moves part of the way to it and
+``box_refine: 1`` the colour patch of the first frame's box (``first_patch``) is matched by
+normalised cross-correlation over its three channels (colour tells a target from a background
+of the same grey levels) in a small neighbourhood of each frame's box, at a few sizes around
+the box's own; where the best match is strong, the centre moves part of the way to it and
 the size takes the matched scale. The neighbourhood is a fraction of the target's size, so the
 network still decides which object is the target: a look-alike further off, an occluder or a
 turned target gives a weak match, and the network's box stands.
@@ -32,13 +33,13 @@ SCALES = (0.97, 1.0, 1.03)
 MIN_PEAK = 0.8
 # The centre moves this fraction of the way to the match: the network's answer keeps a say.
 CENTER_WEIGHT = 0.5
-# Patches flatter than this (grey-level standard deviation) have nothing to match.
+# Patches flatter than this (the largest channel's standard deviation) have nothing to match.
 MIN_CONTRAST = 1.0
 
 
 def first_patch(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> np.ndarray:
-    """The grey patch of the box (center, size) in ``frame``, its longer side ``STORE_SIDE``."""
-    return _grey_patch(frame, center, (float(size[0]), float(size[1])),
+    """The BGR patch of the box (center, size) in ``frame``, its longer side ``STORE_SIDE``."""
+    return _region_patch(frame, center, (float(size[0]), float(size[1])),
                        _scaled_size(size, STORE_SIDE))[0]
 
 
@@ -50,8 +51,10 @@ def match_box(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: np
     k = MATCH_SIDE / max(w, h)
     region = (w * (1.0 + 2.0 * SEARCH_MARGIN), h * (1.0 + 2.0 * SEARCH_MARGIN))
     out = _scaled_size(region, MATCH_SIDE * (1.0 + 2.0 * SEARCH_MARGIN))
-    grey, x0, y0, sx, sy = _grey_patch(frame, center, region, out)
-    if _contrast(grey) < MIN_CONTRAST:
+    near, x0, y0, sx, sy = _region_patch(frame, center, region, out)
+    if patch.ndim == 2:  # a grey patch (older snapshots hold one) is matched in grey
+        near = cv2.cvtColor(near, cv2.COLOR_BGR2GRAY)
+    if _contrast(near) < MIN_CONTRAST:
         return None
     tw, th = max(3, round(w * k)), max(3, round(h * k))
     if tw >= out[0] or th >= out[1]:
@@ -69,7 +72,7 @@ def match_box(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: np
         # pixels, which on a small box makes the steps uneven (0.96 / 1.01 / 1.02 for 15 px).
         zx, zy = tw * sx / (w * s), th * sy / (h * s)
         tx, ty = (1.0 - zx) * cu, (1.0 - zy) * cv
-        zoomed = cv2.warpAffine(grey, np.array([[zx, 0.0, tx], [0.0, zy, ty]]), out,
+        zoomed = cv2.warpAffine(near, np.array([[zx, 0.0, tx], [0.0, zy, ty]]), out,
                                 flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         response = cv2.matchTemplate(zoomed, template, cv2.TM_CCOEFF_NORMED)
         _, peak, _, (px, py) = cv2.minMaxLoc(response)
@@ -97,9 +100,9 @@ def refined_box(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: 
     return center + CENTER_WEIGHT * (matched - center), size * scale
 
 
-def _grey_patch(frame: np.ndarray, center: np.ndarray, region: tuple[float, float],
-                out_size: tuple[int, int]) -> tuple[np.ndarray, int, int, float, float]:
-    """The grey patch of ``frame`` of side ``region`` (frame pixels) about ``center``, resized to
+def _region_patch(frame: np.ndarray, center: np.ndarray, region: tuple[float, float],
+                  out_size: tuple[int, int]) -> tuple[np.ndarray, int, int, float, float]:
+    """The BGR patch of ``frame`` of side ``region`` (frame pixels) about ``center``, resized to
     ``out_size`` (w, h), edges replicated; with (x0, y0, sx, sy) such that patch pixel u lies at
     frame x = x0 + (u + 0.5) sx - 0.5 (and likewise y)."""
     h, w = frame.shape[:2]
@@ -119,13 +122,13 @@ def _grey_patch(frame: np.ndarray, center: np.ndarray, region: tuple[float, floa
     shrink = cut.shape[1] > out_size[0] and cut.shape[0] > out_size[1]
     small = cv2.resize(np.ascontiguousarray(cut), out_size,
                        interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-    grey = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY) if small.ndim == 3 else small
-    return grey, x0, y0, (x1 - x0) / out_size[0], (y1 - y0) / out_size[1]
+    return small, x0, y0, (x1 - x0) / out_size[0], (y1 - y0) / out_size[1]
 
 
-def _contrast(grey: np.ndarray) -> float:
-    """The grey levels' standard deviation (OpenCV's: a tenth of NumPy's time on a small patch)."""
-    return float(cv2.meanStdDev(grey)[1][0, 0])
+def _contrast(patch: np.ndarray) -> float:
+    """The largest standard deviation of a channel (OpenCV's: a tenth of NumPy's time on a small
+    patch)."""
+    return float(cv2.meanStdDev(patch)[1].max())
 
 
 def _scaled_size(size: np.ndarray | tuple[float, float], longer: float) -> tuple[int, int]:

@@ -4,9 +4,9 @@ Format 3: ``MAGIC``, one version byte, the SHA-256 of the payload, then the payl
 .npz of the state's arrays (no pickle): the geometry, the frame count, what the first frame
 fixed (its context side and channel mean), under the camera zoom the last frame in grey
 (``zoom_gray``, uint8, and its downscale ``zoom_factor``), under the box refinement the first
-frame's box in grey (``first_patch``, uint8), and every state tensor under
-``state:<name>``, the names the model's manifest gives them. The digest makes any damaged
-byte an error rather than a silently different state; the values are then checked (finite,
+frame's box in colour (``first_patch``, uint8 BGR; grey in older snapshots), and every state
+tensor under ``state:<name>``, the names the model's manifest gives them. The digest makes any
+damaged byte an error rather than a silently different state; the values are then checked (finite,
 pixel-sized, positive sizes), since a snapshot may come from anywhere. Whether the tensors fit
 a model is the tracker's check (``Tracker.advance``), as only it knows the model. Formats 1
 and 2 (MT-Track's state by role, without the first frame's values) are still read.
@@ -157,7 +157,11 @@ def _check_zoom(arrays: dict[str, np.ndarray]) -> None:
 
 def _check_first_patch(arrays: dict[str, np.ndarray]) -> None:
     patch = arrays.get("first_patch")
-    if patch is not None and (patch.dtype != np.uint8 or patch.ndim != 2 or 0 in patch.shape
-                              or max(patch.shape) > STORE_SIDE):
+    if patch is None:
+        return
+    # BGR, or grey as older snapshots hold it (box_refine matches those in grey).
+    channels_ok = patch.ndim == 2 or (patch.ndim == 3 and patch.shape[2] == 3)
+    if (patch.dtype != np.uint8 or not channels_ok or 0 in patch.shape[:2]
+            or max(patch.shape[:2]) > STORE_SIDE):
         raise SnapshotError(f"target-state snapshot: first_patch {patch.dtype} {patch.shape} is "
-                            f"not a grey image of at most {STORE_SIDE} pixels a side")
+                            f"not a BGR or grey image of at most {STORE_SIDE} pixels a side")

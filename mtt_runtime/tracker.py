@@ -74,7 +74,7 @@ class TargetState:
     # Under ``camera_zoom``: the last frame, downscaled in grey, that the next frame's zoom is
     # measured against (one object shared by the targets of a frame; None when off).
     zoom_frame: ZoomFrame | None = None
-    # Under ``box_refine``: the first frame's box in grey (uint8, never changed), which each
+    # Under ``box_refine``: the first frame's box in colour (uint8 BGR, never changed), which each
     # frame's box is matched against (None when off).
     first_patch: np.ndarray | None = None
 

@@ -35,9 +35,37 @@ def _frame(target_scale: float = 1.0, seed: int = 0) -> np.ndarray:
                           borderMode=cv2.BORDER_REFLECT)
 
 
-def test_the_first_patch_is_the_box_in_grey_at_its_stored_side() -> None:
-    patch = first_patch(_frame(), CENTER, SIZE)
-    assert patch.dtype == np.uint8 and patch.shape == (STORE_SIDE * 36 // 48, STORE_SIDE)
+def test_the_first_patch_is_the_box_in_colour_at_its_stored_side() -> None:
+    frame = _frame()
+    patch = first_patch(frame, CENTER, SIZE)
+    assert patch.dtype == np.uint8 and patch.shape == (STORE_SIDE * 36 // 48, STORE_SIDE, 3)
+    x0, y0 = round(CENTER[0] - 23.5), round(CENTER[1] - 17.5)
+    box_mean = frame[y0:y0 + 36, x0:x0 + 48].reshape(-1, 3).mean(axis=0)
+    np.testing.assert_allclose(patch.reshape(-1, 3).mean(axis=0), box_mean, atol=1.0)
+
+
+def test_a_target_of_the_same_grey_levels_in_other_colours_is_no_match() -> None:
+    # Adding d * (0.587, -0.114, 0) to B, G, R leaves the grey levels (0.114 B + 0.587 G +
+    # 0.299 R) as they are: a grey match would take the recoloured object for the target.
+    frame = _frame()
+    patch = first_patch(frame, CENTER, SIZE)
+    tint = (_texture(5, FRAME_WH)[..., :1].astype(np.float64) - 128.0) * 3.0
+    recoloured = np.clip(frame + tint * np.array([0.587, -0.114, 0.0]), 0, 255).round()
+    recoloured = recoloured.astype(np.uint8)
+    grey = cv2.cvtColor(recoloured, cv2.COLOR_BGR2GRAY).astype(int)
+    assert np.abs(grey - cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)).max() <= 1
+    assert match_box(recoloured, CENTER, SIZE, patch) is None
+    grey_patch = cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY)
+    assert match_box(recoloured, CENTER, SIZE, grey_patch) is not None
+
+
+def test_a_grey_patch_is_matched_in_grey() -> None:
+    # Older snapshots hold the first patch in grey.
+    frame = _frame()
+    grey_patch = cv2.cvtColor(first_patch(frame, CENTER, SIZE), cv2.COLOR_BGR2GRAY)
+    match = match_box(frame, CENTER + np.array([3.0, -2.0]), SIZE, grey_patch)
+    assert match is not None
+    np.testing.assert_allclose(match[0], CENTER, atol=0.75)
 
 
 @pytest.mark.parametrize("offset", [(0.0, 0.0), (4.0, -3.0), (-6.5, 2.0)])

@@ -55,8 +55,9 @@ def test_round_trip_restores_the_camera_zooms_frame() -> None:
     assert TargetState.from_bytes(_state().to_bytes()).zoom_frame is None
 
 
-def test_round_trip_restores_the_first_patch() -> None:
-    patch = np.arange(48, dtype=np.uint8).reshape(6, 8)
+@pytest.mark.parametrize("shape", [(6, 8, 3), (6, 8)])  # BGR, and grey as older snapshots hold
+def test_round_trip_restores_the_first_patch(shape: tuple[int, ...]) -> None:
+    patch = np.arange(int(np.prod(shape)), dtype=np.uint8).reshape(shape)
     restored = TargetState.from_bytes(_with(first_patch=patch).to_bytes())
     assert restored.first_patch is not None and restored.first_patch.dtype == np.uint8
     np.testing.assert_array_equal(restored.first_patch, patch)
@@ -130,8 +131,11 @@ def _with(**changes) -> TargetState:
         ({"zoom_frame": ZoomFrame(np.zeros((4, 5), np.uint8), 1.5)}, "zoom_factor"),
         ({"zoom_frame": ZoomFrame(np.zeros((4, 400), np.uint8), 1.0)}, "zoom_gray"),
         ({"first_patch": np.zeros((4, 5), np.float32)}, "first_patch"),
-        ({"first_patch": np.zeros((4, 5, 3), np.uint8)}, "first_patch"),
+        ({"first_patch": np.zeros((4, 5, 4), np.uint8)}, "first_patch"),
+        ({"first_patch": np.zeros((4, 5, 3, 1), np.uint8)}, "first_patch"),
+        ({"first_patch": np.zeros((0, 5, 3), np.uint8)}, "first_patch"),
         ({"first_patch": np.zeros((4, 200), np.uint8)}, "first_patch"),
+        ({"first_patch": np.zeros((4, 200, 3), np.uint8)}, "first_patch"),
     ],
 )
 def test_intact_bytes_of_an_impossible_state_are_refused(changes: dict, problem: str) -> None:
