@@ -40,7 +40,7 @@ MIN_CONTRAST = 1.0
 def first_patch(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> np.ndarray:
     """The BGR patch of the box (center, size) in ``frame``, its longer side ``STORE_SIDE``."""
     return _region_patch(frame, center, (float(size[0]), float(size[1])),
-                       _scaled_size(size, STORE_SIDE))[0]
+                         _scaled_size(size, STORE_SIDE))[0]
 
 
 def match_box(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: np.ndarray
