@@ -435,6 +435,13 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
               show_default=True,
               help="Of the real sequences, the share whose target changes its aspect over the "
                    "clip, as an object that turns.")
+@click.option("--recolour-share", type=float, default=0.0, show_default=True,
+              help="Of the real sequences, the share whose target and ground each take their "
+                   "own colour cast (per-channel gains): the same objects under other light.")
+@click.option("--camouflage-share", type=float, default=0.0, show_default=True,
+              help="Of the real sequences, the share whose target's mean colour moves 40 to "
+                   "90 % of the way to its ground's: targets hard to tell from what surrounds "
+                   "them.")
 @click.option("--iou-weight", type=float, default=1.0, show_default=True,
               help="Weight of the box (IoU) loss; the classification and quality losses "
                    "weigh 1. Above 1 the training leans on the size answer.")
@@ -448,8 +455,8 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
                lr_end: float, stop_after: int | None, resume: bool, init_from: Path | None,
                mix: str, crops: str, scale_jitter: float, precision: str,
                real_share: float, still_share: float, large_target_share: float,
-               aspect_change_share: float, iou_weight: float,
-               data_dir: Path | None, data_worker: bool) -> None:
+               aspect_change_share: float, recolour_share: float, camouflage_share: float,
+               iou_weight: float, data_dir: Path | None, data_worker: bool) -> None:
     """Train MT-Track on generated sequences into OUT (model.pt, resume.pt, log.jsonl).
 
     Runs on the CPU; OUT/model.pt is a checkpoint mtt-export takes. Interrupt and rerun to
@@ -470,7 +477,9 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
                       lr_end=lr_end, mix=mix, crops=crops, scale_jitter=scale_jitter,
                       precision=precision, real_share=real_share, still_share=still_share,
                       large_target_share=large_target_share,
-                      aspect_change_share=aspect_change_share, iou_weight=iou_weight,
+                      aspect_change_share=aspect_change_share,
+                      recolour_share=recolour_share, camouflage_share=camouflage_share,
+                      iou_weight=iou_weight,
                       data_dir=str(data_dir) if data_dir else "")
     start = _load(init_from, False) if init_from is not None else None
     train(cfg, out, resume=resume, log=lambda line: click.echo(line, err=True),

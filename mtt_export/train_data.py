@@ -84,6 +84,10 @@ class TrainConfig:
     # Of the real sequences, the share whose target changes its aspect (as an object that
     # turns does); random_real_spec's draw, so 0.3 replays the earlier phases.
     aspect_change_share: float = ASPECT_CHANGE_SHARE
+    # Of the real sequences, the share whose target and ground take other colours, and the
+    # share whose target's colour moves toward its ground's (low contrast).
+    recolour_share: float = 0.0
+    camouflage_share: float = 0.0
     # Weight of the IoU loss against the classification and quality losses (both weigh 1).
     iou_weight: float = 1.0
     data_dir: str = ""  # the real imagery's folder; "" is $MTT_HOME/data
@@ -97,9 +101,11 @@ class TrainConfig:
                              f"{self.still_share}: each in 0..1, together at most 1")
         if not 0.0 <= self.large_target_share <= 1.0:  # also false for nan
             raise InputError(f"--large-target-share {self.large_target_share}: must lie in 0..1")
-        if not 0.0 <= self.aspect_change_share <= 1.0:
-            raise InputError(f"--aspect-change-share {self.aspect_change_share}: must lie in "
-                             "0..1")
+        for flag, share in (("--aspect-change-share", self.aspect_change_share),
+                            ("--recolour-share", self.recolour_share),
+                            ("--camouflage-share", self.camouflage_share)):
+            if not 0.0 <= share <= 1.0:  # also false for nan
+                raise InputError(f"{flag} {share}: must lie in 0..1")
         if not 0.0 < self.iou_weight < math.inf:
             raise InputError(f"--iou-weight {self.iou_weight}: must be positive and finite")
         if self.large_target_share and not self.real_share:
@@ -213,7 +219,9 @@ class SequencePool:
                 else:
                     view = {}
                 return training_clip(self.rng, data_dir, frames=frames,
-                                     aspect_change_share=cfg.aspect_change_share, **view), None
+                                     aspect_change_share=cfg.aspect_change_share,
+                                     recolour_share=cfg.recolour_share,
+                                     camouflage_share=cfg.camouflage_share, **view), None
         return self._generated(), None
 
     def _generated(self) -> Clip:

@@ -367,6 +367,52 @@ def test_same_spec_same_clip_and_dark_frames_are_dark(tmp_path: Path) -> None:
     assert abs(float(a.frames[3].mean()) - 0.4 * GREY) < 6  # 40 % of the light, plus noise
 
 
+def _inner_mean(frame: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """The mean colour of the pixels fully inside ``box``."""
+    x0, y0 = int(np.ceil(box[0])), int(np.ceil(box[1]))
+    x1, y1 = int(np.floor(box[0] + box[2])), int(np.floor(box[1] + box[3]))
+    return frame[y0:y1, x0:x1].reshape(-1, 3).mean(axis=0)
+
+
+def test_recolour_changes_colours_only_and_by_the_drawn_gains(tmp_path: Path) -> None:
+    library = _library(tmp_path, other=False)
+    spec = RealClipSpec(frames=6, width=160, height=120, target_side=30.0, seed=3,
+                        camera_pan=10.0, distractor=True)
+    plain = compose(spec, library).clip
+    toned = compose(replace(spec, recolour=0.3), library).clip
+    # The geometry, the look-alike's path and the frame count are the plain clip's.
+    assert np.array_equal(plain.boxes, toned.boxes)
+    assert np.array_equal(plain.distractor_boxes, toned.distractor_boxes)
+    tone = np.random.default_rng(np.random.SeedSequence(3).spawn(8)[7])
+    target_gains = np.exp(tone.uniform(-0.3, 0.3, 3))
+    ground_gains = np.exp(tone.uniform(-0.3, 0.3, 3))
+    for t in (0, 5):
+        ground = toned.frames[t][:4, :4].reshape(-1, 3).mean(axis=0)
+        assert np.abs(ground - np.clip(GREY * ground_gains, 0, 255)).max() < 1.0
+        inside = _inner_mean(toned.frames[t], toned.boxes[t])
+        assert np.abs(inside - np.clip(np.array(MAGENTA) * target_gains, 0, 255)).max() < 1.0
+        # The look-alike takes the target's colour: it still looks alike.
+        alike = _inner_mean(toned.frames[t], toned.distractor_boxes[t])
+        assert np.abs(alike - inside).max() < 1.0
+
+
+def test_camouflage_moves_the_target_colour_toward_its_ground(tmp_path: Path) -> None:
+    library = _library(tmp_path, other=False)
+    spec = RealClipSpec(frames=4, width=160, height=120, target_side=30.0, seed=4)
+    for share in (0.5, 1.0):
+        clip = compose(replace(spec, camouflage=share), library).clip
+        inside = _inner_mean(clip.frames[0], clip.boxes[0])
+        expected = np.array(MAGENTA) + share * (GREY - np.array(MAGENTA))
+        assert np.abs(inside - expected).max() < 1.0, share
+        # The ground truth still holds: the ground is untouched, the box where it was.
+        assert np.array_equal(clip.boxes, compose(spec, library).clip.boxes)
+        assert np.abs(clip.frames[0][:4, :4].astype(float) - GREY).max() < 1.0
+    with pytest.raises(InputError, match="camouflage"):
+        replace(spec, camouflage=1.5)
+    with pytest.raises(InputError, match="recolour"):
+        replace(spec, recolour=float("nan"))
+
+
 def test_training_clip_fits_the_training_sampler(tmp_path: Path) -> None:
     pytest.importorskip("torch")
     from mtt_export.train_data import _pick_frames

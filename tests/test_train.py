@@ -145,6 +145,8 @@ def test_training_starts_from_the_given_network_and_leaves_it_alone(small_model,
     ({"scale_jitter": -0.1}, "--scale-jitter"),
     ({"aspect_change_share": 1.2}, "--aspect-change-share"),
     ({"aspect_change_share": float("nan")}, "--aspect-change-share"),
+    ({"recolour_share": 1.5}, "--recolour-share"),
+    ({"camouflage_share": float("nan")}, "--camouflage-share"),
     ({"iou_weight": 0.0}, "--iou-weight"),
     ({"iou_weight": float("inf")}, "--iou-weight"),
 ])
@@ -409,6 +411,34 @@ def test_the_aspect_change_share_sets_how_many_targets_turn_and_nothing_else() -
         b.target_side, b.target, b.background, b.motion, b.scale_change)
     with pytest.raises(InputError, match="aspect change share"):
         random_real_spec(np.random.default_rng(0), 12, 640, 360, seed=1, aspect_change_share=2)
+
+
+def test_tone_shares_add_recolour_and_camouflage_after_every_other_draw() -> None:
+    import dataclasses
+
+    from mtt_runtime.realdata.training import (
+        CAMOUFLAGE_RANGE,
+        RECOLOUR_RANGE,
+        random_real_spec,
+    )
+
+    def specs(**shares: float) -> list:
+        rng = np.random.default_rng(5)
+        return [random_real_spec(rng, 12, 640, 360, seed=1, **shares) for _ in range(100)]
+
+    plain, toned = specs(), specs(recolour_share=1.0, camouflage_share=1.0)
+    # Shares of 0 draw nothing more: the stream goes on as the earlier phases drew it.
+    assert specs(recolour_share=0.0, camouflage_share=0.0) == plain
+    assert all(s.recolour == 0.0 and s.camouflage == 0.0 for s in plain)
+    assert all(RECOLOUR_RANGE[0] <= s.recolour <= RECOLOUR_RANGE[1] for s in toned)
+    assert all(CAMOUFLAGE_RANGE[0] <= s.camouflage <= CAMOUFLAGE_RANGE[1] for s in toned)
+    # The first spec's other fields are drawn before the tones, so they are the plain one's.
+    assert dataclasses.replace(toned[0], recolour=0.0, camouflage=0.0) == plain[0]
+    some = specs(recolour_share=0.3)
+    assert 0.15 < np.mean([s.recolour > 0 for s in some]) < 0.45
+    assert all(s.camouflage == 0.0 for s in some)
+    with pytest.raises(InputError, match="camouflage share"):
+        random_real_spec(np.random.default_rng(0), 12, 640, 360, seed=1, camouflage_share=-1)
 
 
 def test_the_iou_weight_scales_the_box_loss_in_the_step_and_the_log(

@@ -62,7 +62,9 @@ VIEW_SHARE = (0.25, 1.0)
 # Candidate places for a crop target; the most textured wins (a flat patch of sky is no object).
 CROP_CANDIDATES = 8
 
-_STREAMS = ("background", "target", "path", "camera", "distractor", "occluder", "sensor")
+# "tone" is last: streams are spawned by index, so the others draw as they did before it.
+_STREAMS = ("background", "target", "path", "camera", "distractor", "occluder", "sensor",
+            "tone")
 
 
 @dataclass(frozen=True)
@@ -98,6 +100,8 @@ class RealClipSpec:
     darkness: float = 0.0
     occlusion: bool = False
     distractor: bool = False
+    recolour: float = 0.0
+    camouflage: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -119,6 +123,10 @@ class RealClipSpec:
             raise bad(f"darkness must be in [0, 1), got {self.darkness}")
         if not (math.isfinite(self.scale_change) and self.scale_change > -0.9):
             raise bad(f"scale_change must be > -0.9, got {self.scale_change}")
+        if not 0 <= self.recolour <= 1:  # also false for nan
+            raise bad(f"recolour must be in [0, 1], got {self.recolour}")
+        if not 0 <= self.camouflage <= 1:
+            raise bad(f"camouflage must be in [0, 1], got {self.camouflage}")
 
 
 @dataclass(eq=False)
@@ -402,6 +410,42 @@ def _sensor(spec: RealClipSpec, rng: np.random.Generator, frame: np.ndarray,
     return frame
 
 
+def _toned_texture(texture: np.ndarray, gains: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """A new premultiplied BGRA texture whose colours are ``gains`` * c + ``shift``, kept in
+    0..255 (both scaled by alpha, as the colours are)."""
+    alpha = texture[..., 3:4]
+    out = texture.copy()
+    out[..., :3] = np.clip(texture[..., :3] * gains.astype(np.float32)
+                           + alpha * shift.astype(np.float32), 0.0, 255.0 * alpha)
+    return out
+
+
+def _mean_colour(texture: np.ndarray) -> np.ndarray:
+    """The alpha-weighted mean colour of a premultiplied BGRA texture."""
+    weight = max(float(texture[..., 3].sum()), 1e-6)
+    return texture[..., :3].reshape(-1, 3).sum(axis=0, dtype=np.float64) / weight
+
+
+def _ground_colour(frame: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """The mean colour of ``frame`` under ``box`` (before anything is pasted there)."""
+    x, y, w, h = (float(v) for v in box)
+    fh, fw = frame.shape[:2]
+    x0, y0 = min(max(math.floor(x), 0), fw - 1), min(max(math.floor(y), 0), fh - 1)
+    x1, y1 = max(min(math.ceil(x + w), fw), x0 + 1), max(min(math.ceil(y + h), fh), y0 + 1)
+    return frame[y0:y1, x0:x1].reshape(-1, 3).mean(axis=0, dtype=np.float64)
+
+
+def _toned_layers(spec: RealClipSpec, target_gains: np.ndarray, ground: np.ndarray,
+                  layers: list[Layer], objects: tuple[Layer, ...]) -> list[Layer]:
+    """``layers`` with the target and its look-alike (``objects``, target first) recoloured
+    by ``target_gains`` and moved toward the ``ground`` colour by ``spec.camouflage``."""
+    target_mean = _mean_colour(objects[0].texture) * target_gains
+    shift = spec.camouflage * (ground - target_mean)
+    toned = {id(layer): Layer(_toned_texture(layer.texture, target_gains, shift), layer.boxes)
+             for layer in objects}
+    return [toned.get(id(layer), layer) for layer in layers]
+
+
 def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
     """Compose the clip ``spec`` describes from ``library``'s files (deterministic for a given
     spec and split; see the module docstring)."""
@@ -427,8 +471,14 @@ def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
                               shake, margin, sources) if spec.distractor else None)
     occluder = (_occluder(spec, rngs["occluder"], library, look, sizes, boxes, sources)
                 if spec.occlusion else None)
-    layers = [layer for layer in (distractor, Layer(look.texture, boxes), occluder)
-              if layer is not None]
+    target_layer = Layer(look.texture, boxes)
+    layers = [layer for layer in (distractor, target_layer, occluder) if layer is not None]
+    # Drawn only when asked for, so that clips without them compose as they always did.
+    toned = spec.recolour > 0 or spec.camouflage > 0
+    if toned:
+        tone = rngs["tone"]
+        target_gains = np.exp(tone.uniform(-spec.recolour, spec.recolour, 3))
+        ground_gains = np.exp(tone.uniform(-spec.recolour, spec.recolour, 3))
 
     # The background, through the camera: the view drifts with the pan, and the shake moves
     # background and target alike.
@@ -447,6 +497,12 @@ def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
         if len(backgrounds) > 1 and t > 0:
             reduced = _reduced(backgrounds[t], scales)[0]
         frame = _render_view(reduced, view_scales[t], centres[t] / ratio[t], (width, height))
+        if toned:
+            frame = cv2.transform(frame, np.diag(ground_gains))
+            if t == 0:
+                objects = (target_layer,) if distractor is None else (target_layer, distractor)
+                layers = _toned_layers(spec, target_gains, _ground_colour(frame, boxes[0]),
+                                       layers, objects)
         paste_layers(frame, layers, t)
         if blur_directions is not None and t > 0:
             kernel = _blur_kernel(spec.motion_blur, blur_directions[t])

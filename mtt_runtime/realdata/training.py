@@ -8,6 +8,7 @@ split and kept, so that decoded photographs are reused from clip to clip.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -27,6 +28,9 @@ _LIBRARIES: dict[tuple[Path, str], SourceLibrary] = {}
 # repeats a suite's random draws (their source files differ too: other splits).
 REAL_TRAIN_SEEDS = range(1_000_000, 2**31)
 ASPECT_CHANGE_SHARE = 0.3  # of random real clips, those whose target turns (its aspect changes)
+# Strengths drawn for a recoloured clip (log gain per channel) and a camouflaged one.
+RECOLOUR_RANGE = (0.05, 0.35)
+CAMOUFLAGE_RANGE = (0.4, 0.9)
 
 
 def training_library(data_dir: str | os.PathLike[str] | None = None,
@@ -41,19 +45,25 @@ def training_library(data_dir: str | os.PathLike[str] | None = None,
 def random_real_spec(rng: np.random.Generator, frames: int, width: int, height: int,
                      seed: int, max_side_share: float = 0.28,
                      min_side_share: float = 0.0,
-                     aspect_change_share: float = ASPECT_CHANGE_SHARE) -> RealClipSpec:
+                     aspect_change_share: float = ASPECT_CHANGE_SHARE,
+                     recolour_share: float = 0.0,
+                     camouflage_share: float = 0.0) -> RealClipSpec:
     """A random mix of the conditions the real suites test (sizes as a UAV sees them, from
     ``min_side_share`` (at least 8 px) up to ``max_side_share`` of the frame's short side;
-    ``aspect_change_share`` of the targets change their aspect, as an object that turns)."""
-    if not 0.0 <= aspect_change_share <= 1.0:
-        raise InputError(f"aspect change share {aspect_change_share}: must lie in 0..1")
+    ``aspect_change_share`` of the targets change their aspect, as an object that turns;
+    ``recolour_share`` of the clips recolour target and ground, ``camouflage_share`` move the
+    target's colour toward its ground's)."""
+    for what, share in (("aspect change", aspect_change_share), ("recolour", recolour_share),
+                        ("camouflage", camouflage_share)):
+        if not 0.0 <= share <= 1.0:
+            raise InputError(f"{what} share {share}: must lie in 0..1")
     if not 0.0 <= min_side_share <= max_side_share:
         raise InputError(f"target side shares {min_side_share}..{max_side_share}: need "
                          "0 <= min <= max")
     short = min(width, height)
     side = float(np.exp(rng.uniform(np.log(max(8.0, min_side_share * short)),
                                     np.log(max_side_share * short))))
-    return RealClipSpec(
+    spec = RealClipSpec(
         frames=frames, width=width, height=height, target_side=side,
         target=str(rng.choice(["cutout", "cutout", "crop"])),
         background="video" if rng.random() < 0.2 else "image",
@@ -71,19 +81,28 @@ def random_real_spec(rng: np.random.Generator, frames: int, width: int, height: 
         distractor=bool(rng.random() < 0.5),
         seed=seed,
     )
+    # Drawn after the rest and only when asked for, so that shares of 0 replay earlier phases.
+    tones: dict[str, float] = {}
+    if recolour_share and rng.random() < recolour_share:
+        tones["recolour"] = float(rng.uniform(*RECOLOUR_RANGE))
+    if camouflage_share and rng.random() < camouflage_share:
+        tones["camouflage"] = float(rng.uniform(*CAMOUFLAGE_RANGE))
+    return dataclasses.replace(spec, **tones) if tones else spec
 
 
 def training_clip(rng: np.random.Generator, data_dir: str | os.PathLike[str] | None = None,
                   split: str = TRAIN, frames: int = 80, width: int = 640,
                   height: int = 360, max_side_share: float = 0.28,
                   min_side_share: float = 0.0,
-                  aspect_change_share: float = ASPECT_CHANGE_SHARE) -> Clip:
+                  aspect_change_share: float = ASPECT_CHANGE_SHARE,
+                  recolour_share: float = 0.0, camouflage_share: float = 0.0) -> Clip:
     """A random real-imagery clip from ``split`` (default train) of the data folder."""
     library = training_library(data_dir, split)
     for _ in range(100):
         seed = int(rng.integers(REAL_TRAIN_SEEDS.start, REAL_TRAIN_SEEDS.stop))
         spec = random_real_spec(rng, frames, width, height, seed, max_side_share,
-                                min_side_share, aspect_change_share)
+                                min_side_share, aspect_change_share, recolour_share,
+                                camouflage_share)
         try:
             return compose(spec, library).clip
         except MttError:  # a spec that cannot be composed here: draw another
