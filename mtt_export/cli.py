@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -388,6 +390,13 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
 
 
 # ---------------------------------------------------------------------------------------------
+def _share_option(flag: str, what: str, default: float = 0.0
+                  ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """A ``--...-share`` option of mtt-train: a share of the real training sequences."""
+    return click.option(flag, type=float, default=default, show_default=True,
+                        help=f"Of the real sequences, {what}")
+
+
 @click.command("mtt-train", cls=MttCommand)
 @click.argument("out", type=click.Path(file_okay=False, path_type=Path))
 @click.option("--steps", default=2000, show_default=True, help="SGD steps.")
@@ -427,21 +436,18 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
 @click.option("--still-share", type=float, default=0.0, show_default=True,
               help="Share of still pairs: one real photograph seen twice, the second view "
                    "under a random similarity and photometric change.")
-@click.option("--large-target-share", type=float, default=0.0, show_default=True,
-              help="Of the real sequences, the share that shows a large target (a fifth to two "
-                   "thirds of the short side) in a 176x144 frame, where the search crop "
-                   "reaches far past the frame.")
-@click.option("--aspect-change-share", type=float, default=ASPECT_CHANGE_SHARE,
-              show_default=True,
-              help="Of the real sequences, the share whose target changes its aspect over the "
-                   "clip, as an object that turns.")
-@click.option("--recolour-share", type=float, default=0.0, show_default=True,
-              help="Of the real sequences, the share whose target and ground each take their "
-                   "own colour cast (per-channel gains): the same objects under other light.")
-@click.option("--camouflage-share", type=float, default=0.0, show_default=True,
-              help="Of the real sequences, the share whose target's mean colour moves 40 to "
-                   "90 % of the way to its ground's: targets hard to tell from what surrounds "
-                   "them.")
+@_share_option("--large-target-share",
+               "the share that shows a large target (a fifth to two thirds of the short side) "
+               "in a 176x144 frame, where the search crop reaches far past the frame.")
+@_share_option("--aspect-change-share",
+               "the share whose target changes its aspect over the clip, as an object that "
+               "turns.", default=ASPECT_CHANGE_SHARE)
+@_share_option("--recolour-share",
+               "the share whose target and ground each take their own colour cast "
+               "(per-channel gains): the same objects under other light.")
+@_share_option("--camouflage-share",
+               "the share whose target's mean colour moves 40 to 90 % of the way to its "
+               "ground's: targets hard to tell from what surrounds them.")
 @click.option("--iou-weight", type=float, default=1.0, show_default=True,
               help="Weight of the box (IoU) loss; the classification and quality losses "
                    "weigh 1. Above 1 the training leans on the size answer.")
