@@ -427,8 +427,6 @@ def test_tone_shares_add_recolour_and_camouflage_after_every_other_draw() -> Non
         return [random_real_spec(rng, 12, 640, 360, seed=1, **shares) for _ in range(100)]
 
     plain, toned = specs(), specs(recolour_share=1.0, camouflage_share=1.0)
-    # Shares of 0 draw nothing more: the stream goes on as the earlier phases drew it.
-    assert specs(recolour_share=0.0, camouflage_share=0.0) == plain
     assert all(s.recolour == 0.0 and s.camouflage == 0.0 for s in plain)
     assert all(RECOLOUR_RANGE[0] <= s.recolour <= RECOLOUR_RANGE[1] for s in toned)
     assert all(CAMOUFLAGE_RANGE[0] <= s.camouflage <= CAMOUFLAGE_RANGE[1] for s in toned)

@@ -435,15 +435,13 @@ def _ground_colour(frame: np.ndarray, box: np.ndarray) -> np.ndarray:
     return frame[y0:y1, x0:x1].reshape(-1, 3).mean(axis=0, dtype=np.float64)
 
 
-def _toned_layers(spec: RealClipSpec, target_gains: np.ndarray, ground: np.ndarray,
-                  layers: list[Layer], objects: tuple[Layer, ...]) -> list[Layer]:
-    """``layers`` with the target and its look-alike (``objects``, target first) recoloured
-    by ``target_gains`` and moved toward the ``ground`` colour by ``spec.camouflage``."""
-    target_mean = _mean_colour(objects[0].texture) * target_gains
-    shift = spec.camouflage * (ground - target_mean)
-    toned = {id(layer): Layer(_toned_texture(layer.texture, target_gains, shift), layer.boxes)
-             for layer in objects}
-    return [toned.get(id(layer), layer) for layer in layers]
+def _draw_tones(spec: RealClipSpec, rng: np.random.Generator
+                ) -> tuple[np.ndarray, np.ndarray | None]:
+    """(the target's per-channel gains, the ground's or None where the ground keeps its
+    colours); both drawn whenever either tone is asked for, so each draws alike."""
+    target_gains = np.exp(rng.uniform(-spec.recolour, spec.recolour, 3))
+    ground_gains = np.exp(rng.uniform(-spec.recolour, spec.recolour, 3))
+    return target_gains, ground_gains if spec.recolour > 0 else None
 
 
 def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
@@ -471,14 +469,7 @@ def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
                               shake, margin, sources) if spec.distractor else None)
     occluder = (_occluder(spec, rngs["occluder"], library, look, sizes, boxes, sources)
                 if spec.occlusion else None)
-    target_layer = Layer(look.texture, boxes)
-    layers = [layer for layer in (distractor, target_layer, occluder) if layer is not None]
-    # Drawn only when asked for, so that clips without them compose as they always did.
-    toned = spec.recolour > 0 or spec.camouflage > 0
-    if toned:
-        tone = rngs["tone"]
-        target_gains = np.exp(tone.uniform(-spec.recolour, spec.recolour, 3))
-        ground_gains = np.exp(tone.uniform(-spec.recolour, spec.recolour, 3))
+    target_texture = look.texture
 
     # The background, through the camera: the view drifts with the pan, and the shake moves
     # background and target alike.
@@ -492,17 +483,33 @@ def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
     gains = (1.0 - spec.illumination_change * _ramp(frames_n)) * (1.0 - spec.darkness)
     blur_directions = _motion_directions(boxes) if spec.motion_blur > 0 else None
 
+    # Drawn only when asked for, so that clips without them compose as they always did.
+    ground_tint: np.ndarray | None = None  # the ground's gains as a colour matrix
+    if spec.recolour > 0 or spec.camouflage > 0:
+        target_gains, ground_gains = _draw_tones(spec, rngs["tone"])
+        shift = np.zeros(3)
+        if spec.camouflage > 0:
+            first = _render_view(reduced, view_scales[0], centres[0] / ratio[0], (width, height))
+            ground = _ground_colour(first, boxes[0])
+            if ground_gains is not None:
+                ground = ground * ground_gains
+            shift = spec.camouflage * (ground - _mean_colour(target_texture) * target_gains)
+        target_texture = _toned_texture(target_texture, target_gains, shift)
+        if distractor is not None:  # the look-alike keeps looking like the target
+            distractor = Layer(_toned_texture(distractor.texture, target_gains, shift),
+                               distractor.boxes)
+        if ground_gains is not None:
+            ground_tint = np.diag(ground_gains)
+    layers = [layer for layer in (distractor, Layer(target_texture, boxes), occluder)
+              if layer is not None]
+
     frames: list[np.ndarray] = []
     for t in range(frames_n):
         if len(backgrounds) > 1 and t > 0:
             reduced = _reduced(backgrounds[t], scales)[0]
         frame = _render_view(reduced, view_scales[t], centres[t] / ratio[t], (width, height))
-        if toned:
-            frame = cv2.transform(frame, np.diag(ground_gains))
-            if t == 0:
-                objects = (target_layer,) if distractor is None else (target_layer, distractor)
-                layers = _toned_layers(spec, target_gains, _ground_colour(frame, boxes[0]),
-                                       layers, objects)
+        if ground_tint is not None:
+            frame = cv2.transform(frame, ground_tint)
         paste_layers(frame, layers, t)
         if blur_directions is not None and t > 0:
             kernel = _blur_kernel(spec.motion_blur, blur_directions[t])
