@@ -448,6 +448,10 @@ def _share_option(flag: str, what: str, default: float = 0.0
 @_share_option("--camouflage-share",
                "the share whose target's mean colour moves 40 to 90 % of the way to its "
                "ground's: targets hard to tell from what surrounds them.")
+@click.option("--train-only-sources/--no-train-only-sources", default=False, show_default=True,
+              help="Draw the real sequences from the train-only packages as well (more "
+                   "photographs; make data's summary lists them). Off replays the phases "
+                   "trained before they were added.")
 @click.option("--iou-weight", type=float, default=1.0, show_default=True,
               help="Weight of the box (IoU) loss; the classification and quality losses "
                    "weigh 1. Above 1 the training leans on the size answer.")
@@ -462,7 +466,8 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
                mix: str, crops: str, scale_jitter: float, precision: str,
                real_share: float, still_share: float, large_target_share: float,
                aspect_change_share: float, recolour_share: float, camouflage_share: float,
-               iou_weight: float, data_dir: Path | None, data_worker: bool) -> None:
+               train_only_sources: bool, iou_weight: float, data_dir: Path | None,
+               data_worker: bool) -> None:
     """Train MT-Track on generated sequences into OUT (model.pt, resume.pt, log.jsonl).
 
     Runs on the CPU; OUT/model.pt is a checkpoint mtt-export takes. Interrupt and rerun to
@@ -485,7 +490,7 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
                       large_target_share=large_target_share,
                       aspect_change_share=aspect_change_share,
                       recolour_share=recolour_share, camouflage_share=camouflage_share,
-                      iou_weight=iou_weight,
+                      train_only_sources=train_only_sources, iou_weight=iou_weight,
                       data_dir=str(data_dir) if data_dir else "")
     start = _load(init_from, False) if init_from is not None else None
     train(cfg, out, resume=resume, log=lambda line: click.echo(line, err=True),

@@ -88,6 +88,9 @@ class TrainConfig:
     # share whose target's colour moves toward its ground's (low contrast).
     recolour_share: float = 0.0
     camouflage_share: float = 0.0
+    # Draw the real sequences from the train-only packages too (more photographs); off
+    # replays the phases trained before those packages were added.
+    train_only_sources: bool = False
     # Weight of the IoU loss against the classification and quality losses (both weigh 1).
     iou_weight: float = 1.0
     data_dir: str = ""  # the real imagery's folder; "" is $MTT_HOME/data
@@ -203,7 +206,8 @@ class SequencePool:
             kind = self.rng.random()
             data_dir = cfg.data_dir or None
             if kind < cfg.still_share:
-                pair = training_still_pair(self.rng, data_dir)
+                pair = training_still_pair(self.rng, data_dir,
+                                           wide=cfg.train_only_sources)
                 return still_clip(pair, cfg.previous_frames + 2), np.array([0])
             if kind < cfg.still_share + cfg.real_share:
                 # Half as long as the generated ones: a real clip costs a few times more to make.
@@ -221,7 +225,8 @@ class SequencePool:
                 return training_clip(self.rng, data_dir, frames=frames,
                                      aspect_change_share=cfg.aspect_change_share,
                                      recolour_share=cfg.recolour_share,
-                                     camouflage_share=cfg.camouflage_share, **view), None
+                                     camouflage_share=cfg.camouflage_share,
+                                     wide=cfg.train_only_sources, **view), None
         return self._generated(), None
 
     def _generated(self) -> Clip:

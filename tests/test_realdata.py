@@ -26,8 +26,14 @@ from mtt_runtime.realdata.fetch import DebInfo, FetchError, fetch
 from mtt_runtime.realdata.library import SourceLibrary
 from mtt_runtime.realdata.licenses import license_for, parse_copyright
 from mtt_runtime.realdata.manifest import DataFile, read_manifest
-from mtt_runtime.realdata.packages import CHOSEN_PACKAGES, PackageSource, is_held_out
-from mtt_runtime.realdata.split import SPLITS, assign_splits, files_of_split
+from mtt_runtime.realdata.packages import (
+    CHOSEN_PACKAGES,
+    TRAIN_ONLY_PACKAGES,
+    PackageSource,
+    is_held_out,
+    package_by_name,
+)
+from mtt_runtime.realdata.split import SPLITS, assign_splits, files_of_split, split_by_hash
 from mtt_runtime.realdata.stills import still_pair_from_photo
 
 PACKAGE = "fake-imagery"
@@ -254,6 +260,28 @@ def test_split_by_source_is_a_fixed_partition() -> None:
     bumped = [_entry(f.package, f.path, f.kind, version="2") for f in files]
     again = assign_splits(bumped + more)
     assert all(again[f.file] == splits[f.file] for f in files if f.kind != "video")
+
+
+def test_train_only_package_adds_to_train_and_moves_nothing_else() -> None:
+    files = [_entry(f"pkg{i % 3}", f"usr/share/img/{i}.jpg") for i in range(300)]
+    files += [_entry("vids", f"v{i}.avi", "video") for i in range(4)]
+    before = assign_splits(files, train_only=())
+    extra = [_entry("extra", f"{i}.jpg") for i in range(100)]
+    extra += [_entry("extra", f"clip{i}.mp4", "video") for i in range(3)]
+    after = assign_splits(files + extra, train_only={"extra"})
+    assert all(after[f.file] == "train" for f in extra)
+    assert all(after[f.file] == before[f.file] for f in files)  # videos' ranks included
+    # Without the flag the same package would reach val and test.
+    plain = assign_splits(files + extra, train_only=())
+    assert {plain[f.file] for f in extra} == {"train", "val", "test"}
+
+
+def test_shipped_train_only_packages_are_photographs_for_training() -> None:
+    assert {"lomiri-wallpapers-16.04", "lomiri-wallpapers-20.04"} <= TRAIN_ONLY_PACKAGES
+    for name in TRAIN_ONLY_PACKAGES:
+        source = package_by_name(name)
+        assert source is not None and source.train_only and source.kinds == ("image",)
+    assert all(not p.train_only for p in CHOSEN_PACKAGES if p.name not in TRAIN_ONLY_PACKAGES)
 
 
 # -- composed clips -----------------------------------------------------------------------------
@@ -515,3 +543,26 @@ def test_real_suites_draw_their_own_seeds_below_trainings() -> None:
 def test_split_reads_the_manifest_or_says_make_data(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="make data"):
         read_manifest(tmp_path)
+
+
+def test_training_draws_train_only_packages_only_when_asked(tmp_path: Path) -> None:
+    from mtt_runtime.realdata.manifest import DataManifest, write_manifest
+    from mtt_runtime.realdata.training import training_library
+
+    def photo(package: str, name: str) -> DataFile:
+        path = tmp_path / package / name
+        path.parent.mkdir(exist_ok=True)
+        cv2.imwrite(str(path), np.full((40, 60, 3), 90, np.uint8))
+        return DataFile(file=f"{package}/{name}", package=package, version="1", path=name,
+                        license="x", sha256="0" * 64, kind="image", size=path.stat().st_size,
+                        width=60, height=40, frames=0, category="c")
+
+    wide_only = sorted(TRAIN_ONLY_PACKAGES)[0]
+    # Paths whose hash puts them in train, so that both libraries hold the plain one.
+    plain = next(photo("plain", f"{i}.png") for i in range(100)
+                 if split_by_hash("plain", f"{i}.png") == "train")
+    extra = photo(wide_only, "x.png")
+    write_manifest(DataManifest({}, [plain, extra]), tmp_path)
+    assert [f.file for f in training_library(tmp_path).images] == [plain.file]
+    assert ({f.file for f in training_library(tmp_path, wide=True).images}
+            == {plain.file, extra.file})

@@ -46,6 +46,8 @@ class PackageSource:
         :func:`looks_photographic`), for a package that mixes photographs and clip-art.
     source_paths: (installed prefix, upstream prefix) pairs that turn an installed path into
         the upstream path that the copyright file's ``Files:`` patterns name.
+    train_only: every file goes to the train split, so that adding the package widens
+        training and leaves the validation and test suites exactly as they were.
     """
 
     name: str
@@ -55,6 +57,7 @@ class PackageSource:
     kinds: tuple[str, ...] = KINDS
     photographic_cutouts: bool = False
     source_paths: tuple[tuple[str, str], ...] = ()
+    train_only: bool = False
 
     def takes(self, path: str) -> bool:
         return any(fnmatch.fnmatchcase(path, p) for p in self.members) and not any(
@@ -98,6 +101,15 @@ _PLASMA_PHOTOS = (
     "Grey", "Kite", "OneStandsOut", "Path", "summer_1am",
 )
 _STAMPS = "usr/share/tuxpaint/stamps/"
+# Photographs only: umang (16.04) and three of the four 20.04 wallpapers are renders.
+_LOMIRI_16_PHOTOS = (
+    "Bridge_by_Sander_Klootwijk", "Dragonfly_by_Bolly", "Picture_0B_by_freespace",
+    "Picture_1A_by_freespace", "Wine_by_Jakkub_Mede", "aitzgorri_by_Aitzol_Berasategi",
+    "analogpattern_by_Peter_Nerlich", "free_by_Peter_Nerlich", "friends_by_Aitzol_Berasategi",
+    "greentock_by_Peter_Nerlich", "life_by_Aitzol_Berasategi",
+    "picosdeeuropa_by_Aitzol_Berasategi", "seeding_by_Clements_Engelhardt",
+    "sunset_by_Aitzol_Berasategi",
+)
 
 CHOSEN_PACKAGES: tuple[PackageSource, ...] = (
     PackageSource(
@@ -173,10 +185,31 @@ CHOSEN_PACKAGES: tuple[PackageSource, ...] = (
         kinds=(IMAGE,),
         source_paths=(("usr/share/matplotlib/", "lib/matplotlib/"),),
     ),
+    PackageSource(
+        "lomiri-wallpapers-16.04",
+        "14 photographs (mountains, a stream in a forest, dandelions, a fig, brushes, a "
+        "clock) as backgrounds and crops, for training only; its one render is left out",
+        members=tuple(f"usr/share/backgrounds/{n}.jpg" for n in _LOMIRI_16_PHOTOS),
+        kinds=(IMAGE,),
+        source_paths=(("usr/share/backgrounds/", "16.04/"),),
+        train_only=True,
+    ),
+    PackageSource(
+        "lomiri-wallpapers-20.04",
+        "a photograph of a nuthatch on a tree trunk, for training only; the package's three "
+        "renders are left out",
+        members=("usr/share/backgrounds/Kleiber_by_Lukas_Baubkus.jpg",),
+        kinds=(IMAGE,),
+        source_paths=(("usr/share/backgrounds/", "20.04/"),),
+        train_only=True,
+    ),
 )
 
-# Looked at and not taken: gnome-backgrounds (3D renders and patterns, no photograph) and
-# marble-data (documentation screenshots only).
+# Packages whose files all go to the train split (see PackageSource.train_only).
+TRAIN_ONLY_PACKAGES: frozenset[str] = frozenset(p.name for p in CHOSEN_PACKAGES if p.train_only)
+
+# Looked at and not taken: gnome-backgrounds (3D renders and patterns, no photograph),
+# ukui-wallpapers (renders only) and marble-data (documentation screenshots only).
 
 
 def is_held_out(name: str) -> bool:

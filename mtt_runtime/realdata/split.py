@@ -9,18 +9,20 @@ on the package name and the path inside the package (not the version, not the ot
   a file that was already assigned.
 * videos (a handful): sorted by that same hash, the first ``ceil(0.15 n)`` are test, the next
   ``ceil(0.15 n)`` val, the rest train, so that each split has one as long as there are three.
+* every file of a train-only package (:data:`TRAIN_ONLY_PACKAGES`) is train, and its videos
+  take no rank: such a package adds to training and leaves val and test as they were.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 
 from mtt_runtime.errors import InputError
 
 from .manifest import DataFile
-from .packages import VIDEO
+from .packages import TRAIN_ONLY_PACKAGES, VIDEO
 
 TRAIN, VAL, TEST = "train", "val", "test"
 SPLITS: tuple[str, ...] = (TRAIN, VAL, TEST)
@@ -39,11 +41,15 @@ def split_by_hash(package: str, path: str) -> str:
     return TEST if u < TEST_SHARE else VAL if u < TEST_SHARE + VAL_SHARE else TRAIN
 
 
-def assign_splits(files: Iterable[DataFile]) -> dict[str, str]:
-    """``DataFile.file`` -> split for every file (see the module docstring)."""
+def assign_splits(files: Iterable[DataFile],
+                  train_only: Collection[str] = TRAIN_ONLY_PACKAGES) -> dict[str, str]:
+    """``DataFile.file`` -> split for every file (see the module docstring); ``train_only``
+    names the packages whose files all go to train."""
     files = list(files)
-    splits = {f.file: split_by_hash(f.package, f.path) for f in files if f.kind != VIDEO}
-    videos = sorted((f for f in files if f.kind == VIDEO),
+    splits = {f.file: TRAIN for f in files if f.package in train_only}
+    ranked = [f for f in files if f.package not in train_only]
+    splits |= {f.file: split_by_hash(f.package, f.path) for f in ranked if f.kind != VIDEO}
+    videos = sorted((f for f in ranked if f.kind == VIDEO),
                     key=lambda f: (source_hash(f.package, f.path), f.file))
     n_test = math.ceil(TEST_SHARE * len(videos))
     n_val = math.ceil(VAL_SHARE * len(videos))

@@ -3,7 +3,9 @@
 ``training_clip`` returns the same :class:`~mtt_runtime.synthetic.Clip` that
 ``synthetic.generate_clip`` does (frames, boxes, visibility through ``drawn_boxes``), so a
 sampler of generated clips takes it as it is. Libraries are opened once per data folder and
-split and kept, so that decoded photographs are reused from clip to clip.
+split and kept, so that decoded photographs are reused from clip to clip. The train-only
+packages' files are drawn only when asked for (``wide``), so that the phases trained before
+those packages were added draw as they did.
 """
 
 from __future__ import annotations
@@ -20,10 +22,11 @@ from mtt_runtime.synthetic.clips import Clip
 from .compose import RealClipSpec, compose
 from .library import SourceLibrary, open_library
 from .manifest import default_data_dir
+from .packages import TRAIN_ONLY_PACKAGES
 from .split import TRAIN
 from .stills import StillPair, still_pair_from_photo
 
-_LIBRARIES: dict[tuple[Path, str], SourceLibrary] = {}
+_LIBRARIES: dict[tuple[Path, str, bool], SourceLibrary] = {}
 # Seeds of training clips; the real suites use seeds below this, so that no training clip
 # repeats a suite's random draws (their source files differ too: other splits).
 REAL_TRAIN_SEEDS = range(1_000_000, 2**31)
@@ -34,11 +37,19 @@ CAMOUFLAGE_RANGE = (0.4, 0.9)
 
 
 def training_library(data_dir: str | os.PathLike[str] | None = None,
-                     split: str = TRAIN) -> SourceLibrary:
-    """The split's library, opened on first use (one-line error without ``make data``)."""
-    key = (Path(data_dir) if data_dir is not None else default_data_dir(), split)
+                     split: str = TRAIN, wide: bool = False) -> SourceLibrary:
+    """The split's library, opened on first use (one-line error without ``make data``);
+    without ``wide``, the train-only packages' files are left out."""
+    key = (Path(data_dir) if data_dir is not None else default_data_dir(), split, wide)
     if key not in _LIBRARIES:
-        _LIBRARIES[key] = open_library(key[0], split)
+        library = open_library(key[0], split)
+        if not wide:
+            def kept(files: list) -> list:
+                return [f for f in files if f.package not in TRAIN_ONLY_PACKAGES]
+            library = dataclasses.replace(library, images=kept(library.images),
+                                          videos=kept(library.videos),
+                                          cutouts=kept(library.cutouts))
+        _LIBRARIES[key] = library
     return _LIBRARIES[key]
 
 
@@ -95,9 +106,11 @@ def training_clip(rng: np.random.Generator, data_dir: str | os.PathLike[str] | N
                   height: int = 360, max_side_share: float = 0.28,
                   min_side_share: float = 0.0,
                   aspect_change_share: float = ASPECT_CHANGE_SHARE,
-                  recolour_share: float = 0.0, camouflage_share: float = 0.0) -> Clip:
-    """A random real-imagery clip from ``split`` (default train) of the data folder."""
-    library = training_library(data_dir, split)
+                  recolour_share: float = 0.0, camouflage_share: float = 0.0,
+                  wide: bool = False) -> Clip:
+    """A random real-imagery clip from ``split`` (default train) of the data folder
+    (``wide``: the train-only packages too)."""
+    library = training_library(data_dir, split, wide)
     for _ in range(100):
         seed = int(rng.integers(REAL_TRAIN_SEEDS.start, REAL_TRAIN_SEEDS.stop))
         spec = random_real_spec(rng, frames, width, height, seed, max_side_share,
@@ -112,9 +125,11 @@ def training_clip(rng: np.random.Generator, data_dir: str | os.PathLike[str] | N
 
 def training_still_pair(rng: np.random.Generator,
                         data_dir: str | os.PathLike[str] | None = None, split: str = TRAIN,
-                        size: tuple[int, int] = (640, 360)) -> StillPair:
-    """A random still pair from a photograph of ``split`` (default train)."""
-    library = training_library(data_dir, split)
+                        size: tuple[int, int] = (640, 360),
+                        wide: bool = False) -> StillPair:
+    """A random still pair from a photograph of ``split`` (default train; ``wide``: the
+    train-only packages too)."""
+    library = training_library(data_dir, split, wide)
     if not library.images:
         raise InputError(f"no image in the {split} split of {library.data_dir}")
     entry = library.images[int(rng.integers(len(library.images)))]
