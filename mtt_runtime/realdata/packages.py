@@ -111,6 +111,14 @@ _LOMIRI_16_PHOTOS = (
     "sunset_by_Aitzol_Berasategi",
 )
 
+
+def _photographs(name: str, reason: str, members: tuple[str, ...], installed: str,
+                 upstream: str, train_only: bool = False) -> PackageSource:
+    """A package that gives photographs only, its files under one installed prefix."""
+    return PackageSource(name, reason, members=members, kinds=(IMAGE,),
+                         source_paths=((installed, upstream),), train_only=train_only)
+
+
 CHOSEN_PACKAGES: tuple[PackageSource, ...] = (
     PackageSource(
         "opencv-doc",
@@ -128,23 +136,21 @@ CHOSEN_PACKAGES: tuple[PackageSource, ...] = (
         source_paths=(("usr/share/doc/opencv-doc/examples/", "samples/"),
                       ("usr/share/doc/opencv-doc/opencv4/html/", "doc/")),
     ),
-    PackageSource(
+    _photographs(
         "mate-backgrounds",
         "12 nature photographs (meadow, dune, flowers, water, wood) as backgrounds; its "
         "abstract and logo wallpapers are left out",
-        members=tuple(f"usr/share/backgrounds/mate/nature/{n}.jpg" for n in _MATE_PHOTOS),
-        kinds=(IMAGE,),
-        source_paths=(("usr/share/backgrounds/mate/", ""),),
+        tuple(f"usr/share/backgrounds/mate/nature/{n}.jpg" for n in _MATE_PHOTOS),
+        "usr/share/backgrounds/mate/", "",
     ),
-    PackageSource(
+    _photographs(
         "plasma-workspace-wallpapers",
         "11 high-resolution photographs (lakes, boats, a forest path, moss seen from above), "
         "one file per picture; its rendered wallpapers are left out",
-        members=tuple(
+        tuple(
             f"usr/share/wallpapers/{n}/contents/images/2560x1600.jpg" for n in _PLASMA_PHOTOS
         ),
-        kinds=(IMAGE,),
-        source_paths=(("usr/share/", ""),),
+        "usr/share/", "",
     ),
     PackageSource(
         "tuxpaint-stamps-default",
@@ -160,48 +166,41 @@ CHOSEN_PACKAGES: tuple[PackageSource, ...] = (
         photographic_cutouts=True,
         source_paths=((_STAMPS, "stamps/"),),
     ),
-    PackageSource(
+    _photographs(
         "marble-qt-data",
         "orbital imagery: the Blue Marble satellite mosaic of the earth and the Clementine "
         "mosaic of the moon (the package marble-data holds no imagery in this release)",
-        members=(
+        (
             "usr/share/marble/data/maps/earth/bluemarble/bluemarble.jpg",
             "usr/share/marble/data/maps/moon/clementine/clementine.jpg",
         ),
-        kinds=(IMAGE,),
-        source_paths=(("usr/share/marble/", ""),),
+        "usr/share/marble/", "",
     ),
-    PackageSource(
+    _photographs(
         "python3-sklearn",
         "scikit-learn's two sample photographs (a temple in China, a flower)",
-        members=("usr/lib/python3/dist-packages/sklearn/datasets/images/*.jpg",),
-        kinds=(IMAGE,),
-        source_paths=(("usr/lib/python3/dist-packages/", ""),),
+        ("usr/lib/python3/dist-packages/sklearn/datasets/images/*.jpg",),
+        "usr/lib/python3/dist-packages/", "",
     ),
-    PackageSource(
+    _photographs(
         "python-matplotlib-data",
         "matplotlib's sample photograph (a portrait)",
-        members=("usr/share/matplotlib/mpl-data/sample_data/grace_hopper.jpg",),
-        kinds=(IMAGE,),
-        source_paths=(("usr/share/matplotlib/", "lib/matplotlib/"),),
+        ("usr/share/matplotlib/mpl-data/sample_data/grace_hopper.jpg",),
+        "usr/share/matplotlib/", "lib/matplotlib/",
     ),
-    PackageSource(
+    _photographs(
         "lomiri-wallpapers-16.04",
         "14 photographs (mountains, a stream in a forest, dandelions, a fig, brushes, a "
         "clock) as backgrounds and crops, for training only; its one render is left out",
-        members=tuple(f"usr/share/backgrounds/{n}.jpg" for n in _LOMIRI_16_PHOTOS),
-        kinds=(IMAGE,),
-        source_paths=(("usr/share/backgrounds/", "16.04/"),),
-        train_only=True,
+        tuple(f"usr/share/backgrounds/{n}.jpg" for n in _LOMIRI_16_PHOTOS),
+        "usr/share/backgrounds/", "16.04/", train_only=True,
     ),
-    PackageSource(
+    _photographs(
         "lomiri-wallpapers-20.04",
         "a photograph of a nuthatch on a tree trunk, for training only; the package's three "
         "renders are left out",
-        members=("usr/share/backgrounds/Kleiber_by_Lukas_Baubkus.jpg",),
-        kinds=(IMAGE,),
-        source_paths=(("usr/share/backgrounds/", "20.04/"),),
-        train_only=True,
+        ("usr/share/backgrounds/Kleiber_by_Lukas_Baubkus.jpg",),
+        "usr/share/backgrounds/", "20.04/", train_only=True,
     ),
 )
 
