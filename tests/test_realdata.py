@@ -566,3 +566,15 @@ def test_training_draws_train_only_packages_only_when_asked(tmp_path: Path) -> N
     assert [f.file for f in training_library(tmp_path).images] == [plain.file]
     assert ({f.file for f in training_library(tmp_path, wide=True).images}
             == {plain.file, extra.file})
+
+
+def test_summary_marks_train_only_packages_and_counts_them_in_train() -> None:
+    from mtt_runtime.realdata.cli import summary_markdown
+    from mtt_runtime.realdata.manifest import DataManifest
+
+    name = sorted(TRAIN_ONLY_PACKAGES)[0]
+    # Paths that the hash alone would put in val or test.
+    paths = [f"{i}.jpg" for i in range(200) if split_by_hash(name, f"{i}.jpg") != "train"][:5]
+    table = summary_markdown(DataManifest({}, [_entry(name, p) for p in paths]))
+    assert f"| {name} (train only) |" in table
+    assert "| train | 5 | 0 | 0 |" in table and "| val | 0 | 0 | 0 |" in table
