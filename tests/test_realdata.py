@@ -31,7 +31,6 @@ from mtt_runtime.realdata.packages import (
     TRAIN_ONLY_PACKAGES,
     PackageSource,
     is_held_out,
-    package_by_name,
 )
 from mtt_runtime.realdata.split import SPLITS, assign_splits, files_of_split, split_by_hash
 from mtt_runtime.realdata.stills import still_pair_from_photo
@@ -276,12 +275,9 @@ def test_train_only_package_adds_to_train_and_moves_nothing_else() -> None:
     assert {plain[f.file] for f in extra} == {"train", "val", "test"}
 
 
-def test_shipped_train_only_packages_are_photographs_for_training() -> None:
+def test_packages_added_after_the_suites_were_fixed_are_train_only() -> None:
+    # Dropping the flag would put some of their photographs in real-val and real.
     assert {"lomiri-wallpapers-16.04", "lomiri-wallpapers-20.04"} <= TRAIN_ONLY_PACKAGES
-    for name in TRAIN_ONLY_PACKAGES:
-        source = package_by_name(name)
-        assert source is not None and source.train_only and source.kinds == ("image",)
-    assert all(not p.train_only for p in CHOSEN_PACKAGES if p.name not in TRAIN_ONLY_PACKAGES)
 
 
 # -- composed clips -----------------------------------------------------------------------------

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from collections import OrderedDict
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -129,15 +130,16 @@ class SourceLibrary:
 
 
 def open_library(data_dir: str | os.PathLike[str] | None, split: str,
-                 verify: bool = False) -> SourceLibrary:
-    """The split ``split`` of the data folder (default ``$MTT_HOME/data``).
+                 verify: bool = False, left_out: Collection[str] = ()) -> SourceLibrary:
+    """The split ``split`` of the data folder (default ``$MTT_HOME/data``), without the files
+    of the packages named in ``left_out``.
 
     Raises a one-line InputError that says to run ``make data`` when the manifest or a file is
     missing; with ``verify``, also when a file's SHA-256 is not the manifest's.
     """
     root = Path(data_dir) if data_dir is not None else default_data_dir()
     manifest = read_manifest(root)
-    files = files_of_split(manifest.files, split)
+    files = [f for f in files_of_split(manifest.files, split) if f.package not in left_out]
     for entry in files:
         path = root / entry.file
         if not path.is_file() or path.stat().st_size != entry.size:

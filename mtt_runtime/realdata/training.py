@@ -42,14 +42,8 @@ def training_library(data_dir: str | os.PathLike[str] | None = None,
     without ``wide``, the train-only packages' files are left out."""
     key = (Path(data_dir) if data_dir is not None else default_data_dir(), split, wide)
     if key not in _LIBRARIES:
-        library = open_library(key[0], split)
-        if not wide:
-            def kept(files: list) -> list:
-                return [f for f in files if f.package not in TRAIN_ONLY_PACKAGES]
-            library = dataclasses.replace(library, images=kept(library.images),
-                                          videos=kept(library.videos),
-                                          cutouts=kept(library.cutouts))
-        _LIBRARIES[key] = library
+        _LIBRARIES[key] = open_library(key[0], split,
+                                       left_out=() if wide else TRAIN_ONLY_PACKAGES)
     return _LIBRARIES[key]
 
 
