@@ -460,6 +460,11 @@ def _share_option(flag: str, what: str, default: float = 0.0
 @click.option("--data-worker/--no-data-worker", default=True, show_default=True,
               help="Cut the batches in a worker process while the network steps (the same "
                    "batches as in-process).")
+@click.option("--bn-batches", type=int, default=0, show_default=True,
+              help="When the run stops, replace every batch norm's running statistics by "
+                   "their averages over this many further batches of the mix (0 keeps the "
+                   "running averages, which follow the last few batches). With --stop-after 0 "
+                   "that is all it does, e.g. to an --init-from checkpoint.")
 @user_errors("mtt-train")
 def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_start: float,
                lr_end: float, stop_after: int | None, resume: bool, init_from: Path | None,
@@ -467,7 +472,7 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
                real_share: float, still_share: float, large_target_share: float,
                aspect_change_share: float, recolour_share: float, camouflage_share: float,
                train_only_sources: bool, iou_weight: float, data_dir: Path | None,
-               data_worker: bool) -> None:
+               data_worker: bool, bn_batches: int) -> None:
     """Train MT-Track on generated sequences into OUT (model.pt, resume.pt, log.jsonl).
 
     Runs on the CPU; OUT/model.pt is a checkpoint mtt-export takes. Interrupt and rerun to
@@ -477,11 +482,17 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
     Example:
       mtt-train runs/demo --steps 2000 --width 0.25 && mtt-export runs/demo/model.pt model/
       mtt-train runs/tune --init-from runs/demo/model.pt --mix uav --steps 500
+      mtt-train runs/bn --init-from runs/tune/model.pt --mix uav --stop-after 0 --bn-batches 200
     """
     from .train import TrainConfig, train
 
     if steps < 1 or batch < 1:
         raise InputError("--steps and --batch must be at least 1")
+    if bn_batches < 0 or (stop_after is not None and stop_after < 0):
+        raise InputError("--bn-batches and --stop-after must be at least 0")
+    if stop_after == 0 and bn_batches == 0:
+        raise InputError("--stop-after 0 trains nothing: add --bn-batches N to only recompute "
+                         "the batch-norm statistics")
     if not (0.05 <= width <= 4.0):
         raise InputError(f"--width {width}: must lie in 0.05..4")
     cfg = TrainConfig(width=width, steps=steps, batch=batch, seed=seed, lr_start=lr_start,
@@ -494,6 +505,7 @@ def train_main(out: Path, steps: int, batch: int, width: float, seed: int, lr_st
                       data_dir=str(data_dir) if data_dir else "")
     start = _load(init_from, False) if init_from is not None else None
     train(cfg, out, resume=resume, log=lambda line: click.echo(line, err=True),
-          stop_after=stop_after, init_from=start, data_worker=data_worker)
+          stop_after=stop_after, init_from=start, data_worker=data_worker,
+          bn_batches=bn_batches)
     click.echo(f"wrote {out / 'model.pt'}")
 __all__ = ["checkpoint_main", "export_main", "train_main", "verify_main", "CheckpointError"]

@@ -15,6 +15,7 @@ import torch
 from mtt_runtime.crop import box_to_center, channel_mean, crop, crop_sides
 from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
+from .batch_norm_stats import averaged_batch_norms
 from .checkpoint import build_model, exercise_weights
 from .config import ModelConfig
 from .model import MTTrack, tracking_constants
@@ -44,18 +45,11 @@ def clip_crops(
 
 @torch.no_grad()
 def calibrate_batchnorm(model: MTTrack, templates: torch.Tensor, searches: torch.Tensor) -> None:
-    """Set every BatchNorm's running statistics to those of these crops (cumulative average)."""
-    norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
-    for bn in norms:
-        bn.reset_running_stats()
-        bn.momentum = None  # cumulative: each layer's statistic over every batch it saw
-    model.train()
+    """Set every BatchNorm's running statistics to those of these crops."""
     # One batch: in train mode each layer normalises with this batch's statistics, so every
     # layer is measured on exactly the inputs it will see in eval mode on these crops.
-    model.forward_clip(templates, searches)
-    for bn in norms:
-        bn.momentum = 0.1
-    model.eval()
+    with averaged_batch_norms(model):
+        model.forward_clip(templates, searches)
 
 
 def seeded_random_model(seed: int = 0, config: ModelConfig | None = None) -> MTTrack:

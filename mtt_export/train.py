@@ -26,6 +26,7 @@ from mtt_runtime.constants import TrackingConstants
 from mtt_runtime.cpu_features import native_bf16
 from mtt_runtime.errors import InputError
 
+from .batch_norm_stats import recompute_batch_norms
 from .batches import make_batch_source
 from .checkpoint import build_model, save_checkpoint
 from .model import MTTrack, tracking_constants
@@ -131,7 +132,8 @@ def resolve_precision(precision: str) -> str:
 
 def train(cfg: TrainConfig, folder: Path, resume: bool = True,
           log: Callable[[str], None] = print, stop_after: int | None = None,
-          init_from: MTTrack | None = None, data_worker: bool = False) -> MTTrack:
+          init_from: MTTrack | None = None, data_worker: bool = False,
+          bn_batches: int = 0) -> MTTrack:
     """Train into ``folder`` (model.pt, resume.pt, log.jsonl); resumes from resume.pt.
 
     ``stop_after`` ends the run after that many steps of the ``cfg.steps`` schedule (the
@@ -142,6 +144,10 @@ def train(cfg: TrainConfig, folder: Path, resume: bool = True,
     ``init_from`` starts from that network's weights (a later phase that fine-tunes an earlier
     one, with its own schedule and a fresh optimizer) instead of a seeded random network.
     ``data_worker`` cuts the batches in a worker process (the same batches as in this one).
+    ``bn_batches`` > 0: when the run stops, every batch norm's running statistics are replaced
+    by their averages over that many further batches of the run's mix
+    (:mod:`mtt_export.batch_norm_stats`) and the checkpoint is saved again; with ``stop_after``
+    0 that is all the run does, to the ``init_from`` or resumed network.
     """
     if init_from is not None and init_from.config != cfg.model_config():
         raise InputError(f"--init-from: its network is not of width {cfg.width} "
@@ -204,6 +210,10 @@ def train(cfg: TrainConfig, folder: Path, resume: bool = True,
                                  for k, v in record.items()))
                 if state.step % cfg.save_every == 0 or state.step == last:
                     _save(model, opt, state, cfg, folder)
+            if bn_batches > 0:
+                log(f"batch-norm statistics: averaging over {bn_batches} batches")
+                recompute_batch_norms(model, batches, bn_batches)
+                _save(model, opt, state, cfg, folder)
         finally:
             batches.close()
     model.eval()

@@ -473,3 +473,66 @@ def test_the_iou_weight_scales_the_box_loss_in_the_step_and_the_log(
     record = json.loads((tmp_path / "run" / "log.jsonl").read_text().splitlines()[0])
     assert record["loss"] == pytest.approx(record["cls"] + record["quality"]
                                            + 3.0 * record["iou"], rel=1e-6)
+
+
+def test_recomputed_batch_norm_statistics_are_the_average_over_every_call(small_model) -> None:
+    import copy
+
+    from mtt_export.batch_norm_stats import recompute_batch_norms
+    from mtt_export.batches import InProcessBatches
+
+    model = copy.deepcopy(small_model)
+    weights = {k: v.clone() for k, v in model.named_parameters()}
+    first = model.backbone.block1[1]
+    seen: list[torch.Tensor] = []
+    hook = first.register_forward_hook(lambda _m, inputs, _out: seen.append(inputs[0].detach()))
+    cfg = TrainConfig(batch=2, pool=2, clip_frames=12, refresh=1, seed=3)
+    recompute_batch_norms(model, InProcessBatches(cfg, tracking_constants(model), seed=5), 2)
+    hook.remove()
+    # Each forward call (two clips: a template and several search frames each) counts once.
+    assert len(seen) > 2
+    means = torch.stack([x.mean(dim=(0, 2, 3)) for x in seen])
+    variances = torch.stack([x.var(dim=(0, 2, 3), unbiased=True) for x in seen])
+    torch.testing.assert_close(first.running_mean, means.mean(0), rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(first.running_var, variances.mean(0), rtol=1e-4, atol=1e-5)
+    assert not torch.allclose(first.running_mean, small_model.backbone.block1[1].running_mean)
+    for name, value in model.named_parameters():  # the weights are left as they were
+        assert torch.equal(value, weights[name]), name
+    assert not model.training and first.momentum == 0.1
+
+
+def test_a_run_stopped_at_step_0_only_recomputes_the_statistics(small_model, tmp_path) -> None:
+    from mtt_export.checkpoint import load_checkpoint
+    from mtt_export.train import train
+
+    cfg = TrainConfig(width=0.25, steps=5, batch=1, pool=1, clip_frames=12, seed=2)
+    lines: list[str] = []
+    train(cfg, tmp_path / "run", resume=False, log=lines.append, stop_after=0,
+          init_from=small_model, bn_batches=1)
+    saved = load_checkpoint(tmp_path / "run" / "model.pt")
+    start = dict(small_model.named_buffers())
+    for name, value in saved.named_parameters():
+        assert torch.equal(value, dict(small_model.named_parameters())[name]), name
+    moved = [k for k, v in saved.named_buffers() if "running_mean" in k
+             and not torch.equal(v, start[k])]
+    assert len(moved) == sum("running_mean" in k for k in start)
+    assert (tmp_path / "run" / "log.jsonl").read_text() == ""  # no step was taken
+    assert "batch-norm statistics: averaging over 1 batches" in lines
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--stop-after", "0"], "--stop-after 0 trains nothing"),
+    (["--bn-batches", "-1"], "at least 0"),
+    (["--stop-after", "-2"], "at least 0"),
+])
+def test_mtt_train_refuses_a_run_that_would_do_nothing(args: list[str], message: str,
+                                                       tmp_path) -> None:
+    from click.testing import CliRunner
+
+    from mtt_export.cli import train_main
+
+    result = CliRunner().invoke(train_main, [str(tmp_path / "run"), *args])
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0]
+    assert not (tmp_path / "run").exists()
