@@ -132,7 +132,8 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
                    "max_search_widening (... and at most this many times the usual side; 2), "
                    "camera_zoom (1: sizes follow the camera's zoom, measured on the "
                    "background), box_refine (1: each box moves toward a strong match of the "
-                   "target's first-frame patch nearby).")
+                   "target's first-frame patch nearby), correlation_filter (1: each box's "
+                   "centre moves to the clear peak of a filter learnt online on the target).")
 @user_errors("mtt-export")
 def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
                 arch: str | None, check_frames: int, precision: str, calibrate: Path | None,
@@ -162,7 +163,8 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
       mtt-export weights/demo.pt model/ --constant window_influence=0.2 \\
           --constant penalty_k=1 --constant lr=0.01 --constant motion_lead=0.5 \\
           --constant search_per_step=4 --constant camera_zoom=1 \\
-          --constant box_refine=1 --constant min_size=4  # the demo's
+          --constant box_refine=1 --constant min_size=4 \\
+          --constant correlation_filter=1  # the demo's
     """
     from .export import ExportError, export_model, prepare_destination
 

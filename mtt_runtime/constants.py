@@ -116,8 +116,13 @@ class TrackingConstants:
     # 0 is the spec's rule, where the network's answer alone places the box; the match costs a
     # fraction of a millisecond per target (box_refine.MATCH_SIDE).
     box_refine: int = _const(0, "1: each box moves toward a strong match of the target's "
-                                "first-frame patch (grey, normalised cross-correlation) near it",
-                             low=0, high=1, tunable=True, optional=True)
+                                "first-frame patch (colour, normalised cross-correlation) near "
+                                "it", low=0, high=1, tunable=True, optional=True)
+    # 0 is the spec's rule; the filter's two 64-point FFTs a frame cost about a millisecond per
+    # target (correlation_filter.SIDE), and each target's state carries the learnt filter.
+    correlation_filter: int = _const(0, "1: each box moves to the clear peak of a correlation "
+                                        "filter learnt online on the target's earlier boxes",
+                                     low=0, high=1, tunable=True, optional=True)
 
     def __post_init__(self) -> None:
         # Coerce to plain Python numbers so to_dict() is always JSON-serialisable, even when the

@@ -4,7 +4,9 @@ Format 3: ``MAGIC``, one version byte, the SHA-256 of the payload, then the payl
 .npz of the state's arrays (no pickle): the geometry, the frame count, what the first frame
 fixed (its context side and channel mean), under the camera zoom the last frame in grey
 (``zoom_gray``, uint8, and its downscale ``zoom_factor``), under the box refinement the first
-frame's box in colour (``first_patch``, uint8 BGR; grey in older snapshots), and every state
+frame's box in colour (``first_patch``, uint8 BGR; grey in older snapshots), under the
+correlation filter its learnt spectra (``filter_numerator``, complex64, and
+``filter_denominator``, float32), and every state
 tensor under ``state:<name>``, the names the model's manifest gives them. The digest makes any
 damaged byte an error rather than a silently different state; the values are then checked (finite,
 pixel-sized, positive sizes), since a snapshot may come from anywhere. Whether the tensors fit
@@ -23,6 +25,7 @@ import numpy as np
 
 from .box_refine import STORE_SIDE
 from .camera_zoom import ZOOM_SIDE
+from .correlation_filter import CHANNELS, SIDE
 
 MAGIC = b"MTTS"
 VERSION = 3
@@ -34,6 +37,7 @@ _ZIP_MAGIC = b"PK\x03\x04"
 MAX_PIXELS = 1e7
 _GEOMETRY = ("center", "size", "velocity")
 _ZOOM = ("zoom_gray", "zoom_factor")  # both or neither: the camera zoom's last frame
+_FILTER = ("filter_numerator", "filter_denominator")  # both or neither: the learnt filter
 STATE_PREFIX = "state:"
 # Formats 1 and 2 stored MT-Track's tensors by role; these are their manifest names.
 _ROLE_NAMES = {"template": "template", "memory": "memory", "previous": "previous",
@@ -107,7 +111,7 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     tensors = [k for k in arrays if k.startswith(STATE_PREFIX)]
     expected = {*_GEOMETRY, "frames", "context", *tensors}
     missing = sorted(expected - set(arrays))
-    extra = sorted(set(arrays) - expected - {"fill", "first_patch", *_ZOOM})
+    extra = sorted(set(arrays) - expected - {"fill", "first_patch", *_ZOOM, *_FILTER})
     if missing or extra or not tensors:
         raise SnapshotError(f"not a target-state snapshot (missing {missing or 'nothing'}, "
                             f"unexpected {extra or 'nothing'}"
@@ -129,6 +133,7 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         raise SnapshotError(f"target-state snapshot: fill {arrays['fill']!r} is not 3 values")
     _check_zoom(arrays)
     _check_first_patch(arrays)
+    _check_filter(arrays)
     frames = arrays["frames"]
     if frames.shape != () or frames.dtype.kind not in "iu" or int(frames) < 0:
         raise SnapshotError(f"target-state snapshot: frames {frames!r} is not a count")
@@ -165,3 +170,23 @@ def _check_first_patch(arrays: dict[str, np.ndarray]) -> None:
             or max(patch.shape[:2]) > STORE_SIDE):
         raise SnapshotError(f"target-state snapshot: first_patch {patch.dtype} {patch.shape} is "
                             f"not a BGR or grey image of at most {STORE_SIDE} pixels a side")
+
+
+def _check_filter(arrays: dict[str, np.ndarray]) -> None:
+    present = [k for k in _FILTER if k in arrays]
+    if not present:
+        return
+    if len(present) != len(_FILTER):
+        raise SnapshotError(f"target-state snapshot: {present[0]} without its pair")
+    numerator, denominator = arrays["filter_numerator"], arrays["filter_denominator"]
+    shape = (SIDE, SIDE)
+    if (numerator.dtype != np.complex64 or numerator.shape != (CHANNELS, *shape)
+            or not np.isfinite(numerator).all()):
+        raise SnapshotError(f"target-state snapshot: filter_numerator {numerator.dtype} "
+                            f"{numerator.shape} is not {CHANNELS} finite complex spectra of "
+                            f"{shape}")
+    if (denominator.dtype != np.float32 or denominator.shape != shape
+            or not np.isfinite(denominator).all() or (denominator < 0).any()):
+        raise SnapshotError(f"target-state snapshot: filter_denominator {denominator.dtype} "
+                            f"{denominator.shape} is not a non-negative finite spectrum of "
+                            f"{shape}")

@@ -5,8 +5,10 @@ Per target and frame (``Tracker.advance``):
   the search region around the last centre, led by ``motion_lead`` times the last step and
   widened to ``search_per_step`` times that step's length when this is larger -> the per-frame
   graphs, each fed its states and what the earlier graph of the frame gave it, as the manifest
-  wires them -> decode the heads and select a box -> move the target (under ``box_refine``, then
-  toward a strong match of its first-frame patch nearby) -> the runtime's own state
+  wires them -> decode the heads and select a box -> move the target (under
+  ``correlation_filter``, then to a clear peak of the filter learnt on its earlier boxes, which
+  then learns this one; under ``box_refine``, then toward a strong match of its first-frame
+  patch nearby) -> the runtime's own state
   rule where the manifest names one (MT-Track's tau rule: if the confidence beats tau, the region
   of interest of the search feature becomes ``T_prev`` and its descriptor is pushed into the MTF
   memory). What differs between architectures (the crop, the score, the state) comes from the
@@ -30,6 +32,7 @@ from . import snapshot
 from .box_refine import first_patch, refined_box
 from .camera_zoom import ZoomFrame, frame_zoom, zoom_frame
 from .constants import TUNABLE_CONSTANTS
+from .correlation_filter import MIN_PSR, FilterState, filter_peak, learnt_filter, new_filter
 from .crop import (
     box_problem,
     box_to_center,
@@ -77,6 +80,9 @@ class TargetState:
     # Under ``box_refine``: the first frame's box in colour (uint8 BGR, never changed), which each
     # frame's box is matched against (None when off).
     first_patch: np.ndarray | None = None
+    # Under ``correlation_filter``: the filter learnt on the target's boxes so far (None when
+    # off); each frame makes a new one.
+    target_filter: FilterState | None = None
 
     @property
     def step_length(self) -> float:
@@ -106,6 +112,9 @@ class TargetState:
                 "zoom_gray": self.zoom_frame.gray,
                 "zoom_factor": np.array(float(self.zoom_frame.factor))}),
             **({} if self.first_patch is None else {"first_patch": self.first_patch}),
+            **({} if self.target_filter is None else {
+                "filter_numerator": self.target_filter.numerator,
+                "filter_denominator": self.target_filter.denominator}),
         }
         arrays.update({STATE_PREFIX + k: v for k, v in self.tensors.items()})
         return snapshot.encode(arrays)
@@ -128,6 +137,8 @@ class TargetState:
             zoom_frame=(ZoomFrame(z["zoom_gray"], float(z["zoom_factor"]))
                         if "zoom_gray" in z else None),
             first_patch=z.get("first_patch"),
+            target_filter=(FilterState(z["filter_numerator"], z["filter_denominator"])
+                           if "filter_numerator" in z else None),
         )
 
 
@@ -248,7 +259,9 @@ class Tracker:
         return [
             TargetState(center, size, _row(batch, i), context=s_z, fill=fill.copy(),
                         zoom_frame=zoom,
-                        first_patch=first_patch(frame, center, size) if c.box_refine else None)
+                        first_patch=first_patch(frame, center, size) if c.box_refine else None,
+                        target_filter=(new_filter(frame, center, size) if c.correlation_filter
+                                       else None))
             for i, (center, size, s_z) in enumerate(targets)
         ]
 
@@ -315,11 +328,24 @@ class Tracker:
         update = np.zeros(n, dtype=bool)
         if self._tau_states is not None:
             update = self._tau_rule(new_batch, outputs, confidences, crop_centers, widened)
+        filters: list[FilterState | None] = [None] * n
         for i, s in enumerate(states):
-            if s.first_patch is not None and c.box_refine:
-                center, size = clip_box(*refined_box(frame, centers[i], sizes[i], s.first_patch),
-                                        frame_wh, c.min_size)
-                centers[i], sizes[i] = np.array(center), np.array(size)
+            learns = s.target_filter is not None and bool(c.correlation_filter)
+            refines = s.first_patch is not None and bool(c.box_refine)
+            if not (learns or refines):
+                continue
+            center, size = centers[i], sizes[i]
+            if learns:
+                # About the network's box, not the lead: a fast target leaves the lead's region.
+                peak, psr = filter_peak(s.target_filter, frame, center, size)
+                if psr >= MIN_PSR:
+                    center = peak
+            if refines:
+                center, size = refined_box(frame, center, size, s.first_patch)
+            center, size = clip_box(center, size, frame_wh, c.min_size)
+            centers[i], sizes[i] = np.array(center), np.array(size)
+            if learns:
+                filters[i] = learnt_filter(s.target_filter, frame, centers[i], sizes[i])
         timings["decode_update"] = time.perf_counter() - t3
 
         new_states, results = [], []
@@ -327,7 +353,8 @@ class Tracker:
             new_states.append(
                 replace(s, center=centers[i], size=sizes[i], tensors=_row(new_batch, i),
                         frames=s.frames + 1, velocity=centers[i] - s.center,
-                        zoom_frame=current_zoom)
+                        zoom_frame=current_zoom,
+                        target_filter=filters[i] if filters[i] is not None else s.target_filter)
             )
             box = report_box(centers[i][0], centers[i][1], sizes[i][0], sizes[i][1], rules)
             results.append(

@@ -261,7 +261,7 @@ def test_search_side_is_the_specs_until_the_step_asks_for_more() -> None:
 
 @pytest.mark.parametrize("name, value", [("motion_lead", 0.5), ("search_per_step", 4.0),
                                          ("max_search_widening", 3.0), ("camera_zoom", 1),
-                                         ("box_refine", 1)])
+                                         ("box_refine", 1), ("correlation_filter", 1)])
 def test_a_manifest_names_a_newer_constant_only_when_it_is_used(small_model_dir, name: str,
                                                                  value: float) -> None:
     # Left out at its default, an export still loads in a runtime that predates the constant.

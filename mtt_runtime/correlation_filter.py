@@ -1,0 +1,186 @@
+"""A correlation filter learnt online on each target, which moves the network's box onto the
+target where its peak is clear.
+
+The network's response has a coarse grid (16 crop pixels a cell) and, at a quarter of the
+paper's width, little detail: on a dark target over dark, structured ground its box slides with
+the background a few pixels a frame. A discriminative correlation filter (MOSSE / DSST's
+closed form over several feature channels) learnt from the target's own boxes places such a
+target to a pixel. Under ``correlation_filter: 1`` the filter is evaluated on a square region
+twice the target's size about the network's box; where its peak stands out of the response
+(peak-to-sidelobe ratio at least ``MIN_PSR``) the centre moves to it, and after the frame the
+filter learns the final box at rate ``LEARNING_RATE``. The region is measured in the target's
+size, so the network's size answer rescales the filter and the network still picks where to
+look: a filter lost on the ground is brought back by the network's next box.
+
+Features, on a ``SIDE`` x ``SIDE`` patch: grey level, ``ORIENTATIONS`` channels of gradient
+magnitude binned by orientation (edges, which hold on a dark target), and Lab's two colour
+channels; each made zero-mean and tapered by a Hann window.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["MIN_PSR", "FilterState", "filter_peak", "learnt_filter", "new_filter"]
+
+# The patch side the filter works at, whatever the target's size (a 64-point FFT is cheap).
+SIDE = 64
+# The region's side is sqrt((1 + PADDING) w * (1 + PADDING) h): twice the target's size, so the
+# target fills a quarter of it and the ground does not outweigh it.
+PADDING = 1.0
+# The desired response: a Gaussian of this standard deviation relative to the target's size.
+LABEL_SIGMA = 0.1
+# Regularisation, relative to the mean spectral energy of the learnt features.
+REGULARISATION = 1e-2
+# Each frame's box weighs this much in the learnt filter (a running average).
+LEARNING_RATE = 0.02
+# A peak less clear than this (peak minus the sidelobe's mean, in its standard deviations) leaves
+# the network's box as it is.
+MIN_PSR = 5.0
+# The sidelobe is the response outside this many cells either side of the peak.
+PEAK_HALF_WIDTH = 5
+ORIENTATIONS = 6
+CHANNELS = 1 + ORIENTATIONS + 2
+
+_WINDOW = np.outer(np.hanning(SIDE), np.hanning(SIDE)).astype(np.float32)
+
+
+def _label_spectrum() -> np.ndarray:
+    """The conjugate spectrum of the desired response, peaked at patch cell (0, 0)."""
+    sigma = LABEL_SIGMA * SIDE / (1.0 + PADDING)
+    d = np.minimum(np.arange(SIDE), SIDE - np.arange(SIDE)).astype(np.float64)
+    g = np.exp(-0.5 * (d[:, None] ** 2 + d[None, :] ** 2) / sigma ** 2)
+    return np.conj(np.fft.fft2(g)).astype(np.complex64)
+
+
+_LABEL = _label_spectrum()
+
+
+@dataclass(frozen=True)
+class FilterState:
+    """One target's learnt filter, in the Fourier domain (``SIDE`` x ``SIDE``)."""
+
+    numerator: np.ndarray  # (CHANNELS, SIDE, SIDE) complex64
+    denominator: np.ndarray  # (SIDE, SIDE) float32: the features' summed energy
+
+
+def new_filter(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> FilterState:
+    """The filter learnt from one box (center, size) of ``frame`` (uint8 BGR)."""
+    spectrum = _feature_spectrum(frame, center, size)
+    return FilterState(_LABEL[None] * spectrum, _energy(spectrum))
+
+
+def learnt_filter(state: FilterState, frame: np.ndarray, center: np.ndarray, size: np.ndarray
+                  ) -> FilterState:
+    """``state`` after learning the box (center, size) of ``frame`` at ``LEARNING_RATE``."""
+    spectrum = _feature_spectrum(frame, center, size)
+    keep = np.float32(1.0 - LEARNING_RATE)
+    rate = np.float32(LEARNING_RATE)
+    return FilterState(keep * state.numerator + rate * (_LABEL[None] * spectrum),
+                       keep * state.denominator + rate * _energy(spectrum))
+
+
+def filter_peak(state: FilterState, frame: np.ndarray, center: np.ndarray, size: np.ndarray
+                ) -> tuple[np.ndarray, float]:
+    """(centre, peak-to-sidelobe ratio) of the filter's strongest response in the region of the
+    box (center, size) of ``frame``."""
+    spectrum = _feature_spectrum(frame, center, size)
+    energy = state.denominator
+    gain = (np.conj(state.numerator) * spectrum).sum(axis=0) / (
+        energy + np.float32(REGULARISATION) * energy.mean() + np.float32(1e-9))
+    response = cv2.idft(np.ascontiguousarray(gain, np.complex64).view(np.float32).reshape(
+        SIDE, SIDE, 2), flags=cv2.DFT_SCALE | cv2.DFT_REAL_OUTPUT)
+    py, px = np.unravel_index(int(np.argmax(response)), response.shape)
+    psr = _peak_to_sidelobe(response, py, px)
+    fx = px + _peak_offset(response[py, (px - 1) % SIDE], response[py, px],
+                           response[py, (px + 1) % SIDE])
+    fy = py + _peak_offset(response[(py - 1) % SIDE, px], response[py, px],
+                           response[(py + 1) % SIDE, px])
+    # The response is circular: a peak past the middle is a shift the other way.
+    if fx > SIDE / 2:
+        fx -= SIDE
+    if fy > SIDE / 2:
+        fy -= SIDE
+    cell = _region_side(size) / SIDE
+    return np.array([float(center[0]) + fx * cell, float(center[1]) + fy * cell]), psr
+
+
+def _region_side(size: np.ndarray) -> float:
+    w, h = float(size[0]), float(size[1])
+    return max(1.0, math.sqrt((1.0 + PADDING) * w * (1.0 + PADDING) * h))
+
+
+def _feature_spectrum(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """The features' 2-D spectra (CHANNELS, SIDE, SIDE) of the square region about ``center``.
+    The label peaks at cell (0, 0): a response there means no shift, wherever the target lies
+    in the patch, as the correlation is circular."""
+    cell = _region_side(size) / SIDE
+    half = (SIDE - 1) / 2.0
+    warp = np.array([[1.0 / cell, 0.0, half - float(center[0]) / cell],
+                     [0.0, 1.0 / cell, half - float(center[1]) / cell]])
+    patch = cv2.warpAffine(frame, warp, (SIDE, SIDE),
+                           flags=cv2.INTER_AREA if cell > 1.0 else cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+    if patch.ndim == 2:
+        patch = cv2.cvtColor(patch, cv2.COLOR_GRAY2BGR)
+    if patch.dtype != np.uint8:
+        patch = np.clip(patch, 0, 255).astype(np.uint8)
+    # OpenCV's 8-bit conversions: a fraction of the float ones' time.
+    grey = cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY).astype(np.float32) * np.float32(1.0 / 255.0)
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
+    magnitude, angle = cv2.cartToPolar(gx, gy)
+    # Orientation (mod pi) in bins [0, ORIENTATIONS); each pixel's magnitude is shared by its
+    # two nearest bins, linearly.
+    position = np.mod(angle, np.float32(np.pi)) * np.float32(ORIENTATIONS / np.pi)
+    lower = np.floor(position)
+    upper_share = (position - lower) * magnitude
+    lower_bin = lower.astype(np.intp).ravel() % ORIENTATIONS
+    binned = np.zeros((ORIENTATIONS, SIDE * SIDE), np.float32)
+    pixels = np.arange(SIDE * SIDE)
+    binned[lower_bin, pixels] = (magnitude - upper_share).ravel()
+    binned[(lower_bin + 1) % ORIENTATIONS, pixels] = upper_share.ravel()
+    # One box filter over the bins as channels of one image.
+    smoothed = cv2.blur(np.ascontiguousarray(binned.T.reshape(SIDE, SIDE, ORIENTATIONS)), (3, 3))
+    # 8-bit Lab holds a* + 128 and b* + 128.
+    lab = cv2.cvtColor(patch, cv2.COLOR_BGR2Lab)
+    channels = np.empty((CHANNELS, SIDE, SIDE), np.float32)
+    channels[0] = grey
+    channels[1:1 + ORIENTATIONS] = np.sqrt(np.moveaxis(smoothed, 2, 0) + np.float32(1e-6))
+    channels[1 + ORIENTATIONS:] = np.moveaxis(lab[:, :, 1:], 2, 0)
+    channels[1 + ORIENTATIONS:] *= np.float32(0.01)
+    channels -= channels.mean(axis=(1, 2), keepdims=True)
+    channels *= _WINDOW
+    # OpenCV's DFT: several times faster than NumPy's on 64 x 64 float32.
+    spectra = np.empty((CHANNELS, SIDE, SIDE), np.complex64)
+    for k in range(CHANNELS):
+        spectra[k] = cv2.dft(channels[k], flags=cv2.DFT_COMPLEX_OUTPUT).view(np.complex64)[..., 0]
+    return spectra
+
+
+def _energy(spectrum: np.ndarray) -> np.ndarray:
+    return (spectrum.real ** 2 + spectrum.imag ** 2).sum(axis=0).astype(np.float32)
+
+
+def _peak_to_sidelobe(response: np.ndarray, py: int, px: int) -> float:
+    """(peak - mean) / std of the response outside a window about the peak."""
+    rows = np.arange(py - PEAK_HALF_WIDTH, py + PEAK_HALF_WIDTH + 1) % SIDE
+    cols = np.arange(px - PEAK_HALF_WIDTH, px + PEAK_HALF_WIDTH + 1) % SIDE
+    near = response[np.ix_(rows, cols)]
+    n = response.size - near.size
+    total = float(response.sum()) - float(near.sum())
+    squares = float(np.square(response).sum()) - float(np.square(near).sum())
+    mean = total / n
+    spread = math.sqrt(max(squares / n - mean * mean, 0.0))
+    return (float(response[py, px]) - mean) / (spread + 1e-12)
+
+
+def _peak_offset(a: float, b: float, c: float) -> float:
+    """Sub-cell offset of a peak b between neighbours a and c, from a parabola (at most half a
+    cell; 0 where the three are not a peak)."""
+    d = a - 2.0 * b + c
+    return 0.0 if d >= 0 else min(0.5, max(-0.5, 0.5 * (a - c) / d))

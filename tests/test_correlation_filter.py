@@ -1,0 +1,174 @@
+"""The correlation filter learnt online: where its peak lies, when it is clear, how it follows a
+target's size, and the tracker's state and snapshot under ``correlation_filter``."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from mtt_runtime import snapshot
+from mtt_runtime.correlation_filter import (
+    CHANNELS,
+    MIN_PSR,
+    SIDE,
+    filter_peak,
+    learnt_filter,
+    new_filter,
+)
+from mtt_runtime.snapshot import SnapshotError
+from mtt_runtime.tracker import TargetState, Tracker
+
+FRAME_WH = (320, 240)
+SIZE = np.array([40.0, 30.0])
+
+
+def _texture(seed: int, wh: tuple[int, int]) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return cv2.GaussianBlur(rng.integers(0, 256, (wh[1], wh[0], 3), dtype=np.uint8), (5, 5), 0)
+
+
+def _frame(center: tuple[float, float], scale: float = 1.0, target_seed: int = 0
+           ) -> np.ndarray:
+    """A faint background with a textured target of SIZE * scale whose centre is exactly
+    ``center`` (sub-pixel positions by warping the target's own texture)."""
+    frame = (100 + _texture(50, FRAME_WH) // 6).astype(np.uint8)
+    w, h = SIZE * scale
+    texture = _texture(target_seed, (64, 48))
+    # Target pixel (u, v) of the texture lies at frame x = center + (u - 31.5) * w / 64.
+    kx, ky = w / 64.0, h / 48.0
+    warp = np.array([[kx, 0.0, center[0] - 31.5 * kx], [0.0, ky, center[1] - 23.5 * ky]])
+    target = cv2.warpAffine(texture, warp, FRAME_WH, flags=cv2.INTER_LINEAR)
+    inside = cv2.warpAffine(np.full((48, 64), 255, np.uint8), warp, FRAME_WH,
+                            flags=cv2.INTER_LINEAR) > 127
+    frame[inside] = target[inside]
+    return frame
+
+
+@pytest.mark.parametrize("shift", [(0.0, 0.0), (6.0, -4.0), (-9.5, 7.25), (14.0, 3.0)])
+def test_the_peak_lies_on_the_shifted_target(shift) -> None:
+    start = np.array([150.0, 120.0])
+    state = new_filter(_frame(tuple(start)), start, SIZE)
+    truth = start + np.array(shift)
+    peak, psr = filter_peak(state, _frame(tuple(truth)), start, SIZE)
+    # One filter cell is sqrt(2 w * 2 h) / SIDE = 1.08 frame pixels here.
+    np.testing.assert_allclose(peak, truth, atol=0.6)
+    assert psr >= MIN_PSR
+
+
+def test_the_region_follows_the_targets_size() -> None:
+    # The filter is measured in the target's size: learnt at one size, it finds the target at
+    # 1.25 times that size when given the larger box.
+    start = np.array([160.0, 118.0])
+    state = new_filter(_frame(tuple(start)), start, SIZE)
+    truth = start + np.array([5.0, 4.0])
+    peak, psr = filter_peak(state, _frame(tuple(truth), scale=1.25), start, SIZE * 1.25)
+    np.testing.assert_allclose(peak, truth, atol=1.0)
+    assert psr >= MIN_PSR
+
+
+def test_another_scene_gives_no_clear_peak() -> None:
+    # Where the target and the ground it was learnt on are gone (the view cut away, say), the
+    # response has no peak that stands out: the network's box stands.
+    start = np.array([150.0, 120.0])
+    state = new_filter(_frame(tuple(start)), start, SIZE)
+    _, psr_same = filter_peak(state, _frame(tuple(start)), start, SIZE)
+    _, psr_other = filter_peak(state, _texture(77, FRAME_WH), start, SIZE)
+    assert psr_other < MIN_PSR < psr_same
+
+
+def test_learning_moves_the_filter_toward_the_new_appearance() -> None:
+    # A target that changed its texture is found more clearly after the filter learns it a few
+    # times, and learning leaves the state it was given untouched.
+    start = np.array([150.0, 120.0])
+    state = new_filter(_frame(tuple(start)), start, SIZE)
+    before = state.numerator.copy()
+    changed = _frame(tuple(start), target_seed=9)
+    _, psr_before = filter_peak(state, changed, start, SIZE)
+    learnt = state
+    for _ in range(20):
+        learnt = learnt_filter(learnt, changed, start, SIZE)
+    _, psr_after = filter_peak(learnt, changed, start, SIZE)
+    assert psr_after > psr_before + 3.0
+    np.testing.assert_array_equal(state.numerator, before)
+
+
+def test_a_flat_frame_gives_no_clear_peak_and_nothing_non_finite() -> None:
+    start = np.array([150.0, 120.0])
+    state = new_filter(_frame(tuple(start)), start, SIZE)
+    peak, psr = filter_peak(state, np.full((240, 320, 3), 90, np.uint8), start, SIZE)
+    assert np.isfinite(peak).all() and psr < MIN_PSR
+    flat = new_filter(np.full((240, 320, 3), 90, np.uint8), start, SIZE)
+    peak, psr = filter_peak(flat, _frame(tuple(start)), start, SIZE)
+    assert np.isfinite(peak).all() and np.isfinite(psr)
+
+
+def _moving_clip(frames: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    centers = [np.array([120.0 + 3.0 * k, 110.0 + 1.5 * k]) for k in range(frames)]
+    return [_frame(tuple(c)) for c in centers], centers
+
+
+def _box(center: np.ndarray) -> tuple[float, float, float, float]:
+    return (center[0] - (SIZE[0] - 1) / 2, center[1] - (SIZE[1] - 1) / 2, SIZE[0], SIZE[1])
+
+
+def test_the_tracker_keeps_a_filter_only_under_correlation_filter(small_model_dir) -> None:
+    frames, centers = _moving_clip(2)
+    on = Tracker(small_model_dir, constants={"correlation_filter": 1})
+    on.init(frames[0], _box(centers[0]))
+    state = on.states[0].target_filter
+    assert state is not None
+    assert state.numerator.shape == (CHANNELS, SIDE, SIDE)
+    on.update(frames[1])
+    assert on.states[0].target_filter is not state  # a new filter each frame
+    off = Tracker(small_model_dir)
+    off.init(frames[0], _box(centers[0]))
+    off.update(frames[1])
+    assert off.states[0].target_filter is None
+
+
+def test_the_filter_holds_a_target_the_untrained_network_loses(small_model_dir) -> None:
+    # The test model's network is untrained: its boxes wander. The filter's peak brings each box
+    # back onto the moving target.
+    frames, centers = _moving_clip(12)
+    errors = {}
+    for on in (0, 1):
+        tracker = Tracker(small_model_dir, constants={"correlation_filter": on,
+                                                      "lr": 0.0})
+        tracker.init(frames[0], _box(centers[0]))
+        boxes = [tracker.update(f).box for f in frames[1:]]
+        got = np.array([(x + (w - 1) / 2, y + (h - 1) / 2) for x, y, w, h in boxes])
+        errors[on] = np.hypot(*(got - np.array(centers[1:])).T)
+    assert errors[1].max() < 1.0
+    assert errors[0].max() > 5.0
+
+
+def test_a_snapshot_under_correlation_filter_continues_identically(small_model_dir) -> None:
+    frames, centers = _moving_clip(7)
+    tracker = Tracker(small_model_dir, constants={"correlation_filter": 1})
+    tracker.init(frames[0], _box(centers[0]))
+    for frame in frames[1:3]:
+        tracker.update(frame)
+    saved = tracker.states[0].to_bytes()
+    straight = [tracker.update(f).box for f in frames[3:]]
+    restored = Tracker(small_model_dir, constants={"correlation_filter": 1})
+    restored.states = [TargetState.from_bytes(saved)]
+    assert [restored.update(f).box for f in frames[3:]] == straight
+
+
+@pytest.mark.parametrize("damage", ["numerator_only", "wrong_shape", "wrong_dtype", "nan"])
+def test_a_snapshot_with_a_damaged_filter_is_refused(small_model_dir, damage: str) -> None:
+    frames, centers = _moving_clip(2)
+    tracker = Tracker(small_model_dir, constants={"correlation_filter": 1})
+    tracker.init(frames[0], _box(centers[0]))
+    arrays = snapshot.decode(tracker.states[0].to_bytes())
+    if damage == "numerator_only":
+        arrays.pop("filter_denominator")
+    elif damage == "wrong_shape":
+        arrays["filter_numerator"] = arrays["filter_numerator"][:, :, :-1]
+    elif damage == "wrong_dtype":
+        arrays["filter_numerator"] = arrays["filter_numerator"].astype(np.complex128)
+    else:
+        arrays["filter_numerator"][0, 0, 0] = np.nan
+    with pytest.raises(SnapshotError, match="filter_"):
+        TargetState.from_bytes(snapshot.encode(arrays))
