@@ -144,12 +144,17 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return arrays
 
 
-def _check_zoom(arrays: dict[str, np.ndarray]) -> None:
-    present = [k for k in _ZOOM if k in arrays]
-    if not present:
-        return
-    if len(present) != len(_ZOOM):
+def _pair_present(arrays: dict[str, np.ndarray], pair: tuple[str, str]) -> bool:
+    """Whether both arrays of ``pair`` are there (neither: False); SnapshotError for one alone."""
+    present = [k for k in pair if k in arrays]
+    if present and len(present) != len(pair):
         raise SnapshotError(f"target-state snapshot: {present[0]} without its pair")
+    return bool(present)
+
+
+def _check_zoom(arrays: dict[str, np.ndarray]) -> None:
+    if not _pair_present(arrays, _ZOOM):
+        return
     gray, factor = arrays["zoom_gray"], arrays["zoom_factor"]
     if (gray.dtype != np.uint8 or gray.ndim != 2 or 0 in gray.shape
             or max(gray.shape) > ZOOM_SIDE):
@@ -173,11 +178,8 @@ def _check_first_patch(arrays: dict[str, np.ndarray]) -> None:
 
 
 def _check_filter(arrays: dict[str, np.ndarray]) -> None:
-    present = [k for k in _FILTER if k in arrays]
-    if not present:
+    if not _pair_present(arrays, _FILTER):
         return
-    if len(present) != len(_FILTER):
-        raise SnapshotError(f"target-state snapshot: {present[0]} without its pair")
     numerator, denominator = arrays["filter_numerator"], arrays["filter_denominator"]
     shape = (SIDE, SIDE)
     if (numerator.dtype != np.complex64 or numerator.shape != (CHANNELS, *shape)

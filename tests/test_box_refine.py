@@ -6,9 +6,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from snapshot_replay import replayed_boxes
 
 from mtt_runtime.box_refine import STORE_SIDE, first_patch, match_box, refined_box
-from mtt_runtime.tracker import TargetState, Tracker
+from mtt_runtime.tracker import Tracker
 
 FRAME_WH = (320, 240)
 CENTER = np.array([150.5, 110.5])  # the target's true centre, frame pixels
@@ -149,15 +150,9 @@ def test_the_tracker_keeps_the_first_patch_only_under_box_refine(small_model_dir
 
 def test_a_snapshot_under_box_refine_continues_identically(small_model_dir) -> None:
     frames = _still_clip(7)
-    tracker = Tracker(small_model_dir, constants={"box_refine": 1})
-    tracker.init(frames[0], (CENTER[0] - 29.5, CENTER[1] - 15.5, 48.0, 36.0))  # 6 px off
-    for frame in frames[1:3]:
-        tracker.update(frame)
-    saved = tracker.states[0].to_bytes()
-    straight = [tracker.update(f).box for f in frames[3:]]
-    restored = Tracker(small_model_dir, constants={"box_refine": 1})
-    restored.states = [TargetState.from_bytes(saved)]
-    assert [restored.update(f).box for f in frames[3:]] == straight
+    box = (CENTER[0] - 29.5, CENTER[1] - 15.5, 48.0, 36.0)  # 6 px off
+    straight, restored = replayed_boxes(small_model_dir, {"box_refine": 1}, frames, box)
+    assert restored == straight
     plain = Tracker(small_model_dir)  # the refinement did move the boxes
     plain.init(frames[0], (CENTER[0] - 29.5, CENTER[1] - 15.5, 48.0, 36.0))
     assert [plain.update(f).box for f in frames[1:]][2:] != straight

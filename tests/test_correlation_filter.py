@@ -6,6 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from snapshot_replay import replayed_boxes
 
 from mtt_runtime import snapshot
 from mtt_runtime.correlation_filter import (
@@ -145,15 +146,9 @@ def test_the_filter_holds_a_target_the_untrained_network_loses(small_model_dir) 
 
 def test_a_snapshot_under_correlation_filter_continues_identically(small_model_dir) -> None:
     frames, centers = _moving_clip(7)
-    tracker = Tracker(small_model_dir, constants={"correlation_filter": 1})
-    tracker.init(frames[0], _box(centers[0]))
-    for frame in frames[1:3]:
-        tracker.update(frame)
-    saved = tracker.states[0].to_bytes()
-    straight = [tracker.update(f).box for f in frames[3:]]
-    restored = Tracker(small_model_dir, constants={"correlation_filter": 1})
-    restored.states = [TargetState.from_bytes(saved)]
-    assert [restored.update(f).box for f in frames[3:]] == straight
+    straight, restored = replayed_boxes(small_model_dir, {"correlation_filter": 1}, frames,
+                                        _box(centers[0]))
+    assert restored == straight
 
 
 @pytest.mark.parametrize("damage", ["numerator_only", "wrong_shape", "wrong_dtype", "nan"])
