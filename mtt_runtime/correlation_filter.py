@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["MIN_PSR", "FilterState", "filter_peak", "learnt_filter", "new_filter"]
+__all__ = ["CHANNELS", "MIN_PSR", "SIDE", "FilterState", "filter_peak", "learnt_filter",
+           "new_filter"]
 
 # The patch side the filter works at, whatever the target's size (a 64-point FFT is cheap).
 SIDE = 64
@@ -41,7 +42,9 @@ LEARNING_RATE = 0.02
 # A peak less clear than this (peak minus the sidelobe's mean, in its standard deviations) leaves
 # the network's box as it is.
 MIN_PSR = 5.0
-# The sidelobe is the response outside this many cells either side of the peak.
+# The sidelobe is the response outside this many cells either side of the peak (the label's
+# lobe, LABEL_SIGMA * SIDE / (1 + PADDING) = 3.2 cells, reaches a little past it; MIN_PSR was
+# chosen with this width).
 PEAK_HALF_WIDTH = 5
 ORIENTATIONS = 6
 CHANNELS = 1 + ORIENTATIONS + 2
@@ -60,12 +63,17 @@ def _label_spectrum() -> np.ndarray:
 _LABEL = _label_spectrum()
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FilterState:
-    """One target's learnt filter, in the Fourier domain (``SIDE`` x ``SIDE``)."""
+    """One target's learnt filter, in the Fourier domain (``SIDE`` x ``SIDE``). Never changed
+    in place (its arrays are read-only): learning makes a new one, so states may share it."""
 
     numerator: np.ndarray  # (CHANNELS, SIDE, SIDE) complex64
     denominator: np.ndarray  # (SIDE, SIDE) float32: the features' summed energy
+
+    def __post_init__(self) -> None:
+        self.numerator.flags.writeable = False
+        self.denominator.flags.writeable = False
 
 
 def new_filter(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> FilterState:
@@ -105,30 +113,40 @@ def filter_peak(state: FilterState, frame: np.ndarray, center: np.ndarray, size:
         fx -= SIDE
     if fy > SIDE / 2:
         fy -= SIDE
-    cell = _region_side(size) / SIDE
+    cell = _cell(size)
     return np.array([float(center[0]) + fx * cell, float(center[1]) + fy * cell]), psr
 
 
-def _region_side(size: np.ndarray) -> float:
-    w, h = float(size[0]), float(size[1])
-    return max(1.0, math.sqrt((1.0 + PADDING) * w * (1.0 + PADDING) * h))
+def _cell(size: np.ndarray) -> float:
+    """Frame pixels per patch cell for a box of ``size``: the region's side over ``SIDE``, the
+    side in whole pixels where the region is cut and shrunk (larger than ``SIDE``)."""
+    w, h = max(float(size[0]), 0.0), max(float(size[1]), 0.0)
+    side = max(1.0, math.sqrt((1.0 + PADDING) * w * (1.0 + PADDING) * h))
+    return (round(side) if side > SIDE else side) / SIDE
 
 
 def _feature_spectrum(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> np.ndarray:
     """The features' 2-D spectra (CHANNELS, SIDE, SIDE) of the square region about ``center``.
     The label peaks at cell (0, 0): a response there means no shift, wherever the target lies
     in the patch, as the correlation is circular."""
-    cell = _region_side(size) / SIDE
-    half = (SIDE - 1) / 2.0
-    warp = np.array([[1.0 / cell, 0.0, half - float(center[0]) / cell],
-                     [0.0, 1.0 / cell, half - float(center[1]) / cell]])
-    patch = cv2.warpAffine(frame, warp, (SIDE, SIDE),
-                           flags=cv2.INTER_AREA if cell > 1.0 else cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_REPLICATE)
+    cell = _cell(size)
+    if frame.dtype != np.uint8:  # frames are 0..255, as the tracker's crops take them
+        frame = np.clip(frame, 0, 255).astype(np.uint8)
+    if cell > 1.0:
+        # Cut (edges replicated) and shrunk by area: warpAffine would point-sample a large
+        # target (it takes INTER_AREA for INTER_LINEAR). Patch cell u then lies at frame
+        # x = centre + (u - (SIDE - 1) / 2) * cell, as below.
+        side = round(cell * SIDE)
+        region = cv2.getRectSubPix(frame, (side, side), (float(center[0]), float(center[1])))
+        patch = cv2.resize(region, (SIDE, SIDE), interpolation=cv2.INTER_AREA)
+    else:
+        half = (SIDE - 1) / 2.0
+        warp = np.array([[1.0 / cell, 0.0, half - float(center[0]) / cell],
+                         [0.0, 1.0 / cell, half - float(center[1]) / cell]])
+        patch = cv2.warpAffine(frame, warp, (SIDE, SIDE), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE)
     if patch.ndim == 2:
         patch = cv2.cvtColor(patch, cv2.COLOR_GRAY2BGR)
-    if patch.dtype != np.uint8:
-        patch = np.clip(patch, 0, 255).astype(np.uint8)
     # OpenCV's 8-bit conversions: a fraction of the float ones' time.
     grey = cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY).astype(np.float32) * np.float32(1.0 / 255.0)
     gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)

@@ -81,7 +81,7 @@ class TargetState:
     # frame's box is matched against (None when off).
     first_patch: np.ndarray | None = None
     # Under ``correlation_filter``: the filter learnt on the target's boxes so far (None when
-    # off); each frame makes a new one.
+    # off); each frame makes a new one, so copies may share it (it is read-only).
     target_filter: FilterState | None = None
 
     @property
@@ -328,14 +328,17 @@ class Tracker:
         update = np.zeros(n, dtype=bool)
         if self._tau_states is not None:
             update = self._tau_rule(new_batch, outputs, confidences, crop_centers, widened)
+        # Under correlation_filter every target leaves the frame with a filter (a state that
+        # had none, from a tracker without it, starts one on this frame's box); without it,
+        # none (a state's old filter is dropped rather than carried on unlearnt).
         filters: list[FilterState | None] = [None] * n
+        learns = bool(c.correlation_filter)
         for i, s in enumerate(states):
-            learns = s.target_filter is not None and bool(c.correlation_filter)
             refines = s.first_patch is not None and bool(c.box_refine)
             if not (learns or refines):
                 continue
             center, size = centers[i], sizes[i]
-            if learns:
+            if learns and s.target_filter is not None:
                 # About the network's box, not the lead: a fast target leaves the lead's region.
                 peak, psr = filter_peak(s.target_filter, frame, center, size)
                 if psr >= MIN_PSR:
@@ -345,7 +348,8 @@ class Tracker:
             center, size = clip_box(center, size, frame_wh, c.min_size)
             centers[i], sizes[i] = np.array(center), np.array(size)
             if learns:
-                filters[i] = learnt_filter(s.target_filter, frame, centers[i], sizes[i])
+                filters[i] = (new_filter(frame, centers[i], sizes[i]) if s.target_filter is None
+                              else learnt_filter(s.target_filter, frame, centers[i], sizes[i]))
         timings["decode_update"] = time.perf_counter() - t3
 
         new_states, results = [], []
@@ -354,7 +358,7 @@ class Tracker:
                 replace(s, center=centers[i], size=sizes[i], tensors=_row(new_batch, i),
                         frames=s.frames + 1, velocity=centers[i] - s.center,
                         zoom_frame=current_zoom,
-                        target_filter=filters[i] if filters[i] is not None else s.target_filter)
+                        target_filter=filters[i])
             )
             box = report_box(centers[i][0], centers[i][1], sizes[i][0], sizes[i][1], rules)
             results.append(

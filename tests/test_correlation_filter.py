@@ -68,6 +68,17 @@ def test_the_region_follows_the_targets_size() -> None:
     assert psr >= MIN_PSR
 
 
+@pytest.mark.parametrize("scale", [0.3, 2.0])
+def test_a_small_or_large_target_is_found_where_it_moved(scale: float) -> None:
+    # A 12x9 box is upsampled into the patch; a 80x60 one is cut and shrunk by area.
+    start = np.array([150.0, 120.0])
+    state = new_filter(_frame(tuple(start), scale=scale), start, SIZE * scale)
+    truth = start + np.array([3.0, -2.0]) * scale
+    peak, psr = filter_peak(state, _frame(tuple(truth), scale=scale), start, SIZE * scale)
+    np.testing.assert_allclose(peak, truth, atol=0.6 * scale + 0.2)
+    assert psr >= MIN_PSR
+
+
 def test_another_scene_gives_no_clear_peak() -> None:
     # Where the target and the ground it was learnt on are gone (the view cut away, say), the
     # response has no peak that stands out: the network's box stands.
@@ -149,9 +160,43 @@ def test_a_snapshot_under_correlation_filter_continues_identically(small_model_d
     straight, restored = replayed_boxes(small_model_dir, {"correlation_filter": 1}, frames,
                                         _box(centers[0]))
     assert restored == straight
+    plain, _ = replayed_boxes(small_model_dir, {}, frames, _box(centers[0]))
+    assert plain != straight  # the filter did move the boxes
 
 
-@pytest.mark.parametrize("damage", ["numerator_only", "wrong_shape", "wrong_dtype", "nan"])
+def test_targets_tracked_together_each_keep_their_own_filter(small_model_dir) -> None:
+    # Two targets in one batched frame give the boxes each gives alone.
+    frames, centers = _moving_clip(6)
+    other = [np.array([60.0, 60.0]) + (c - centers[0]) * 0.5 for c in centers]
+    for frame, c in zip(frames, other, strict=True):
+        x0, y0 = (c - 10.0).round().astype(int)
+        frame[y0:y0 + 20, x0:x0 + 20] = _texture(4, (20, 20))
+    box_b = (other[0][0] - 9.5, other[0][1] - 9.5, 20.0, 20.0)
+    together = Tracker(small_model_dir, constants={"correlation_filter": 1})
+    together.init_many(frames[0], [_box(centers[0]), box_b])
+    both = [[r.box for r in together.update_many(f)] for f in frames[1:]]
+    for k, box in enumerate((_box(centers[0]), box_b)):
+        alone = Tracker(small_model_dir, constants={"correlation_filter": 1})
+        alone.init(frames[0], box)
+        np.testing.assert_allclose([alone.update(f).box for f in frames[1:]],
+                                   [b[k] for b in both], atol=1e-3)
+
+
+def test_turning_the_filter_on_or_off_mid_track_starts_or_drops_it(small_model_dir) -> None:
+    frames, centers = _moving_clip(3)
+    off = Tracker(small_model_dir)
+    off.init(frames[0], _box(centers[0]))
+    off.update(frames[1])
+    on = Tracker(small_model_dir, constants={"correlation_filter": 1})
+    states, _ = on.advance(frames[2], off.states)
+    assert states[0].target_filter is not None  # started on this frame's box
+    again, _ = off.advance(frames[2], states)
+    assert again[0].target_filter is None
+
+
+@pytest.mark.parametrize("damage", ["numerator_only", "denominator_only", "wrong_shape",
+                                    "wrong_dtype", "nan", "negative_energy",
+                                    "energy_wrong_shape"])
 def test_a_snapshot_with_a_damaged_filter_is_refused(small_model_dir, damage: str) -> None:
     frames, centers = _moving_clip(2)
     tracker = Tracker(small_model_dir, constants={"correlation_filter": 1})
@@ -159,11 +204,18 @@ def test_a_snapshot_with_a_damaged_filter_is_refused(small_model_dir, damage: st
     arrays = snapshot.decode(tracker.states[0].to_bytes())
     if damage == "numerator_only":
         arrays.pop("filter_denominator")
+    elif damage == "denominator_only":
+        arrays.pop("filter_numerator")
+    elif damage == "negative_energy":
+        arrays["filter_denominator"] = -arrays["filter_denominator"]
+    elif damage == "energy_wrong_shape":
+        arrays["filter_denominator"] = arrays["filter_denominator"][:-1]
     elif damage == "wrong_shape":
         arrays["filter_numerator"] = arrays["filter_numerator"][:, :, :-1]
     elif damage == "wrong_dtype":
         arrays["filter_numerator"] = arrays["filter_numerator"].astype(np.complex128)
     else:
+        arrays["filter_numerator"] = arrays["filter_numerator"].copy()
         arrays["filter_numerator"][0, 0, 0] = np.nan
     with pytest.raises(SnapshotError, match="filter_"):
         TargetState.from_bytes(snapshot.encode(arrays))
