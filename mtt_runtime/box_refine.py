@@ -18,7 +18,7 @@ import math
 import cv2
 import numpy as np
 
-__all__ = ["MIN_PEAK", "STORE_SIDE", "first_patch", "match_box", "refined_box"]
+__all__ = ["MIN_PEAK", "STORE_SIDE", "first_patch", "match_box", "parabola_offset", "refined_box"]
 
 # The stored patch's longer side: enough detail to be matched at MATCH_SIDE after the target
 # doubles, a few kB per target in a snapshot.
@@ -138,10 +138,14 @@ def _scaled_size(size: np.ndarray | tuple[float, float], longer: float) -> tuple
 
 
 def _peak_offset(line: np.ndarray, i: int) -> float:
-    """Sub-pixel offset of the peak at ``i`` of ``line``, from a parabola through it and its
-    neighbours (0 at an edge or where the three are not a peak)."""
+    """Sub-pixel offset of the peak at ``i`` of ``line`` (0 at an edge)."""
     if i <= 0 or i >= len(line) - 1:
         return 0.0
-    a, b, c = float(line[i - 1]), float(line[i]), float(line[i + 1])
+    return parabola_offset(float(line[i - 1]), float(line[i]), float(line[i + 1]))
+
+
+def parabola_offset(a: float, b: float, c: float) -> float:
+    """Sub-sample offset of a peak b between its neighbours a and c, from the parabola through
+    the three (at most half a sample; 0 where the three are not a peak)."""
     d = a - 2.0 * b + c
     return 0.0 if d >= 0 else min(0.5, max(-0.5, 0.5 * (a - c) / d))

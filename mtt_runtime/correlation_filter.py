@@ -25,6 +25,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .box_refine import parabola_offset
+
 __all__ = ["CHANNELS", "MIN_PSR", "SIDE", "FilterState", "filter_peak", "learnt_filter",
            "new_filter"]
 
@@ -50,6 +52,7 @@ ORIENTATIONS = 6
 CHANNELS = 1 + ORIENTATIONS + 2
 
 _WINDOW = np.outer(np.hanning(SIDE), np.hanning(SIDE)).astype(np.float32)
+_PIXELS = np.arange(SIDE * SIDE)
 
 
 def _label_spectrum() -> np.ndarray:
@@ -104,9 +107,9 @@ def filter_peak(state: FilterState, frame: np.ndarray, center: np.ndarray, size:
         SIDE, SIDE, 2), flags=cv2.DFT_SCALE | cv2.DFT_REAL_OUTPUT)
     py, px = np.unravel_index(int(np.argmax(response)), response.shape)
     psr = _peak_to_sidelobe(response, py, px)
-    fx = px + _peak_offset(response[py, (px - 1) % SIDE], response[py, px],
+    fx = px + parabola_offset(response[py, (px - 1) % SIDE], response[py, px],
                            response[py, (px + 1) % SIDE])
-    fy = py + _peak_offset(response[(py - 1) % SIDE, px], response[py, px],
+    fy = py + parabola_offset(response[(py - 1) % SIDE, px], response[py, px],
                            response[(py + 1) % SIDE, px])
     # The response is circular: a peak past the middle is a shift the other way.
     if fx > SIDE / 2:
@@ -130,8 +133,8 @@ def _feature_spectrum(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -
     The label peaks at cell (0, 0): a response there means no shift, wherever the target lies
     in the patch, as the correlation is circular."""
     cell = _cell(size)
-    if frame.dtype != np.uint8:  # frames are 0..255, as the tracker's crops take them
-        frame = np.clip(frame, 0, 255).astype(np.uint8)
+    if frame.dtype != np.uint8:
+        frame, center = _uint8_window(frame, center, cell)
     if cell > 1.0:
         # Cut (edges replicated) and shrunk by area: warpAffine would point-sample a large
         # target (it takes INTER_AREA for INTER_LINEAR). Patch cell u then lies at frame
@@ -159,9 +162,8 @@ def _feature_spectrum(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -
     upper_share = (position - lower) * magnitude
     lower_bin = lower.astype(np.intp).ravel() % ORIENTATIONS
     binned = np.zeros((ORIENTATIONS, SIDE * SIDE), np.float32)
-    pixels = np.arange(SIDE * SIDE)
-    binned[lower_bin, pixels] = (magnitude - upper_share).ravel()
-    binned[(lower_bin + 1) % ORIENTATIONS, pixels] = upper_share.ravel()
+    binned[lower_bin, _PIXELS] = (magnitude - upper_share).ravel()
+    binned[(lower_bin + 1) % ORIENTATIONS, _PIXELS] = upper_share.ravel()
     # One box filter over the bins as channels of one image.
     smoothed = cv2.blur(np.ascontiguousarray(binned.T.reshape(SIDE, SIDE, ORIENTATIONS)), (3, 3))
     # 8-bit Lab holds a* + 128 and b* + 128.
@@ -180,6 +182,21 @@ def _feature_spectrum(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -
     return spectra
 
 
+def _uint8_window(frame: np.ndarray, center: np.ndarray, cell: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The part of a float frame (0..255) that the region about ``center`` reads, in uint8, and
+    the centre in its pixels: only those pixels are converted, not the whole frame. Where the
+    region passes the frame's edge the window ends there too, so edges replicate alike."""
+    h, w = frame.shape[:2]
+    reach = cell * SIDE / 2.0 + 2.0  # the region's half side and the interpolation's margin
+    x0 = min(max(math.floor(float(center[0]) - reach), 0), w - 1)
+    y0 = min(max(math.floor(float(center[1]) - reach), 0), h - 1)
+    x1 = max(min(math.ceil(float(center[0]) + reach) + 1, w), x0 + 1)
+    y1 = max(min(math.ceil(float(center[1]) + reach) + 1, h), y0 + 1)
+    window = np.clip(frame[y0:y1, x0:x1], 0, 255).astype(np.uint8)
+    return window, np.array([float(center[0]) - x0, float(center[1]) - y0])
+
+
 def _energy(spectrum: np.ndarray) -> np.ndarray:
     return (spectrum.real ** 2 + spectrum.imag ** 2).sum(axis=0).astype(np.float32)
 
@@ -196,9 +213,3 @@ def _peak_to_sidelobe(response: np.ndarray, py: int, px: int) -> float:
     spread = math.sqrt(max(squares / n - mean * mean, 0.0))
     return (float(response[py, px]) - mean) / (spread + 1e-12)
 
-
-def _peak_offset(a: float, b: float, c: float) -> float:
-    """Sub-cell offset of a peak b between neighbours a and c, from a parabola (at most half a
-    cell; 0 where the three are not a peak)."""
-    d = a - 2.0 * b + c
-    return 0.0 if d >= 0 else min(0.5, max(-0.5, 0.5 * (a - c) / d))

@@ -79,6 +79,23 @@ def test_a_small_or_large_target_is_found_where_it_moved(scale: float) -> None:
     assert psr >= MIN_PSR
 
 
+@pytest.mark.parametrize("center, size", [((150.0, 120.0), (40.0, 30.0)),
+                                          ((5.0, 3.0), (60.0, 50.0)),
+                                          ((-30.0, 300.0), (20.0, 20.0)),
+                                          ((160.0, 120.0), (300.0, 220.0))])
+def test_a_float_frame_reads_as_its_uint8_twin(center, size) -> None:
+    # A float frame is converted only where the region reads it; inside the frame, across its
+    # edge, off it and larger than it, the peak is the uint8 frame's to the bit.
+    frame = _frame((150.0, 120.0))
+    state = new_filter(frame, np.array([150.0, 120.0]), SIZE)
+    c, s = np.array(center), np.array(size)
+    want = filter_peak(state, frame, c, s)
+    for dtype in (np.float32, np.float64):
+        got = filter_peak(state, frame.astype(dtype), c, s)
+        np.testing.assert_array_equal(got[0], want[0])
+        assert got[1] == want[1]
+
+
 def test_another_scene_gives_no_clear_peak() -> None:
     # Where the target and the ground it was learnt on are gone (the view cut away, say), the
     # response has no peak that stands out: the network's box stands.
