@@ -3,10 +3,12 @@
 A camera that zooms, or a drone that climbs or sinks over flat ground, scales the whole image;
 the network's size answer follows such a change only slowly (``lr``), so under
 ``camera_zoom: 1`` each target's size is scaled by the background's own change before the frame
-is tracked. The change is the scale of a similarity transform fitted (RANSAC) to corners
-tracked by pyramidal Lucas-Kanade flow from the previous frame, with every target's region left
-out, on frames downscaled to ``ZOOM_SIDE``. Where too few corners agree (a flat or dark frame, a
-cut), or the fit is beyond ``MAX_ZOOM_STEP``, the zoom is 1: the target keeps its size.
+is tracked. The change is the scale of a similarity transform fitted (RANSAC) to points of a
+regular grid tracked by pyramidal Lucas-Kanade flow from the previous frame, with every target's
+region left out, on frames downscaled to ``ZOOM_SIDE``. The flow itself drops points on flat
+ground (its minimum-eigenvalue test), so no corner detector runs. Where too few points agree (a
+flat or dark frame, a cut), or the fit is beyond ``MAX_ZOOM_STEP``, the zoom is 1: the target
+keeps its size.
 """
 
 from __future__ import annotations
@@ -23,9 +25,11 @@ __all__ = ["MAX_ZOOM_STEP", "ZOOM_SIDE", "ZoomFrame", "frame_zoom", "zoom_frame"
 # Frames are measured at most this many pixels on their longer side: the flow's cost stays a
 # few milliseconds whatever the video, and a zoom shows in the whole image's geometry anyway.
 ZOOM_SIDE = 320
-# Fewer agreeing corners than this is no measurement (RANSAC on a handful fits noise).
-MIN_CORNERS = 20
-MAX_CORNERS = 200
+# Fewer agreeing points than this is no measurement (RANSAC on a handful fits noise).
+MIN_POINTS = 20
+# The grid's spacing in measured pixels: 144 points on a 320 x 180 frame. A corner detector
+# placed its points a little better but took as long as the flow itself (about 1.2 ms here).
+GRID_STEP = 20
 # A zoom of more than a quarter between two frames is a cut or a failed fit, not a camera.
 MAX_ZOOM_STEP = 1.25
 # Each target's region, this many times its size, is left out: the target's own growth or
@@ -70,19 +74,28 @@ def frame_zoom(previous: ZoomFrame, current: ZoomFrame,
         cx, cy = f * np.asarray(center, dtype=np.float64)
         x0, y0 = max(0, math.floor(cx - half_w)), max(0, math.floor(cy - half_h))
         mask[y0:max(y0, math.ceil(cy + half_h) + 1), x0:max(x0, math.ceil(cx + half_w) + 1)] = 0
-    corners = cv2.goodFeaturesToTrack(previous.gray, MAX_CORNERS, 0.01, 6, mask=mask)
-    if corners is None or len(corners) < MIN_CORNERS:
+    points = _grid_points(mask)
+    if len(points) < MIN_POINTS:
         return 1.0
-    moved, found, _ = cv2.calcOpticalFlowPyrLK(previous.gray, current.gray, corners, None,
+    moved, found, _ = cv2.calcOpticalFlowPyrLK(previous.gray, current.gray, points, None,
                                                winSize=(15, 15), maxLevel=3)
     found = found.ravel() == 1
-    if found.sum() < MIN_CORNERS:
+    if found.sum() < MIN_POINTS:
         return 1.0
-    fit, inliers = cv2.estimateAffinePartial2D(corners[found], moved[found], method=cv2.RANSAC,
+    fit, inliers = cv2.estimateAffinePartial2D(points[found], moved[found], method=cv2.RANSAC,
                                                ransacReprojThreshold=RANSAC_THRESHOLD)
-    if fit is None or inliers is None or int(inliers.sum()) < MIN_CORNERS:
+    if fit is None or inliers is None or int(inliers.sum()) < MIN_POINTS:
         return 1.0
     zoom = math.hypot(float(fit[0, 0]), float(fit[1, 0]))
     if not (math.isfinite(zoom) and 1.0 / MAX_ZOOM_STEP < zoom < MAX_ZOOM_STEP):
         return 1.0
     return zoom
+
+
+def _grid_points(mask: np.ndarray) -> np.ndarray:
+    """The grid's points (N, 1, 2) float32 where ``mask`` is set, ``GRID_STEP`` apart and half a
+    step in from the top-left edges."""
+    h, w = mask.shape
+    ys, xs = np.mgrid[GRID_STEP // 2:h:GRID_STEP, GRID_STEP // 2:w:GRID_STEP]
+    keep = mask[ys, xs] > 0
+    return np.stack([xs[keep], ys[keep]], axis=1).astype(np.float32).reshape(-1, 1, 2)

@@ -41,25 +41,31 @@ def test_a_large_frame_is_measured_downscaled() -> None:
     assert frame_zoom(small, zoomed, []) == pytest.approx(1.05, abs=3e-3)
 
 
-@pytest.mark.parametrize("wh, box", [((320, 240), (80, 60, 160, 120)),
-                                     ((1280, 720), (400, 200, 480, 320))])  # measured at 1/4
+@pytest.mark.parametrize("wh, box", [((320, 240), (16, 24, 176, 192)),
+                                     ((1280, 720), (64, 72, 704, 576))])  # measured at 1/4
 def test_the_background_zooms_not_the_growing_target(wh, box) -> None:
-    # A strongly textured target holds most corners; it grows by 1.2 while the camera zooms
-    # by 1.05. Only with the target masked (in the measured frame's scale) does 1.05 come out.
+    # A textured target grows by 1.12 while the camera zooms by 1.05. The ground is flat within
+    # the target's left-out region (its flow points drop out), so the target holds more of the
+    # grid's points than the textured ground beyond it: only with the target masked (in the
+    # measured frame's scale) does 1.05 come out.
     rng = np.random.default_rng(5)
     noise = cv2.GaussianBlur(rng.integers(0, 256, (wh[1], wh[0], 3), dtype=np.uint8), (5, 5), 0)
     background = (128 + (noise.astype(np.float32) - 128) * 0.3).astype(np.uint8)
     x, y, w, h = box
+    cx, cy = x + (w - 1) / 2.0, y + (h - 1) / 2.0
+    left_out = (slice(max(0, int(cy - 0.75 * h)), int(cy + 0.75 * h) + 2),
+                slice(max(0, int(cx - 0.75 * w)), int(cx + 0.75 * w) + 2))
+    background[left_out] = 128
     texture = cv2.GaussianBlur(rng.integers(0, 256, (h, w, 3), dtype=np.uint8), (5, 5), 0)
     before, after = background.copy(), _zoomed_about_centre(background, 1.05)
     before[y:y + h, x:x + w] = texture
-    grown = cv2.resize(texture, None, fx=1.2, fy=1.2)
+    grown = cv2.resize(texture, None, fx=1.12, fy=1.12)
     top, left = (grown.shape[0] - h) // 2, (grown.shape[1] - w) // 2
     after[y:y + h, x:x + w] = grown[top:top + h, left:left + w]
-    target = (np.array([x + (w - 1) / 2.0, y + (h - 1) / 2.0]), np.array([w, h], float))
+    target = (np.array([cx, cy]), np.array([w, h], float))
     a, b = zoom_frame(before), zoom_frame(after)
     assert frame_zoom(a, b, [target]) == pytest.approx(1.05, abs=3e-3)
-    assert frame_zoom(a, b, []) > 1.15  # unmasked, the target's growth wins
+    assert frame_zoom(a, b, []) > 1.1  # unmasked, the target's growth wins
 
 
 def test_a_flat_frame_is_no_zoom() -> None:
