@@ -52,7 +52,8 @@ ORIENTATIONS = 6
 CHANNELS = 1 + ORIENTATIONS + 2
 
 _WINDOW = np.outer(np.hanning(SIDE), np.hanning(SIDE)).astype(np.float32)
-_PIXELS = np.arange(SIDE * SIDE)
+# Where each pixel's orientation bins start in a pixel-major (SIDE, SIDE, ORIENTATIONS) image.
+_BIN_BASE = np.arange(SIDE * SIDE) * ORIENTATIONS
 
 
 def _label_spectrum() -> np.ndarray:
@@ -91,8 +92,13 @@ def learnt_filter(state: FilterState, frame: np.ndarray, center: np.ndarray, siz
     spectrum = _feature_spectrum(frame, center, size)
     keep = np.float32(1.0 - LEARNING_RATE)
     rate = np.float32(LEARNING_RATE)
-    return FilterState(keep * state.numerator + rate * (_LABEL[None] * spectrum),
-                       keep * state.denominator + rate * _energy(spectrum))
+    energy = _energy(spectrum)
+    # In place on the fresh spectrum: each 9 x 64 x 64 temporary costs more than its arithmetic.
+    np.multiply(_LABEL, spectrum, out=spectrum)
+    spectrum *= rate
+    numerator = keep * state.numerator
+    numerator += spectrum
+    return FilterState(numerator, keep * state.denominator + rate * energy)
 
 
 def filter_peak(state: FilterState, frame: np.ndarray, center: np.ndarray, size: np.ndarray
@@ -101,7 +107,9 @@ def filter_peak(state: FilterState, frame: np.ndarray, center: np.ndarray, size:
     box (center, size) of ``frame``."""
     spectrum = _feature_spectrum(frame, center, size)
     energy = state.denominator
-    gain = (np.conj(state.numerator) * spectrum).sum(axis=0) / (
+    product = np.conj(state.numerator)
+    product *= spectrum
+    gain = product.sum(axis=0) / (
         energy + np.float32(REGULARISATION) * energy.mean() + np.float32(1e-9))
     response = cv2.idft(np.ascontiguousarray(gain, np.complex64).view(np.float32).reshape(
         SIDE, SIDE, 2), flags=cv2.DFT_SCALE | cv2.DFT_REAL_OUTPUT)
@@ -161,16 +169,17 @@ def _feature_spectrum(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -
     lower = np.floor(position)
     upper_share = (position - lower) * magnitude
     lower_bin = lower.astype(np.intp).ravel() % ORIENTATIONS
-    binned = np.zeros((ORIENTATIONS, SIDE * SIDE), np.float32)
-    binned[lower_bin, _PIXELS] = (magnitude - upper_share).ravel()
-    binned[(lower_bin + 1) % ORIENTATIONS, _PIXELS] = upper_share.ravel()
-    # One box filter over the bins as channels of one image.
-    smoothed = cv2.blur(np.ascontiguousarray(binned.T.reshape(SIDE, SIDE, ORIENTATIONS)), (3, 3))
+    # Built pixel-major: one box filter then runs over the bins as channels of one image.
+    binned = np.zeros(SIDE * SIDE * ORIENTATIONS, np.float32)
+    binned[_BIN_BASE + lower_bin] = (magnitude - upper_share).ravel()
+    binned[_BIN_BASE + (lower_bin + 1) % ORIENTATIONS] = upper_share.ravel()
+    smoothed = cv2.blur(binned.reshape(SIDE, SIDE, ORIENTATIONS), (3, 3))
     # 8-bit Lab holds a* + 128 and b* + 128.
     lab = cv2.cvtColor(patch, cv2.COLOR_BGR2Lab)
     channels = np.empty((CHANNELS, SIDE, SIDE), np.float32)
     channels[0] = grey
-    channels[1:1 + ORIENTATIONS] = np.sqrt(np.moveaxis(smoothed, 2, 0) + np.float32(1e-6))
+    # The square root on the contiguous image, then one strided copy (a third of the time).
+    channels[1:1 + ORIENTATIONS] = np.moveaxis(np.sqrt(smoothed + np.float32(1e-6)), 2, 0)
     channels[1 + ORIENTATIONS:] = np.moveaxis(lab[:, :, 1:], 2, 0)
     channels[1 + ORIENTATIONS:] *= np.float32(0.01)
     channels -= channels.mean(axis=(1, 2), keepdims=True)
