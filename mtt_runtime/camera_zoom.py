@@ -28,7 +28,7 @@ ZOOM_SIDE = 320
 # Fewer agreeing points than this is no measurement (RANSAC on a handful fits noise).
 MIN_POINTS = 20
 # The grid's spacing in measured pixels: 144 points on a 320 x 180 frame. A corner detector
-# placed its points a little better but took as long as the flow itself (about 1.2 ms here).
+# placed its points a little better but took as long as the flow (1.2 ms on a 2-core EPYC).
 GRID_STEP = 20
 # A zoom of more than a quarter between two frames is a cut or a failed fit, not a camera.
 MAX_ZOOM_STEP = 1.25
