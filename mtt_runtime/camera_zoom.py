@@ -30,6 +30,9 @@ MIN_POINTS = 20
 # The grid's spacing in measured pixels: 144 points on a 320 x 180 frame. A corner detector
 # placed its points a little better but took as long as the flow (1.2 ms on a 2-core EPYC).
 GRID_STEP = 20
+# Where fewer than twice MIN_POINTS lie outside the targets (a small frame, a target that fills
+# most of it), the spacing halves, down to this.
+MIN_GRID_STEP = 5
 # A zoom of more than a quarter between two frames is a cut or a failed fit, not a camera.
 MAX_ZOOM_STEP = 1.25
 # Each target's region, this many times its size, is left out: the target's own growth or
@@ -93,9 +96,14 @@ def frame_zoom(previous: ZoomFrame, current: ZoomFrame,
 
 
 def _grid_points(mask: np.ndarray) -> np.ndarray:
-    """The grid's points (N, 1, 2) float32 where ``mask`` is set, ``GRID_STEP`` apart and half a
-    step in from the top-left edges."""
+    """A grid's points (N, 1, 2) float32 where ``mask`` is set, half a step in from the top-left
+    edges: ``GRID_STEP`` apart, or closer (halved down to ``MIN_GRID_STEP``) until at least
+    twice ``MIN_POINTS`` of them are set."""
     h, w = mask.shape
-    ys, xs = np.mgrid[GRID_STEP // 2:h:GRID_STEP, GRID_STEP // 2:w:GRID_STEP]
-    keep = mask[ys, xs] > 0
-    return np.stack([xs[keep], ys[keep]], axis=1).astype(np.float32).reshape(-1, 1, 2)
+    step = GRID_STEP
+    while True:
+        ys, xs = np.mgrid[step // 2:h:step, step // 2:w:step]
+        keep = mask[ys, xs] > 0
+        if keep.sum() >= 2 * MIN_POINTS or step // 2 < MIN_GRID_STEP:
+            return np.stack([xs[keep], ys[keep]], axis=1).astype(np.float32).reshape(-1, 1, 2)
+        step //= 2

@@ -68,6 +68,15 @@ def test_the_background_zooms_not_the_growing_target(wh, box) -> None:
     assert frame_zoom(a, b, []) > 1.1  # unmasked, the target's growth wins
 
 
+def test_a_small_frame_with_a_large_target_is_measured_around_it() -> None:
+    # A 176x144 frame whose target's left-out region (1.5 times 90x90) leaves strips about 20 px
+    # wide: the grid closes up there, so the camera's zoom is still measured.
+    scene = _scene(2, (176, 144))
+    target = (np.array([87.5, 71.5]), np.array([90.0, 90.0]))
+    zoomed = zoom_frame(_zoomed_about_centre(scene, 1.05))
+    assert frame_zoom(zoom_frame(scene), zoomed, [target]) == pytest.approx(1.05, abs=3e-3)
+
+
 def test_a_flat_frame_is_no_zoom() -> None:
     flat = zoom_frame(np.full((240, 320, 3), 128, np.uint8))  # no corners to follow
     assert frame_zoom(flat, flat, []) == 1.0
