@@ -18,7 +18,9 @@ import math
 import cv2
 import numpy as np
 
-__all__ = ["MIN_PEAK", "STORE_SIDE", "first_patch", "match_box", "parabola_offset", "refined_box"]
+from .peak import parabola_offset
+
+__all__ = ["MIN_PEAK", "STORE_SIDE", "first_patch", "match_box", "refined_box"]
 
 # The stored patch's longer side: enough detail to be matched at MATCH_SIDE after the target
 # doubles, a few kB per target in a snapshot.
@@ -142,10 +144,3 @@ def _peak_offset(line: np.ndarray, i: int) -> float:
     if i <= 0 or i >= len(line) - 1:
         return 0.0
     return parabola_offset(float(line[i - 1]), float(line[i]), float(line[i + 1]))
-
-
-def parabola_offset(a: float, b: float, c: float) -> float:
-    """Sub-sample offset of a peak b between its neighbours a and c, from the parabola through
-    the three (at most half a sample; 0 where the three are not a peak)."""
-    d = a - 2.0 * b + c
-    return 0.0 if d >= 0 else min(0.5, max(-0.5, 0.5 * (a - c) / d))

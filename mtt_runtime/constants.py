@@ -119,8 +119,8 @@ class TrackingConstants:
                                 "first-frame patch (colour, normalised cross-correlation) near "
                                 "it", low=0, high=1, tunable=True, optional=True)
     # 0 is the spec's rule; the filter's two feature extractions and their DFTs on 64x64
-    # patches (correlation_filter.SIDE) cost 1.5 to 3.6 ms a frame per target on a 2-core EPYC
-    # (weights/README.md), and each target's state carries the learnt filter.
+    # patches (correlation_filter.SIDE) cost about 1.4 to 1.8 ms a frame per target on a 2-core
+    # EPYC (weights/README.md), and each target's state carries the learnt filter.
     correlation_filter: int = _const(0, "1: each box moves to the clear peak of a correlation "
                                         "filter learnt online on the target's earlier boxes",
                                      low=0, high=1, tunable=True, optional=True)

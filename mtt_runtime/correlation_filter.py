@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .box_refine import parabola_offset
+from .peak import parabola_offset
 
 __all__ = ["CHANNELS", "MIN_PSR", "SIDE", "FilterState", "filter_peak", "learnt_filter",
            "new_filter"]
