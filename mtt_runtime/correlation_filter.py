@@ -12,6 +12,13 @@ filter learns the final box at rate ``LEARNING_RATE``. The region is measured in
 size, so the network's size answer rescales the filter and the network still picks where to
 look: a filter lost on the ground is brought back by the network's next box.
 
+A camouflaged target the network has lost sits towards the edge of that region, where the
+window fades it, and the filter's peak stays on the ground. ``best_filter_peak`` therefore also
+searches about the target's constant-velocity prediction where that lies apart from the
+network's box, and takes the peak found there only where it is another peak and a much clearer
+one: where both find the same peak the network's box keeps the search centred (searching about
+the filter's own last answer lets a filter drift with the ground).
+
 Features, on a ``SIDE`` x ``SIDE`` patch: grey level, ``ORIENTATIONS`` channels of gradient
 magnitude binned by orientation (edges, which hold on a dark target), and Lab's two colour
 channels; each made zero-mean and tapered by a Hann window.
@@ -27,8 +34,8 @@ import numpy as np
 
 from .peak import parabola_offset
 
-__all__ = ["CHANNELS", "MIN_PSR", "SIDE", "FilterState", "filter_peak", "learnt_filter",
-           "new_filter"]
+__all__ = ["CHANNELS", "MIN_PSR", "SIDE", "FilterState", "best_filter_peak", "filter_peak",
+           "learnt_filter", "new_filter"]
 
 # The patch side the filter works at, whatever the target's size (a 64-point FFT is cheap).
 SIDE = 64
@@ -48,6 +55,13 @@ MIN_PSR = 5.0
 # lobe, LABEL_SIGMA * SIDE / (1 + PADDING) = 3.2 cells, reaches a little past it; MIN_PSR was
 # chosen with this width).
 PEAK_HALF_WIDTH = 5
+# The prediction is searched too where it lies this far from the network's box (in the target's
+# size, the square root of its area); nearer, the first search covers it.
+PREDICTION_MIN_OFFSET = 0.1
+# Its peak replaces the first search's where the two lie this far apart (in the target's size)
+# and its peak-to-sidelobe ratio is this many times the first's.
+OTHER_PEAK_MIN_OFFSET = 0.25
+OTHER_PEAK_MIN_RATIO = 1.5
 ORIENTATIONS = 6
 CHANNELS = 1 + ORIENTATIONS + 2
 
@@ -126,6 +140,22 @@ def filter_peak(state: FilterState, frame: np.ndarray, center: np.ndarray, size:
         fy -= SIDE
     cell = _cell(size)
     return np.array([float(center[0]) + fx * cell, float(center[1]) + fy * cell]), psr
+
+
+def best_filter_peak(state: FilterState, frame: np.ndarray, center: np.ndarray,
+                     predicted: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, float]:
+    """(centre, peak-to-sidelobe ratio) of the filter's peak about the network's box (center,
+    size), or about the target's ``predicted`` centre where that finds another, much clearer
+    peak."""
+    peak, psr = filter_peak(state, frame, center, size)
+    scale = math.sqrt(max(float(size[0]) * float(size[1]), 1.0))
+    if math.dist(predicted, center) <= PREDICTION_MIN_OFFSET * scale:
+        return peak, psr
+    other, other_psr = filter_peak(state, frame, predicted, size)
+    if (other_psr > OTHER_PEAK_MIN_RATIO * psr
+            and math.dist(other, peak) > OTHER_PEAK_MIN_OFFSET * scale):
+        return other, other_psr
+    return peak, psr
 
 
 def _cell(size: np.ndarray) -> float:

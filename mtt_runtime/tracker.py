@@ -6,13 +6,14 @@ Per target and frame (``Tracker.advance``):
   widened to ``search_per_step`` times that step's length when this is larger -> the per-frame
   graphs, each fed its states and what the earlier graph of the frame gave it, as the manifest
   wires them -> decode the heads and select a box -> move the target (under
-  ``correlation_filter``, then to a clear peak of the filter learnt on its earlier boxes, which
-  then learns this one; under ``box_refine``, then toward a strong match of its first-frame
-  patch nearby) -> the runtime's own state
-  rule where the manifest names one (MT-Track's tau rule: if the confidence beats tau, the region
-  of interest of the search feature becomes ``T_prev`` and its descriptor is pushed into the MTF
-  memory). What differs between architectures (the crop, the score, the state) comes from the
-  manifest and its tracking rules, never from a branch on the network's name.
+  ``correlation_filter``, then to a clear peak of the filter learnt on its earlier boxes, found
+  about the network's box or the constant-velocity prediction, and the filter then learns this
+  box; under ``box_refine``, then toward a strong match of its first-frame patch nearby) -> the
+  runtime's own state rule where the manifest names one (MT-Track's tau rule: if the confidence
+  beats tau, the region of interest of the search feature becomes ``T_prev`` and its descriptor
+  is pushed into the MTF memory). What differs between architectures (the crop, the score,
+  the state) comes from the manifest and its tracking rules, never from a branch on the
+  network's name.
 Several targets in one frame run through each graph as one batch. The functional API
 (``start``/``advance``) keeps no state in the tracker, so one ``Tracker`` can serve many threads.
 """
@@ -32,7 +33,7 @@ from . import snapshot
 from .box_refine import first_patch, refined_box
 from .camera_zoom import ZoomFrame, frame_zoom, zoom_frame
 from .constants import TUNABLE_CONSTANTS
-from .correlation_filter import MIN_PSR, FilterState, filter_peak, learnt_filter, new_filter
+from .correlation_filter import MIN_PSR, FilterState, best_filter_peak, learnt_filter, new_filter
 from .crop import (
     box_problem,
     box_to_center,
@@ -339,8 +340,10 @@ class Tracker:
                 continue
             center, size = centers[i], sizes[i]
             if learns and s.target_filter is not None:
-                # About the network's box, not the lead: a fast target leaves the lead's region.
-                peak, psr = filter_peak(s.target_filter, frame, center, size)
+                # About the network's box, not the lead: a fast target leaves the lead's region;
+                # and about the constant-velocity prediction, where the network lost the target.
+                peak, psr = best_filter_peak(s.target_filter, frame, center,
+                                             s.center + s.velocity, size)
                 if psr >= MIN_PSR:
                     center = peak
             if refines:

@@ -13,6 +13,7 @@ from mtt_runtime.correlation_filter import (
     CHANNELS,
     MIN_PSR,
     SIDE,
+    best_filter_peak,
     filter_peak,
     learnt_filter,
     new_filter,
@@ -130,6 +131,48 @@ def test_a_flat_frame_gives_no_clear_peak_and_nothing_non_finite() -> None:
     flat = new_filter(np.full((240, 320, 3), 90, np.uint8), start, SIZE)
     peak, psr = filter_peak(flat, _frame(tuple(start)), start, SIZE)
     assert np.isfinite(peak).all() and np.isfinite(psr)
+
+
+def test_a_target_the_networks_box_missed_is_found_about_the_prediction() -> None:
+    # The target moved out of the region about the network's box (its window fades it there);
+    # the prediction, a few pixels off, finds it.
+    start = np.array([150.0, 120.0])
+    state = new_filter(_frame(tuple(start)), start, SIZE)
+    truth = start + np.array([36.0, 27.0])
+    frame = _frame(tuple(truth))
+    missed, _ = filter_peak(state, frame, start, SIZE)
+    assert np.hypot(*(missed - truth)) > 10.0
+    peak, psr = best_filter_peak(state, frame, start, truth + np.array([3.0, -2.0]), SIZE)
+    np.testing.assert_allclose(peak, truth, atol=0.6)
+    assert psr >= MIN_PSR
+
+
+@pytest.mark.parametrize("predicted", [(170.0, 135.0), (152.0, 121.0)])
+def test_the_networks_search_stands_where_the_prediction_finds_the_same_peak(predicted) -> None:
+    # Both searches find the one target (the prediction far from the network's box, or so near
+    # that it is not searched): the answer is the search about the network's box, to the bit.
+    start = np.array([150.0, 120.0])
+    state = new_filter(_frame(tuple(start)), start, SIZE)
+    frame = _frame((162.0, 128.0))
+    want = filter_peak(state, frame, start, SIZE)
+    got = best_filter_peak(state, frame, start, np.array(predicted), SIZE)
+    np.testing.assert_array_equal(got[0], want[0])
+    assert got[1] == want[1]
+
+
+def test_a_look_alike_at_the_prediction_does_not_take_the_box() -> None:
+    # Two copies of the target: one at the network's box, one at the prediction. The second is
+    # as clear as the first, not much clearer, so the network's choice stands.
+    start = np.array([150.0, 120.0])
+    state = new_filter(_frame(tuple(start)), start, SIZE)
+    near, twin = start + np.array([2.0, 1.0]), start + np.array([60.0, 0.0])
+    frame, other = _frame(tuple(near)), _frame(tuple(twin))
+    x0, y0 = int(twin[0] - 25), int(twin[1] - 20)
+    frame[y0:y0 + 40, x0:x0 + 50] = other[y0:y0 + 40, x0:x0 + 50]
+    at_twin, twin_psr = filter_peak(state, frame, twin + 1.0, SIZE)
+    assert np.hypot(*(at_twin - twin)) < 1.0 and twin_psr >= MIN_PSR
+    peak, _ = best_filter_peak(state, frame, start, twin + 1.0, SIZE)
+    np.testing.assert_allclose(peak, near, atol=0.6)
 
 
 def _moving_clip(frames: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
