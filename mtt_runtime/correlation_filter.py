@@ -15,9 +15,9 @@ look: a filter lost on the ground is brought back by the network's next box.
 A camouflaged target the network has lost sits towards the edge of that region, where the
 window fades it, and the filter's peak stays on the ground. ``best_filter_peak`` therefore also
 searches about the target's constant-velocity prediction where that lies apart from the
-network's box, and takes the peak found there only where it is another peak and a much clearer
-one: where both find the same peak the network's box keeps the search centred (searching about
-the filter's own last answer lets a filter drift with the ground).
+network's box, and takes the peak found there only where it is another peak, a much clearer one
+and a clear one in itself: where both find the same peak the network's box keeps the search
+centred (searching about the filter's own last answer lets a filter drift with the ground).
 
 Features, on a ``SIDE`` x ``SIDE`` patch: grey level, ``ORIENTATIONS`` channels of gradient
 magnitude binned by orientation (edges, which hold on a dark target), and Lab's two colour
@@ -59,9 +59,12 @@ PEAK_HALF_WIDTH = 5
 # size, the square root of its area); nearer, the first search covers it.
 PREDICTION_MIN_OFFSET = 0.1
 # Its peak replaces the first search's where the two lie this far apart (in the target's size)
-# and its peak-to-sidelobe ratio is this many times the first's.
+# and its peak-to-sidelobe ratio is this many times the first's and at least
+# OTHER_PEAK_MIN_PSR: a faint peak met while the target is hidden is a patch of ground that,
+# once learnt, holds the box against the network's return to the target.
 OTHER_PEAK_MIN_OFFSET = 0.25
 OTHER_PEAK_MIN_RATIO = 1.5
+OTHER_PEAK_MIN_PSR = 2 * MIN_PSR
 ORIENTATIONS = 6
 CHANNELS = 1 + ORIENTATIONS + 2
 
@@ -152,7 +155,7 @@ def best_filter_peak(state: FilterState, frame: np.ndarray, center: np.ndarray,
     if math.dist(predicted, center) <= PREDICTION_MIN_OFFSET * scale:
         return peak, psr
     other, other_psr = filter_peak(state, frame, predicted, size)
-    if (other_psr > OTHER_PEAK_MIN_RATIO * psr
+    if (other_psr >= OTHER_PEAK_MIN_PSR and other_psr > OTHER_PEAK_MIN_RATIO * psr
             and math.dist(other, peak) > OTHER_PEAK_MIN_OFFSET * scale):
         return other, other_psr
     return peak, psr

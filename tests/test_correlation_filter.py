@@ -12,6 +12,8 @@ from mtt_runtime import snapshot
 from mtt_runtime.correlation_filter import (
     CHANNELS,
     MIN_PSR,
+    OTHER_PEAK_MIN_PSR,
+    OTHER_PEAK_MIN_RATIO,
     SIDE,
     best_filter_peak,
     filter_peak,
@@ -145,6 +147,27 @@ def test_a_target_the_networks_box_missed_is_found_about_the_prediction() -> Non
     peak, psr = best_filter_peak(state, frame, start, truth + np.array([3.0, -2.0]), SIZE)
     np.testing.assert_allclose(peak, truth, atol=0.6)
     assert psr >= MIN_PSR
+
+
+@pytest.mark.parametrize("veil, taken", [(0.3, False), (0.6, True)])
+def test_only_a_clear_peak_at_the_prediction_takes_the_box(veil: float, taken: bool) -> None:
+    # The target seen through a veil of other texture at the prediction, nothing of it at the
+    # network's box. Seen faintly, its peak is more than 1.5 times the first search's yet not
+    # clear in itself (a patch of ground met while the target is hidden looks the same): the
+    # network's search stands. Seen plainly, the box goes to it.
+    start = np.array([150.0, 120.0])
+    state = new_filter(_frame(tuple(start)), start, SIZE)
+    truth = start + np.array([36.0, 27.0])
+    frame = (veil * _frame(tuple(truth)) + (1 - veil) * _texture(91, FRAME_WH)).astype(np.uint8)
+    predicted = truth + np.array([3.0, -2.0])
+    first, first_psr = filter_peak(state, frame, start, SIZE)
+    other, other_psr = filter_peak(state, frame, predicted, SIZE)
+    assert other_psr > OTHER_PEAK_MIN_RATIO * first_psr
+    assert np.hypot(*(other - truth)) < 3.0 and np.hypot(*(first - truth)) > 10.0
+    assert (other_psr >= OTHER_PEAK_MIN_PSR) == taken
+    peak, psr = best_filter_peak(state, frame, start, predicted, SIZE)
+    np.testing.assert_array_equal(peak, other if taken else first)
+    assert psr == (other_psr if taken else first_psr)
 
 
 @pytest.mark.parametrize("predicted", [(170.0, 135.0), (152.0, 121.0)])
