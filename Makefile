@@ -12,15 +12,15 @@ DEMO_DIR := demo_out
 DEMO_WEIGHTS := weights/demo.pt
 # Tracking constants chosen for the demo weights on the uav-val and real-val suites
 # (weights/README.md): a weaker window, a box size that follows the network's answer slowly
-# (its size answer on real imagery is the weak part), a search
-# crop that leads the target by half its last step, and is at least four of those steps wide
-# (at most twice its usual side: max_search_widening keeps its default, 2), a size that
+# (its size answer on real imagery is the weak part), a search crop that leads the target by
+# three quarters of its last step, and is at least four of those steps wide (at most twice its
+# usual side: max_search_widening keeps its default, 2), a size that
 # follows the camera's zoom, measured on the background, a box refined against the first
 # frame's patch of the target where it matches strongly nearby, a centre placed by a
 # correlation filter learnt online on the target where its peak is clear, and box sides down
 # to 4 px (pysot's floor of 10 px is larger than the smallest UAV targets).
 DEMO_CONSTANTS := --constant window_influence=0.2 --constant penalty_k=1 --constant lr=0.01 \
-	--constant motion_lead=0.5 --constant search_per_step=4 --constant camera_zoom=1 \
+	--constant motion_lead=0.75 --constant search_per_step=4 --constant camera_zoom=1 \
 	--constant box_refine=1 --constant min_size=4 --constant correlation_filter=1
 # Phases 1 to 3 of weights/demo.pt: the first 800 steps of a 3000-step schedule on
 # the base sequences, then 1200 steps from there on the uav mix (tiny targets, blur, darkness,
