@@ -19,7 +19,7 @@ DEMO_WEIGHTS := weights/demo.pt
 # frame's patch of the target where it matches strongly nearby, a centre placed by a
 # correlation filter learnt online on the target where its peak is clear, and box sides down
 # to 4 px (pysot's floor of 10 px is larger than the smallest UAV targets).
-DEMO_CONSTANTS := --constant window_influence=0.2 --constant penalty_k=1 --constant lr=0.01 \
+DEMO_CONSTANTS := --constant window_influence=0.15 --constant penalty_k=1 --constant lr=0.01 \
 	--constant motion_lead=0.75 --constant search_per_step=4 --constant camera_zoom=1 \
 	--constant box_refine=1 --constant min_size=4 --constant correlation_filter=1
 # Phases 1 to 3 of weights/demo.pt: the first 800 steps of a 3000-step schedule on

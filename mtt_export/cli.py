@@ -160,7 +160,7 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     Example:
       mtt-checkpoint random ckpt.pt && mtt-export ckpt.pt model/
       mtt-export tctrack.pth tctrack-model/ --arch tctrack
-      mtt-export weights/demo.pt model/ --constant window_influence=0.2 \\
+      mtt-export weights/demo.pt model/ --constant window_influence=0.15 \\
           --constant penalty_k=1 --constant lr=0.01 --constant motion_lead=0.75 \\
           --constant search_per_step=4 --constant camera_zoom=1 \\
           --constant box_refine=1 --constant min_size=4 \\
