@@ -17,11 +17,14 @@ DEMO_WEIGHTS := weights/demo.pt
 # usual side: max_search_widening keeps its default, 2), a size that
 # follows the camera's zoom, measured on the background, a box refined against the first
 # frame's patch of the target where it matches strongly nearby, a centre placed by a
-# correlation filter learnt online on the target where its peak is clear, and box sides down
-# to 4 px (pysot's floor of 10 px is larger than the smallest UAV targets).
+# correlation filter learnt online on the target where its peak is clear, a box that moves
+# with the target's own points where it strays from them (the points of the box that move
+# unlike the background), and box sides down to 4 px (pysot's floor of 10 px is larger than
+# the smallest UAV targets).
 DEMO_CONSTANTS := --constant window_influence=0.15 --constant penalty_k=1 --constant lr=0.01 \
 	--constant motion_lead=0.75 --constant search_per_step=4 --constant camera_zoom=1 \
-	--constant box_refine=1 --constant min_size=4 --constant correlation_filter=1
+	--constant box_refine=1 --constant min_size=4 --constant correlation_filter=1 \
+	--constant target_flow=1
 # Phases 1 to 3 of weights/demo.pt: the first 800 steps of a 3000-step schedule on
 # the base sequences, then 1200 steps from there on the uav mix (tiny targets, blur, darkness,
 # full occlusion, leaving the view) with a schedule that continues the first one's lr, then 400

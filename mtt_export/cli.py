@@ -133,7 +133,9 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
                    "camera_zoom (1: sizes follow the camera's zoom, measured on the "
                    "background), box_refine (1: each box moves toward a strong match of the "
                    "target's first-frame patch nearby), correlation_filter (1: each box's "
-                   "centre moves to the clear peak of a filter learnt online on the target).")
+                   "centre moves to the clear peak of a filter learnt online on the target), "
+                   "target_flow (1: each box moves to where the points inside it that move "
+                   "unlike the background went, where it strays from them).")
 @user_errors("mtt-export")
 def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
                 arch: str | None, check_frames: int, precision: str, calibrate: Path | None,
@@ -164,7 +166,7 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
           --constant penalty_k=1 --constant lr=0.01 --constant motion_lead=0.75 \\
           --constant search_per_step=4 --constant camera_zoom=1 \\
           --constant box_refine=1 --constant min_size=4 \\
-          --constant correlation_filter=1  # the demo's
+          --constant correlation_filter=1 --constant target_flow=1  # the demo's
     """
     from .export import ExportError, export_model, prepare_destination
 

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["MAX_ZOOM_STEP", "ZOOM_SIDE", "ZoomFrame", "frame_zoom", "zoom_frame"]
+__all__ = ["MAX_ZOOM_STEP", "ZOOM_SIDE", "ZoomFrame", "background_motion", "frame_zoom",
+           "zoom_frame", "zoom_of"]
 
 # Frames are measured at most this many pixels on their longer side: the flow's cost stays a
 # few milliseconds whatever the video, and a zoom shows in the whole image's geometry anyway.
@@ -68,8 +69,27 @@ def frame_zoom(previous: ZoomFrame, current: ZoomFrame,
     """The scale from ``previous`` to ``current`` of the background, outside every target's
     region (``targets``: (centre, size) pairs in frame pixels of ``previous``); 1.0 where it
     cannot be measured."""
+    return zoom_of(background_motion(previous, current, targets))
+
+
+def zoom_of(motion: np.ndarray | None) -> float:
+    """The scale of a :func:`background_motion` fit; 1.0 for no fit or one beyond
+    ``MAX_ZOOM_STEP``."""
+    if motion is None:
+        return 1.0
+    zoom = math.hypot(float(motion[0, 0]), float(motion[1, 0]))
+    if not (math.isfinite(zoom) and 1.0 / MAX_ZOOM_STEP < zoom < MAX_ZOOM_STEP):
+        return 1.0
+    return zoom
+
+
+def background_motion(previous: ZoomFrame, current: ZoomFrame,
+                      targets: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray | None:
+    """The similarity transform (2x3, frame pixels to frame pixels) that carries the background
+    of ``previous`` onto ``current``, fitted outside every target's region; None where too few
+    points agree."""
     if previous.gray.shape != current.gray.shape or previous.factor != current.factor:
-        return 1.0  # another video's frame, or a resized one: nothing to compare
+        return None  # another video's frame, or a resized one: nothing to compare
     f = previous.factor
     mask = np.full(previous.gray.shape, 255, dtype=np.uint8)
     for center, size in targets:
@@ -79,20 +99,20 @@ def frame_zoom(previous: ZoomFrame, current: ZoomFrame,
         mask[y0:max(y0, math.ceil(cy + half_h) + 1), x0:max(x0, math.ceil(cx + half_w) + 1)] = 0
     points = _grid_points(mask)
     if len(points) < MIN_POINTS:
-        return 1.0
+        return None
     moved, found, _ = cv2.calcOpticalFlowPyrLK(previous.gray, current.gray, points, None,
                                                winSize=(15, 15), maxLevel=3)
     found = found.ravel() == 1
     if found.sum() < MIN_POINTS:
-        return 1.0
+        return None
     fit, inliers = cv2.estimateAffinePartial2D(points[found], moved[found], method=cv2.RANSAC,
                                                ransacReprojThreshold=RANSAC_THRESHOLD)
     if fit is None or inliers is None or int(inliers.sum()) < MIN_POINTS:
-        return 1.0
-    zoom = math.hypot(float(fit[0, 0]), float(fit[1, 0]))
-    if not (math.isfinite(zoom) and 1.0 / MAX_ZOOM_STEP < zoom < MAX_ZOOM_STEP):
-        return 1.0
-    return zoom
+        return None
+    # Measured on the downscaled frames; the scale and rotation carry over, the shift scales.
+    motion = fit.astype(np.float64)
+    motion[:, 2] /= f
+    return motion
 
 
 def _grid_points(mask: np.ndarray) -> np.ndarray:

@@ -124,6 +124,11 @@ class TrackingConstants:
     correlation_filter: int = _const(0, "1: each box moves to the clear peak of a correlation "
                                         "filter learnt online on the target's earlier boxes",
                                      low=0, high=1, tunable=True, optional=True)
+    # 0 is the spec's rule; the flow of 64 points in each box costs about a millisecond a
+    # target on a 2-core EPYC, beside the background's motion (camera_zoom's measurement).
+    target_flow: int = _const(0, "1: each box moves to where the points inside it that move "
+                                 "unlike the background went, where the box strays from them",
+                              low=0, high=1, tunable=True, optional=True)
 
     def __post_init__(self) -> None:
         # Coerce to plain Python numbers so to_dict() is always JSON-serialisable, even when the

@@ -6,7 +6,10 @@ fixed (its context side and channel mean), under the camera zoom the last frame 
 (``zoom_gray``, uint8, and its downscale ``zoom_factor``), under the box refinement the first
 frame's box in colour (``first_patch``, uint8 BGR; grey in older snapshots), under the
 correlation filter its learnt spectra (``filter_numerator``, complex64, and
-``filter_denominator``, float32), and every state
+``filter_denominator``, float32), under the target's flow the last frame's grey window about
+the target (``flow_gray``, uint8, with its corner ``flow_origin``), the target's last own
+step (``flow_step``) and the flow's track of its centre (``flow_center``), each where one was
+measured, and every state
 tensor under ``state:<name>``, the names the model's manifest gives them. The digest makes any
 damaged byte an error rather than a silently different state; the values are then checked (finite,
 pixel-sized, positive sizes), since a snapshot may come from anywhere. Whether the tensors fit
@@ -38,6 +41,7 @@ MAX_PIXELS = 1e7
 _GEOMETRY = ("center", "size", "velocity")
 _ZOOM = ("zoom_gray", "zoom_factor")  # both or neither: the camera zoom's last frame
 _FILTER = ("filter_numerator", "filter_denominator")  # both or neither: the learnt filter
+_FLOW = ("flow_gray", "flow_origin")  # both or neither: the target flow's last window
 STATE_PREFIX = "state:"
 # Formats 1 and 2 stored MT-Track's tensors by role; these are their manifest names.
 _ROLE_NAMES = {"template": "template", "memory": "memory", "previous": "previous",
@@ -111,7 +115,8 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     tensors = [k for k in arrays if k.startswith(STATE_PREFIX)]
     expected = {*_GEOMETRY, "frames", "context", *tensors}
     missing = sorted(expected - set(arrays))
-    extra = sorted(set(arrays) - expected - {"fill", "first_patch", *_ZOOM, *_FILTER})
+    optional = {"fill", "first_patch", "flow_step", "flow_center", *_ZOOM, *_FILTER, *_FLOW}
+    extra = sorted(set(arrays) - expected - optional)
     if missing or extra or not tensors:
         raise SnapshotError(f"not a target-state snapshot (missing {missing or 'nothing'}, "
                             f"unexpected {extra or 'nothing'}"
@@ -134,6 +139,7 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     _check_zoom(arrays)
     _check_first_patch(arrays)
     _check_filter(arrays)
+    _check_flow(arrays)
     frames = arrays["frames"]
     if frames.shape != () or frames.dtype.kind not in "iu" or int(frames) < 0:
         raise SnapshotError(f"target-state snapshot: frames {frames!r} is not a count")
@@ -192,3 +198,22 @@ def _check_filter(arrays: dict[str, np.ndarray]) -> None:
         raise SnapshotError(f"target-state snapshot: filter_denominator {denominator.dtype} "
                             f"{denominator.shape} is not a non-negative finite spectrum of "
                             f"{shape}")
+
+
+def _check_flow(arrays: dict[str, np.ndarray]) -> None:
+    for name in ("flow_step", "flow_center"):
+        pair = arrays.get(name)
+        if pair is not None and (pair.dtype.kind != "f" or pair.shape != (2,)
+                                 or not np.isfinite(pair).all()
+                                 or np.abs(pair).max() > MAX_PIXELS):
+            raise SnapshotError(f"target-state snapshot: {name} {pair!r} is not a pixel pair")
+    if not _pair_present(arrays, _FLOW):
+        return
+    gray, origin = arrays["flow_gray"], arrays["flow_origin"]
+    if gray.dtype != np.uint8 or gray.ndim != 2 or 0 in gray.shape:
+        raise SnapshotError(f"target-state snapshot: flow_gray {gray.dtype} {gray.shape} is "
+                            "not a grey image")
+    if (origin.dtype.kind not in "iu" or origin.shape != (2,) or (origin < 0).any()
+            or origin.max() > MAX_PIXELS):
+        raise SnapshotError(f"target-state snapshot: flow_origin {origin!r} is not a corner "
+                            "in the frame")

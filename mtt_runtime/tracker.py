@@ -8,7 +8,8 @@ Per target and frame (``Tracker.advance``):
   wires them -> decode the heads and select a box -> move the target (under
   ``correlation_filter``, then to a clear peak of the filter learnt on its earlier boxes, found
   about the network's box or the constant-velocity prediction, and the filter then learns this
-  box; under ``box_refine``, then toward a strong match of its first-frame patch nearby) -> the
+  box; under ``target_flow``, then to the flow's track of the target where the box strays
+  from it; under ``box_refine``, then toward a strong match of its first-frame patch nearby) -> the
   runtime's own state rule where the manifest names one (MT-Track's tau rule: if the confidence
   beats tau, the region of interest of the search feature becomes ``T_prev`` and its descriptor
   is pushed into the MTF memory). What differs between architectures (the crop, the score,
@@ -31,7 +32,7 @@ import numpy as np
 
 from . import snapshot
 from .box_refine import first_patch, refined_box
-from .camera_zoom import ZoomFrame, frame_zoom, zoom_frame
+from .camera_zoom import ZoomFrame, background_motion, zoom_frame, zoom_of
 from .constants import TUNABLE_CONSTANTS
 from .correlation_filter import MIN_PSR, FilterState, best_filter_peak, learnt_filter, new_filter
 from .crop import (
@@ -52,6 +53,14 @@ from .manifest import GRAPH_NAMES
 from .memory import push_memory, should_update
 from .snapshot import STATE_PREFIX, SnapshotError
 from .state_wiring import TAU_RULE, State, StateWiring
+from .target_flow import (
+    FLOW_LEAN,
+    FLOW_TOLERANCE,
+    FlowPatch,
+    consistent_step,
+    flow_patch,
+    own_step,
+)
 
 __all__ = ["STAGES", "Box", "SnapshotError", "TargetState", "TrackResult", "Tracker"]
 
@@ -75,8 +84,9 @@ class TargetState:
     # ``crop_fill: first_frame_mean``.
     context: float = 0.0
     fill: np.ndarray | None = None
-    # Under ``camera_zoom``: the last frame, downscaled in grey, that the next frame's zoom is
-    # measured against (one object shared by the targets of a frame; None when off).
+    # Under ``camera_zoom`` or ``target_flow``: the last frame, downscaled in grey, that the next
+    # frame's background motion is measured against (one object shared by the targets of a
+    # frame; None when both are off).
     zoom_frame: ZoomFrame | None = None
     # Under ``box_refine``: the first frame's box in colour (uint8 BGR, never changed), which each
     # frame's box is matched against (None when off).
@@ -84,6 +94,15 @@ class TargetState:
     # Under ``correlation_filter``: the filter learnt on the target's boxes so far (None when
     # off); each frame makes a new one, so copies may share it (it is read-only).
     target_filter: FilterState | None = None
+    # Under ``target_flow``: the last frame's grey window about the target, whose points the
+    # next frame's flow starts from (None when off).
+    flow_patch: FlowPatch | None = None
+    # Under ``target_flow``: the target's own step (beyond the ground's, frame pixels) last
+    # measured by the flow and counted, which the next one must continue (None before any).
+    flow_step: np.ndarray | None = None
+    # ... and where the flow placed the target on the last frame, which the next frame's flow
+    # starts from (None where it measured nothing: it starts again from the box).
+    flow_center: np.ndarray | None = None
 
     @property
     def step_length(self) -> float:
@@ -116,6 +135,11 @@ class TargetState:
             **({} if self.target_filter is None else {
                 "filter_numerator": self.target_filter.numerator,
                 "filter_denominator": self.target_filter.denominator}),
+            **({} if self.flow_patch is None else {
+                "flow_gray": self.flow_patch.gray,
+                "flow_origin": np.array(self.flow_patch.origin, dtype=np.int64)}),
+            **({} if self.flow_step is None else {"flow_step": self.flow_step}),
+            **({} if self.flow_center is None else {"flow_center": self.flow_center}),
         }
         arrays.update({STATE_PREFIX + k: v for k, v in self.tensors.items()})
         return snapshot.encode(arrays)
@@ -140,6 +164,11 @@ class TargetState:
             first_patch=z.get("first_patch"),
             target_filter=(FilterState(z["filter_numerator"], z["filter_denominator"])
                            if "filter_numerator" in z else None),
+            flow_patch=(FlowPatch(z["flow_gray"], (int(z["flow_origin"][0]),
+                                                   int(z["flow_origin"][1])))
+                        if "flow_gray" in z else None),
+            flow_step=z.get("flow_step"),
+            flow_center=z.get("flow_center"),
         )
 
 
@@ -256,13 +285,14 @@ class Tracker:
             targets.append((np.array([cx, cy], np.float64), np.array([w, h], np.float64), s_z))
         outputs = self.engine.run(GRAPH_NAMES[0], self.wiring.embed_feeds(templates, searches))
         batch = self.wiring.initial(outputs)
-        zoom = zoom_frame(frame) if c.camera_zoom else None
+        zoom = zoom_frame(frame) if c.camera_zoom or c.target_flow else None
         return [
             TargetState(center, size, _row(batch, i), context=s_z, fill=fill.copy(),
                         zoom_frame=zoom,
                         first_patch=first_patch(frame, center, size) if c.box_refine else None,
                         target_filter=(new_filter(frame, center, size) if c.correlation_filter
-                                       else None))
+                                       else None),
+                        flow_patch=flow_patch(frame, center, size) if c.target_flow else None)
             for i, (center, size, s_z) in enumerate(targets)
         ]
 
@@ -279,9 +309,10 @@ class Tracker:
             self._check_state(s)
         frame_fill = _frame_fill(frame)
         current_zoom = None
-        if c.camera_zoom:
+        motions: list[np.ndarray | None] = [None] * n
+        if c.camera_zoom or c.target_flow:
             current_zoom = zoom_frame(frame)
-            states = _zoomed(states, current_zoom)
+            states, motions = _zoomed(states, current_zoom, bool(c.camera_zoom))
         first_fill = rules.crop_fill == "first_frame_mean"
         searches = self._scratch.get(n, c.search_size)
         scales = np.empty(n)
@@ -333,10 +364,13 @@ class Tracker:
         # had none, from a tracker without it, starts one on this frame's box); without it,
         # none (a state's old filter is dropped rather than carried on unlearnt).
         filters: list[FilterState | None] = [None] * n
+        flow_steps = [s.flow_step for s in states]
+        flow_centers: list[np.ndarray | None] = [None] * n
+        patches: list[FlowPatch | None] = [None] * n
         learns = bool(c.correlation_filter)
         for i, s in enumerate(states):
             refines = s.first_patch is not None and bool(c.box_refine)
-            if not (learns or refines):
+            if not (learns or refines or c.target_flow):
                 continue
             center, size = centers[i], sizes[i]
             if learns and s.target_filter is not None:
@@ -346,10 +380,31 @@ class Tracker:
                                              s.center + s.velocity, size)
                 if psr >= MIN_PSR:
                     center = peak
+            if c.target_flow and s.flow_patch is not None and motions[i] is not None:
+                # The flow's own track of the target: moved by the step the points that move
+                # unlike the ground agree on, where it continues the target's last; where the
+                # box strays from that track, the box follows it.
+                anchor = s.center if s.flow_center is None else s.flow_center
+                step = own_step(s.flow_patch, frame, anchor, s.size, motions[i], s.flow_step)
+                if step is not None and consistent_step(step, s.flow_step):
+                    tracked = motions[i][:, :2] @ anchor + motions[i][:, 2] + step
+                    scale = float(np.sqrt(max(size[0] * size[1], 1.0)))
+                    if np.hypot(*(tracked - center)) > FLOW_TOLERANCE * scale:
+                        center = tracked
+                    flow_steps[i], flow_centers[i] = step, tracked
             if refines:
                 center, size = refined_box(frame, center, size, s.first_patch)
             center, size = clip_box(center, size, frame_wh, c.min_size)
             centers[i], sizes[i] = np.array(center), np.array(size)
+            if c.target_flow:
+                tracked = flow_centers[i]
+                if tracked is not None:
+                    # The track leans toward the box by a small share a frame: the box is
+                    # placed finer, so the track's own errors do not add up, while a box that
+                    # drifts from the target faster than the lean leaves the track behind.
+                    flow_centers[i] = tracked + FLOW_LEAN * (centers[i] - tracked)
+                patches[i] = flow_patch(frame, centers[i] if tracked is None
+                                        else flow_centers[i], sizes[i])
             if learns:
                 filters[i] = (new_filter(frame, centers[i], sizes[i]) if s.target_filter is None
                               else learnt_filter(s.target_filter, frame, centers[i], sizes[i]))
@@ -360,7 +415,8 @@ class Tracker:
             new_states.append(
                 replace(s, center=centers[i], size=sizes[i], tensors=_row(new_batch, i),
                         frames=s.frames + 1, velocity=centers[i] - s.center,
-                        zoom_frame=current_zoom,
+                        zoom_frame=current_zoom, flow_patch=patches[i],
+                        flow_step=flow_steps[i], flow_center=flow_centers[i],
                         target_filter=filters[i])
             )
             box = report_box(centers[i][0], centers[i][1], sizes[i][0], sizes[i][1], rules)
@@ -433,11 +489,12 @@ def _frame_fill(frame: np.ndarray) -> np.ndarray:
     return fill
 
 
-def _zoomed(states: Sequence[TargetState], current: ZoomFrame) -> list[TargetState]:
-    """The states with each size scaled by the camera's zoom since the frame it last saw. The
-    zoom is measured once per such frame, with every target that saw it left out of the
-    background; a state without one (a snapshot from a tracker with the zoom off) keeps its
-    size."""
+def _zoomed(states: Sequence[TargetState], current: ZoomFrame, zooms: bool
+            ) -> tuple[list[TargetState], list[np.ndarray | None]]:
+    """Each state's background motion since the frame it last saw (None where unmeasured),
+    and under ``zooms`` the states with each size scaled by that motion's zoom. The motion is
+    measured once per such frame, with every target that saw it left out of the background; a
+    state without one (a snapshot from a tracker with the zoom off) keeps its size."""
     # States restored from snapshots hold equal frames in separate objects: grouped by content,
     # they are measured together (each target masked) as if they had never been saved.
     groups: list[tuple[ZoomFrame, list[int]]] = []
@@ -452,13 +509,16 @@ def _zoomed(states: Sequence[TargetState], current: ZoomFrame) -> list[TargetSta
         else:
             groups.append((frame, [i]))
     out = list(states)
+    motions: list[np.ndarray | None] = [None] * len(states)
     for previous, members in groups:
-        zoom = frame_zoom(previous, current, [(states[i].center, states[i].size)
-                                              for i in members])
-        if zoom != 1.0:
-            for i in members:
+        motion = background_motion(previous, current, [(states[i].center, states[i].size)
+                                                       for i in members])
+        zoom = zoom_of(motion)
+        for i in members:
+            motions[i] = motion
+            if zooms and zoom != 1.0:
                 out[i] = replace(states[i], size=states[i].size * zoom)
-    return out
+    return out, motions
 
 
 def _same_frame(a: ZoomFrame, b: ZoomFrame) -> bool:

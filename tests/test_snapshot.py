@@ -11,6 +11,7 @@ import pytest
 from mtt_runtime import snapshot
 from mtt_runtime.camera_zoom import ZoomFrame
 from mtt_runtime.snapshot import MAX_PIXELS
+from mtt_runtime.target_flow import FlowPatch
 from mtt_runtime.tracker import SnapshotError, TargetState
 
 
@@ -62,6 +63,28 @@ def test_round_trip_restores_the_first_patch(shape: tuple[int, ...]) -> None:
     assert restored.first_patch is not None and restored.first_patch.dtype == np.uint8
     np.testing.assert_array_equal(restored.first_patch, patch)
     assert TargetState.from_bytes(_state().to_bytes()).first_patch is None
+
+
+def test_round_trip_restores_the_target_flows_window_and_step() -> None:
+    gray = np.arange(30, dtype=np.uint8).reshape(5, 6)
+    state = _with(flow_patch=FlowPatch(gray, (12, 7)), flow_step=np.array([-2.5, 0.75]),
+                  flow_center=np.array([118.0, 82.5]))
+    restored = TargetState.from_bytes(state.to_bytes())
+    assert restored.flow_patch is not None and restored.flow_patch.origin == (12, 7)
+    np.testing.assert_array_equal(restored.flow_patch.gray, gray)
+    assert restored.flow_patch.gray.dtype == np.uint8
+    np.testing.assert_array_equal(restored.flow_step, [-2.5, 0.75])
+    np.testing.assert_array_equal(restored.flow_center, [118.0, 82.5])
+    plain = TargetState.from_bytes(_state().to_bytes())
+    assert plain.flow_patch is None and plain.flow_step is None and plain.flow_center is None
+
+
+def test_half_of_the_flow_pair_is_refused() -> None:
+    arrays = snapshot.decode(_with(flow_patch=FlowPatch(np.zeros((4, 5), np.uint8),
+                                                        (0, 0))).to_bytes())
+    del arrays["flow_origin"]
+    with pytest.raises(SnapshotError, match="flow_gray without its pair"):
+        TargetState.from_bytes(snapshot.encode(arrays))
 
 
 def test_half_of_the_zoom_pair_is_refused() -> None:
@@ -136,6 +159,12 @@ def _with(**changes) -> TargetState:
         ({"first_patch": np.zeros((0, 5, 3), np.uint8)}, "first_patch"),
         ({"first_patch": np.zeros((4, 200), np.uint8)}, "first_patch"),
         ({"first_patch": np.zeros((4, 200, 3), np.uint8)}, "first_patch"),
+        ({"flow_patch": FlowPatch(np.zeros((4, 5), np.float32), (0, 0))}, "flow_gray"),
+        ({"flow_patch": FlowPatch(np.zeros((0, 5), np.uint8), (0, 0))}, "flow_gray"),
+        ({"flow_patch": FlowPatch(np.zeros((4, 5), np.uint8), (-1, 0))}, "flow_origin"),
+        ({"flow_step": np.array([np.nan, 0.0])}, "flow_step"),
+        ({"flow_step": np.zeros(3)}, "flow_step"),
+        ({"flow_center": np.array([MAX_PIXELS * 2, 0.0])}, "flow_center"),
     ],
 )
 def test_intact_bytes_of_an_impossible_state_are_refused(changes: dict, problem: str) -> None:

@@ -1,0 +1,137 @@
+"""The target's own step from one frame to the next: the flow of the points in its box that move
+unlike the background.
+
+A box that holds more ground than target (a thin animal, a small object over busy texture)
+lets the network and the correlation filter follow the ground as the camera moves. The points
+of the box that the background's motion (``camera_zoom.background_motion``) does not explain
+are the target's: where enough of them agree on one step, that step says where the target
+went, whatever the box's appearance says. A target that moves with the ground gives no such
+points, and no step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["FLOW_LEAN", "FLOW_TOLERANCE", "STEP_CHANGE", "STEP_SHARE", "FlowPatch",
+           "consistent_step", "flow_patch", "own_step"]
+
+# Points on a GRID x GRID lattice inside the box.
+GRID = 8
+# Lucas-Kanade on a small window and two pyramid levels: the search starts where the
+# background's motion puts each point, so only the target's own step is left to find.
+WINDOW = 9
+LEVELS = 2
+# A point tracked forward and back that returns further than this (pixels) is not trusted.
+MAX_ROUND_TRIP = 0.5
+# A point the background's motion misses by more than this (pixels) moves on its own.
+FOREGROUND_SHIFT = 0.5
+# The target's step is the one most of those points share, within MODE_RADIUS pixels: a rigid
+# target's points agree to a tenth of a pixel, while points on its outline, half on the ground,
+# do not and would bias a median. At least MIN_POINTS must share it.
+MODE_RADIUS = 0.3
+MIN_POINTS = 6
+# A box narrower than this (pixels) holds too few points more than a window apart: their steps
+# all measure one patch, mostly ground.
+MIN_SIDE = 16
+# Each frame keeps a window about the box, this many times its size plus a margin (pixels)
+# either way, which the next frame's flow is measured in: the ground's and the target's step
+# stay inside it, and no whole frame is kept.
+WINDOW_SCALE = 3.0
+WINDOW_MARGIN = 16
+# A measured step counts only where it lies within STEP_CHANGE pixels plus STEP_SHARE of the
+# last counted step's length of it: an occluder that crosses the box, or a look-alike, moves
+# otherwise, while a target's own motion changes little from frame to frame.
+STEP_CHANGE = 0.5
+STEP_SHARE = 0.1
+# The box moves to the flow's track of the target where the two lie more than this fraction
+# of the target's size apart. Each frame the track leans this share of the way to the box.
+FLOW_TOLERANCE = 0.05
+FLOW_LEAN = 0.05
+
+
+@dataclass(frozen=True)
+class FlowPatch:
+    """The grey window of one frame about a target that the next frame's flow starts from."""
+
+    gray: np.ndarray  # (h, w) uint8
+    origin: tuple[int, int]  # its top-left corner in frame pixels (x, y)
+
+
+def flow_patch(frame: np.ndarray, center: Sequence[float], size: Sequence[float]) -> FlowPatch:
+    """The :class:`FlowPatch` of an HxWx3 BGR ``frame`` (uint8, or float in 0..255) about a
+    target: ``WINDOW_SCALE`` times its size plus ``WINDOW_MARGIN`` either way, cut at the
+    frame's edges."""
+    h, w = frame.shape[:2]
+    reach = WINDOW_SCALE * max(float(size[0]), float(size[1])) / 2.0 + WINDOW_MARGIN
+    x0 = min(max(0, math.floor(float(center[0]) - reach)), w - 1)
+    y0 = min(max(0, math.floor(float(center[1]) - reach)), h - 1)
+    x1 = max(min(w, math.ceil(float(center[0]) + reach) + 1), x0 + 1)
+    y1 = max(min(h, math.ceil(float(center[1]) + reach) + 1), y0 + 1)
+    return FlowPatch(_gray(frame[y0:y1, x0:x1]), (x0, y0))
+
+
+def own_step(previous: FlowPatch, frame: np.ndarray, center: Sequence[float],
+             size: Sequence[float], motion: np.ndarray,
+             expected_step: np.ndarray | None = None) -> np.ndarray | None:
+    """The step of the target at ``center`` (box ``size``) of the frame ``previous`` was cut
+    from into ``frame`` (BGR), less the step the background's 2x3 ``motion`` gives its centre:
+    the step most of the box's points that move unlike the background share; None where too
+    few do or the box is too small. The points' search starts at the background's step plus
+    ``expected_step`` (the target's last own step; zero when None)."""
+    bw, bh = float(size[0]), float(size[1])
+    ph, pw = previous.gray.shape
+    x0, y0 = previous.origin
+    if min(bw, bh) < MIN_SIDE or min(pw, ph) < 2 * WINDOW:
+        return None
+    if x0 + pw > frame.shape[1] or y0 + ph > frame.shape[0]:
+        return None  # a frame of another size than the one the window was cut from
+    offsets = (np.arange(GRID) + 0.5) / GRID - 0.5
+    grid = np.stack(np.meshgrid(float(center[0]) + offsets * bw, float(center[1]) + offsets * bh),
+                    axis=-1).reshape(-1, 2)
+    with_ground = grid @ motion[:, :2].T + motion[:, 2]
+    lead = np.zeros(2) if expected_step is None else np.asarray(expected_step, np.float64)
+    origin = np.array([x0, y0], dtype=np.float64)
+    start = (grid - origin).astype(np.float32).reshape(-1, 1, 2)
+    guess = (with_ground + lead - origin).astype(np.float32).reshape(-1, 1, 2)
+    after = _gray(frame[y0:y0 + ph, x0:x0 + pw])
+    params = {"winSize": (WINDOW, WINDOW), "maxLevel": LEVELS}
+    moved, found, _ = cv2.calcOpticalFlowPyrLK(previous.gray, after, start, guess.copy(),
+                                               flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **params)
+    back, found_back, _ = cv2.calcOpticalFlowPyrLK(after, previous.gray, moved, start.copy(),
+                                                   flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **params)
+    moved, back, start = moved.reshape(-1, 2), back.reshape(-1, 2), start.reshape(-1, 2)
+    inside = ((start >= 0) & (start < [pw, ph])).all(axis=1)
+    good = (inside & (found.ravel() == 1) & (found_back.ravel() == 1)
+            & (np.linalg.norm(back - start, axis=1) < MAX_ROUND_TRIP))
+    # Each point's step beyond the one the background gives it.
+    beyond = moved + origin - with_ground
+    own = good & (np.linalg.norm(beyond, axis=1) > FOREGROUND_SHIFT)
+    if own.sum() < MIN_POINTS:
+        return None
+    steps = beyond[own]
+    near = np.linalg.norm(steps[:, None] - steps[None], axis=2) <= MODE_RADIUS
+    support = near.sum(axis=1)
+    best = int(np.argmax(support))
+    if support[best] < MIN_POINTS:
+        return None
+    return steps[near[best]].mean(axis=0).astype(np.float64)
+
+
+def consistent_step(measured: np.ndarray, last: np.ndarray | None) -> bool:
+    """Whether a measured own step continues the ``last`` counted one (None: nothing counted
+    yet, so nothing to contradict)."""
+    if last is None:
+        return True
+    change = float(np.hypot(*(measured - last)))
+    return change <= STEP_CHANGE + STEP_SHARE * float(np.hypot(*last))
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    pixels = image if image.dtype == np.uint8 else np.clip(image, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(np.ascontiguousarray(pixels), cv2.COLOR_BGR2GRAY)

@@ -1,0 +1,177 @@
+"""The target's own flow: the step its points share beyond the ground's, when there is none, when
+a measured step continues the last, and the tracker's box and state under ``target_flow``."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from snapshot_replay import replayed_boxes
+
+from mtt_runtime.camera_zoom import background_motion, zoom_frame
+from mtt_runtime.target_flow import (
+    FLOW_TOLERANCE,
+    MIN_SIDE,
+    STEP_CHANGE,
+    STEP_SHARE,
+    consistent_step,
+    flow_patch,
+    own_step,
+)
+from mtt_runtime.tracker import Tracker
+
+FRAME_WH = (320, 240)
+SIZE = np.array([40.0, 30.0])
+
+
+def _texture(seed: int, wh: tuple[int, int]) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return cv2.GaussianBlur(rng.integers(0, 256, (wh[1], wh[0], 3), dtype=np.uint8), (7, 7), 0)
+
+
+_GROUND = _texture(1, (FRAME_WH[0] + 80, FRAME_WH[1] + 80))
+
+
+def _paste(frame: np.ndarray, seed: int, center: np.ndarray, size: np.ndarray) -> None:
+    """A textured rectangle of ``size`` whose centre is exactly ``center`` (sub-pixel)."""
+    texture = _texture(seed, (64, 48))
+    kx, ky = size[0] / 64.0, size[1] / 48.0
+    warp = np.array([[kx, 0.0, center[0] - 31.5 * kx], [0.0, ky, center[1] - 23.5 * ky]])
+    pasted = cv2.warpAffine(texture, warp, FRAME_WH, flags=cv2.INTER_LINEAR)
+    inside = cv2.warpAffine(np.full((48, 64), 255, np.uint8), warp, FRAME_WH,
+                            flags=cv2.INTER_LINEAR) > 127
+    frame[inside] = pasted[inside]
+
+
+def _frame(ground: np.ndarray, bodies: list[tuple[int, np.ndarray, np.ndarray]]
+           ) -> np.ndarray:
+    """The ground shifted by ``ground`` (pixels), then each (seed, centre, size) body on it."""
+    warp = np.array([[1.0, 0.0, ground[0] - 40.0], [0.0, 1.0, ground[1] - 40.0]])
+    frame = cv2.warpAffine(_GROUND, warp, FRAME_WH, flags=cv2.INTER_LINEAR)
+    for seed, center, size in bodies:
+        _paste(frame, seed, center, size)
+    return frame
+
+
+def _measured(before: np.ndarray, after: np.ndarray, center: np.ndarray,
+              size: np.ndarray = SIZE, expected: np.ndarray | None = None) -> np.ndarray | None:
+    motion = background_motion(zoom_frame(before), zoom_frame(after), [(center, size)])
+    assert motion is not None
+    return own_step(flow_patch(before, center, size), after, center, size, motion, expected)
+
+
+@pytest.mark.parametrize(("ground_step", "target_step"), [
+    ((2.0, -1.0), (-3.0, 1.5)),
+    ((0.0, 0.0), (1.25, 0.5)),
+    ((-4.0, 3.0), (5.0, 2.0)),
+])
+def test_the_step_is_the_targets_less_the_grounds(ground_step, target_step) -> None:
+    ground, step = np.array(ground_step), np.array(target_step)
+    center = np.array([150.3, 121.6])
+    before = _frame(np.zeros(2), [(7, center, SIZE)])
+    after = _frame(ground, [(7, center + step, SIZE)])
+    measured = _measured(before, after, center)
+    assert measured is not None
+    np.testing.assert_allclose(measured, step - ground, atol=0.1)
+
+
+def test_a_target_that_moves_with_the_ground_has_no_own_step() -> None:
+    center, ground = np.array([150.0, 120.0]), np.array([3.0, -2.0])
+    before = _frame(np.zeros(2), [(7, center, SIZE)])
+    after = _frame(ground, [(7, center + ground, SIZE)])
+    assert _measured(before, after, center) is None
+
+
+def test_a_box_too_small_for_its_points_gives_no_step() -> None:
+    center, small = np.array([150.0, 120.0]), np.array([MIN_SIDE - 1.0, 30.0])
+    before = _frame(np.zeros(2), [(7, center, small)])
+    after = _frame(np.zeros(2), [(7, center + (3.0, 0.0), small)])
+    assert _measured(before, after, center, small) is None
+    wide = np.array([MIN_SIDE + 8.0, 30.0])  # the same step measured on a box wide enough
+    before = _frame(np.zeros(2), [(7, center, wide)])
+    after = _frame(np.zeros(2), [(7, center + (3.0, 0.0), wide)])
+    np.testing.assert_allclose(_measured(before, after, center, wide), (3.0, 0.0), atol=0.1)
+
+
+def test_the_step_most_points_share_wins_where_a_median_would_mix_bodies() -> None:
+    # Three bodies fill most of the box: the middle one (three of the grid's eight columns)
+    # steps +3 px, the left one (two columns) -1 px, the right one (three columns, top half
+    # only) +1 px. Sorted by step, the median lies on the +1 body.
+    center = np.array([160.0, 120.0])
+    box = np.array([60.0, 30.0])
+    parts = [(11, (-22.5, 0.0), (15.0, 30.0), -1.0), (12, (-3.75, 0.0), (22.5, 30.0), 3.0),
+             (13, (18.75, -7.5), (22.5, 15.0), 1.0)]
+    before = _frame(np.zeros(2), [(seed, center + offset, np.array(wh))
+                                  for seed, offset, wh, _ in parts])
+    after = _frame(np.zeros(2), [(seed, center + offset + (step, 0.0), np.array(wh))
+                                 for seed, offset, wh, step in parts])
+    measured = _measured(before, after, center, box)
+    assert measured is not None
+    np.testing.assert_allclose(measured, (3.0, 0.0), atol=0.15)
+
+
+def test_a_fast_target_is_found_from_its_last_own_step() -> None:
+    center, step = np.array([150.0, 120.0]), np.array([24.0, -10.0])
+    before = _frame(np.zeros(2), [(7, center, SIZE)])
+    after = _frame(np.zeros(2), [(7, center + step, SIZE)])
+    np.testing.assert_allclose(_measured(before, after, center, expected=step - (1.0, 0.5)),
+                               step, atol=0.1)
+    lost = _measured(before, after, center)  # searched from the ground's step alone
+    assert lost is None or np.hypot(*(lost - step)) > 1.0
+
+
+def test_a_step_continues_the_last_within_its_margin_only() -> None:
+    last = np.array([4.0, 0.0])
+    margin = STEP_CHANGE + STEP_SHARE * 4.0
+    assert consistent_step(np.array([4.0 + 0.9 * margin, 0.0]), last)
+    assert not consistent_step(np.array([4.0, 1.1 * margin]), last)
+    assert consistent_step(np.array([-30.0, 9.0]), None)  # nothing measured yet
+
+
+def _crossing_clip(frames: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """A target stepping (+2.5, +1) px a frame over ground that pans (-1.5, +0.5) px a frame."""
+    centers = [np.array([110.0 + 2.5 * k, 100.0 + 1.0 * k]) for k in range(frames)]
+    grounds = [np.array([-1.5 * k, 0.5 * k]) for k in range(frames)]
+    return [_frame(g, [(7, c, SIZE)]) for g, c in zip(grounds, centers, strict=True)], centers
+
+
+def _box(center: np.ndarray) -> tuple[float, float, float, float]:
+    return (center[0] - (SIZE[0] - 1) / 2, center[1] - (SIZE[1] - 1) / 2, SIZE[0], SIZE[1])
+
+
+def test_the_flow_holds_a_target_the_untrained_network_loses(small_model_dir) -> None:
+    # The test model's network is untrained: its boxes stand still or wander. The flow's track
+    # stays on the target, and the box moves to it once it strays beyond the tolerance.
+    frames, centers = _crossing_clip(20)
+    errors = {}
+    for on in (0, 1):
+        tracker = Tracker(small_model_dir, constants={"target_flow": on, "lr": 0.0})
+        tracker.init(frames[0], _box(centers[0]))
+        boxes = [tracker.update(f).box for f in frames[1:]]
+        got = np.array([(x + (w - 1) / 2, y + (h - 1) / 2) for x, y, w, h in boxes])
+        errors[on] = np.hypot(*(got - np.array(centers[1:])).T)
+    step = np.hypot(2.5, 1.0)  # the target's step in the frame
+    assert errors[1].max() < FLOW_TOLERANCE * np.sqrt(SIZE[0] * SIZE[1]) + step
+    assert errors[0].max() > 10 * step
+
+
+def test_the_tracker_keeps_a_window_and_step_only_under_target_flow(small_model_dir) -> None:
+    frames, centers = _crossing_clip(3)
+    on = Tracker(small_model_dir, constants={"target_flow": 1})
+    on.init(frames[0], _box(centers[0]))
+    assert on.states[0].flow_patch is not None and on.states[0].flow_step is None
+    on.update(frames[1])
+    np.testing.assert_allclose(on.states[0].flow_step, (4.0, 0.5), atol=0.1)
+    off = Tracker(small_model_dir)
+    off.init(frames[0], _box(centers[0]))
+    off.update(frames[1])
+    assert off.states[0].flow_patch is None and off.states[0].flow_step is None
+
+
+def test_a_snapshot_under_target_flow_continues_identically(small_model_dir) -> None:
+    frames, centers = _crossing_clip(7)
+    straight, restored = replayed_boxes(small_model_dir, {"target_flow": 1}, frames,
+                                        _box(centers[0]))
+    assert restored == straight
+    plain, _ = replayed_boxes(small_model_dir, {}, frames, _box(centers[0]))
+    assert plain != straight  # the flow did move the boxes
