@@ -25,3 +25,14 @@ def replayed_boxes(model_dir: Path, constants: Mapping[str, float], frames: Sequ
     restored = Tracker(model_dir, constants=dict(constants))
     restored.states = [TargetState.from_bytes(saved)]
     return straight, [restored.update(f).box for f in rest]
+
+
+def check_snapshot_continues(model_dir: Path, constants: Mapping[str, float],
+                             frames: Sequence[np.ndarray],
+                             box: tuple[float, float, float, float]) -> None:
+    """Assert that a snapshot under ``constants`` tracks on exactly as the original, and that
+    those constants moved the boxes (so the state they add was exercised)."""
+    straight, restored = replayed_boxes(model_dir, constants, frames, box)
+    assert restored == straight
+    plain, _ = replayed_boxes(model_dir, {}, frames, box)
+    assert plain != straight

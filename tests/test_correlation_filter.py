@@ -3,10 +3,10 @@ target's size, and the tracker's state and snapshot under ``correlation_filter``
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import pytest
-from snapshot_replay import replayed_boxes
+from snapshot_replay import check_snapshot_continues
+from textured_scenes import FRAME_WH, SIZE, box_around, paste, texture
 
 from mtt_runtime import snapshot
 from mtt_runtime.correlation_filter import (
@@ -23,29 +23,13 @@ from mtt_runtime.correlation_filter import (
 from mtt_runtime.snapshot import SnapshotError
 from mtt_runtime.tracker import TargetState, Tracker
 
-FRAME_WH = (320, 240)
-SIZE = np.array([40.0, 30.0])
-
-
-def _texture(seed: int, wh: tuple[int, int]) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    return cv2.GaussianBlur(rng.integers(0, 256, (wh[1], wh[0], 3), dtype=np.uint8), (5, 5), 0)
-
 
 def _frame(center: tuple[float, float], scale: float = 1.0, target_seed: int = 0
            ) -> np.ndarray:
     """A faint background with a textured target of SIZE * scale whose centre is exactly
     ``center`` (sub-pixel positions by warping the target's own texture)."""
-    frame = (100 + _texture(50, FRAME_WH) // 6).astype(np.uint8)
-    w, h = SIZE * scale
-    texture = _texture(target_seed, (64, 48))
-    # Target pixel (u, v) of the texture lies at frame x = center + (u - 31.5) * w / 64.
-    kx, ky = w / 64.0, h / 48.0
-    warp = np.array([[kx, 0.0, center[0] - 31.5 * kx], [0.0, ky, center[1] - 23.5 * ky]])
-    target = cv2.warpAffine(texture, warp, FRAME_WH, flags=cv2.INTER_LINEAR)
-    inside = cv2.warpAffine(np.full((48, 64), 255, np.uint8), warp, FRAME_WH,
-                            flags=cv2.INTER_LINEAR) > 127
-    frame[inside] = target[inside]
+    frame = (100 + texture(50, FRAME_WH) // 6).astype(np.uint8)
+    paste(frame, target_seed, center, SIZE * scale)
     return frame
 
 
@@ -105,7 +89,7 @@ def test_another_scene_gives_no_clear_peak() -> None:
     start = np.array([150.0, 120.0])
     state = new_filter(_frame(tuple(start)), start, SIZE)
     _, psr_same = filter_peak(state, _frame(tuple(start)), start, SIZE)
-    _, psr_other = filter_peak(state, _texture(77, FRAME_WH), start, SIZE)
+    _, psr_other = filter_peak(state, texture(77, FRAME_WH), start, SIZE)
     assert psr_other < MIN_PSR < psr_same
 
 
@@ -158,7 +142,7 @@ def test_only_a_clear_peak_at_the_prediction_takes_the_box(veil: float, taken: b
     start = np.array([150.0, 120.0])
     state = new_filter(_frame(tuple(start)), start, SIZE)
     truth = start + np.array([36.0, 27.0])
-    frame = (veil * _frame(tuple(truth)) + (1 - veil) * _texture(91, FRAME_WH)).astype(np.uint8)
+    frame = (veil * _frame(tuple(truth)) + (1 - veil) * texture(91, FRAME_WH)).astype(np.uint8)
     predicted = truth + np.array([3.0, -2.0])
     first, first_psr = filter_peak(state, frame, start, SIZE)
     other, other_psr = filter_peak(state, frame, predicted, SIZE)
@@ -204,7 +188,7 @@ def _moving_clip(frames: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
 
 
 def _box(center: np.ndarray) -> tuple[float, float, float, float]:
-    return (center[0] - (SIZE[0] - 1) / 2, center[1] - (SIZE[1] - 1) / 2, SIZE[0], SIZE[1])
+    return box_around(center, SIZE)
 
 
 def test_the_tracker_keeps_a_filter_only_under_correlation_filter(small_model_dir) -> None:
@@ -240,11 +224,8 @@ def test_the_filter_holds_a_target_the_untrained_network_loses(small_model_dir) 
 
 def test_a_snapshot_under_correlation_filter_continues_identically(small_model_dir) -> None:
     frames, centers = _moving_clip(7)
-    straight, restored = replayed_boxes(small_model_dir, {"correlation_filter": 1}, frames,
-                                        _box(centers[0]))
-    assert restored == straight
-    plain, _ = replayed_boxes(small_model_dir, {}, frames, _box(centers[0]))
-    assert plain != straight  # the filter did move the boxes
+    check_snapshot_continues(small_model_dir, {"correlation_filter": 1}, frames,
+                             _box(centers[0]))
 
 
 def test_targets_tracked_together_each_keep_their_own_filter(small_model_dir) -> None:
@@ -253,7 +234,7 @@ def test_targets_tracked_together_each_keep_their_own_filter(small_model_dir) ->
     other = [np.array([60.0, 60.0]) + (c - centers[0]) * 0.5 for c in centers]
     for frame, c in zip(frames, other, strict=True):
         x0, y0 = (c - 10.0).round().astype(int)
-        frame[y0:y0 + 20, x0:x0 + 20] = _texture(4, (20, 20))
+        frame[y0:y0 + 20, x0:x0 + 20] = texture(4, (20, 20))
     box_b = (other[0][0] - 9.5, other[0][1] - 9.5, 20.0, 20.0)
     together = Tracker(small_model_dir, constants={"correlation_filter": 1})
     together.init_many(frames[0], [_box(centers[0]), box_b])

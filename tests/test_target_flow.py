@@ -6,7 +6,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from snapshot_replay import replayed_boxes
+from snapshot_replay import check_snapshot_continues
+from textured_scenes import FRAME_WH, SIZE, box_around, paste, texture
 
 from mtt_runtime.camera_zoom import background_motion, zoom_frame
 from mtt_runtime.target_flow import (
@@ -20,27 +21,7 @@ from mtt_runtime.target_flow import (
 )
 from mtt_runtime.tracker import Tracker
 
-FRAME_WH = (320, 240)
-SIZE = np.array([40.0, 30.0])
-
-
-def _texture(seed: int, wh: tuple[int, int]) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    return cv2.GaussianBlur(rng.integers(0, 256, (wh[1], wh[0], 3), dtype=np.uint8), (7, 7), 0)
-
-
-_GROUND = _texture(1, (FRAME_WH[0] + 80, FRAME_WH[1] + 80))
-
-
-def _paste(frame: np.ndarray, seed: int, center: np.ndarray, size: np.ndarray) -> None:
-    """A textured rectangle of ``size`` whose centre is exactly ``center`` (sub-pixel)."""
-    texture = _texture(seed, (64, 48))
-    kx, ky = size[0] / 64.0, size[1] / 48.0
-    warp = np.array([[kx, 0.0, center[0] - 31.5 * kx], [0.0, ky, center[1] - 23.5 * ky]])
-    pasted = cv2.warpAffine(texture, warp, FRAME_WH, flags=cv2.INTER_LINEAR)
-    inside = cv2.warpAffine(np.full((48, 64), 255, np.uint8), warp, FRAME_WH,
-                            flags=cv2.INTER_LINEAR) > 127
-    frame[inside] = pasted[inside]
+_GROUND = texture(1, (FRAME_WH[0] + 80, FRAME_WH[1] + 80), blur=7)
 
 
 def _frame(ground: np.ndarray, bodies: list[tuple[int, np.ndarray, np.ndarray]]
@@ -49,7 +30,7 @@ def _frame(ground: np.ndarray, bodies: list[tuple[int, np.ndarray, np.ndarray]]
     warp = np.array([[1.0, 0.0, ground[0] - 40.0], [0.0, 1.0, ground[1] - 40.0]])
     frame = cv2.warpAffine(_GROUND, warp, FRAME_WH, flags=cv2.INTER_LINEAR)
     for seed, center, size in bodies:
-        _paste(frame, seed, center, size)
+        paste(frame, seed, center, size)
     return frame
 
 
@@ -136,7 +117,7 @@ def _crossing_clip(frames: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
 
 
 def _box(center: np.ndarray) -> tuple[float, float, float, float]:
-    return (center[0] - (SIZE[0] - 1) / 2, center[1] - (SIZE[1] - 1) / 2, SIZE[0], SIZE[1])
+    return box_around(center, SIZE)
 
 
 def test_the_flow_holds_a_target_the_untrained_network_loses(small_model_dir) -> None:
@@ -170,8 +151,4 @@ def test_the_tracker_keeps_a_window_and_step_only_under_target_flow(small_model_
 
 def test_a_snapshot_under_target_flow_continues_identically(small_model_dir) -> None:
     frames, centers = _crossing_clip(7)
-    straight, restored = replayed_boxes(small_model_dir, {"target_flow": 1}, frames,
-                                        _box(centers[0]))
-    assert restored == straight
-    plain, _ = replayed_boxes(small_model_dir, {}, frames, _box(centers[0]))
-    assert plain != straight  # the flow did move the boxes
+    check_snapshot_continues(small_model_dir, {"target_flow": 1}, frames, _box(centers[0]))
