@@ -364,7 +364,8 @@ class Tracker:
         # had none, from a tracker without it, starts one on this frame's box); without it,
         # none (a state's old filter is dropped rather than carried on unlearnt).
         filters: list[FilterState | None] = [None] * n
-        flow_steps = [s.flow_step for s in states]
+        # Without target_flow a state's flow is dropped, as its filter is.
+        flow_steps = [s.flow_step if c.target_flow else None for s in states]
         flow_centers: list[np.ndarray | None] = [None] * n
         patches: list[FlowPatch | None] = [None] * n
         learns = bool(c.correlation_filter)

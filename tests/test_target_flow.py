@@ -149,6 +149,19 @@ def test_the_tracker_keeps_a_window_and_step_only_under_target_flow(small_model_
     assert off.states[0].flow_patch is None and off.states[0].flow_step is None
 
 
+def test_turning_the_flow_off_mid_track_drops_its_state(small_model_dir) -> None:
+    frames, centers = _crossing_clip(3)
+    on = Tracker(small_model_dir, constants={"target_flow": 1})
+    on.init(frames[0], _box(centers[0]))
+    on.update(frames[1])
+    assert on.states[0].flow_step is not None
+    off = Tracker(small_model_dir)
+    off.states = on.states
+    off.update(frames[2])
+    state = off.states[0]
+    assert state.flow_patch is None and state.flow_step is None and state.flow_center is None
+
+
 def test_a_snapshot_under_target_flow_continues_identically(small_model_dir) -> None:
     frames, centers = _crossing_clip(7)
     check_snapshot_continues(small_model_dir, {"target_flow": 1}, frames, _box(centers[0]))
