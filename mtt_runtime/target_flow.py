@@ -19,14 +19,16 @@ import cv2
 import numpy as np
 
 __all__ = ["FLOW_LEAN", "FLOW_TOLERANCE", "STEP_CHANGE", "STEP_SHARE", "FlowPatch",
-           "consistent_step", "flow_patch", "own_step"]
+           "FlowTrack", "consistent_step", "flow_patch", "next_track", "own_step",
+           "placed_center", "tracked_step"]
 
 # Points on a GRID x GRID lattice inside the box.
 GRID = 8
-# Lucas-Kanade on a small window and two pyramid levels: the search starts where the
-# background's motion puts each point, so only the target's own step is left to find.
-WINDOW = 9
-LEVELS = 2
+# Lucas-Kanade on a small window and a pyramid of three levels (two above the frame's): the
+# search starts where the background's motion puts each point, so only the target's own step
+# is left to find.
+LK_WINDOW = 9
+LK_LEVELS = 2
 # A point tracked forward and back that returns further than this (pixels) is not trusted.
 MAX_ROUND_TRIP = 0.5
 # A point the background's motion misses by more than this (pixels) moves on its own.
@@ -63,6 +65,55 @@ class FlowPatch:
     origin: tuple[int, int]  # its top-left corner in frame pixels (x, y)
 
 
+@dataclass(frozen=True)
+class FlowTrack:
+    """What one target's flow on the next frame starts from (read-only, so copies may share
+    it)."""
+
+    patch: FlowPatch  # the last frame's grey window about the target
+    # The target's own step (beyond the ground's, frame pixels) last measured and counted,
+    # which the next one must continue (None before any).
+    step: np.ndarray | None = None
+    # Where the flow placed the target on the last frame, which the next frame's points are
+    # laid about (None where it counted no step: they are laid about the box).
+    center: np.ndarray | None = None
+
+
+def tracked_step(track: FlowTrack, frame: np.ndarray, box_center: np.ndarray,
+                 size: Sequence[float], motion: np.ndarray
+                 ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(where the flow's track of the target lies in ``frame``, the own step counted), or
+    (None, None) where no step counts; ``box_center`` is the target's last box centre, used
+    where the track has none."""
+    anchor = box_center if track.center is None else track.center
+    step = own_step(track.patch, frame, anchor, size, motion, track.step)
+    if step is None or not consistent_step(step, track.step):
+        return None, None
+    return motion[:, :2] @ anchor + motion[:, 2] + step, step
+
+
+def placed_center(center: np.ndarray, tracked: np.ndarray, size: Sequence[float]
+                  ) -> np.ndarray:
+    """``center``, or the track's centre where the two lie more than ``FLOW_TOLERANCE`` of the
+    target's size (the square root of its area) apart."""
+    scale = math.sqrt(max(float(size[0]) * float(size[1]), 1.0))
+    return tracked if float(np.hypot(*(tracked - center))) > FLOW_TOLERANCE * scale else center
+
+
+def next_track(frame: np.ndarray, center: np.ndarray, size: Sequence[float],
+               last: FlowTrack | None, tracked: np.ndarray | None,
+               step: np.ndarray | None) -> FlowTrack:
+    """The track the next frame starts from, after this frame placed the box at ``center``:
+    the counted ``step`` (else ``last``'s), and the ``tracked`` centre leant ``FLOW_LEAN`` of
+    the way to the box (so the box's finer placement corrects the track's small errors while
+    a box that drifts off faster leaves it behind); the window is cut about that centre."""
+    if tracked is not None:
+        tracked = tracked + FLOW_LEAN * (np.asarray(center, np.float64) - tracked)
+    kept = step if step is not None else (None if last is None else last.step)
+    return FlowTrack(flow_patch(frame, center if tracked is None else tracked, size), kept,
+                     tracked)
+
+
 def flow_patch(frame: np.ndarray, center: Sequence[float], size: Sequence[float]) -> FlowPatch:
     """The :class:`FlowPatch` of an HxWx3 BGR ``frame`` (uint8, or float in 0..255) about a
     target: ``WINDOW_SCALE`` times its size plus ``WINDOW_MARGIN`` either way, cut at the
@@ -87,7 +138,7 @@ def own_step(previous: FlowPatch, frame: np.ndarray, center: Sequence[float],
     bw, bh = float(size[0]), float(size[1])
     ph, pw = previous.gray.shape
     x0, y0 = previous.origin
-    if min(bw, bh) < MIN_SIDE or min(pw, ph) < 2 * WINDOW:
+    if min(bw, bh) < MIN_SIDE or min(pw, ph) < 2 * LK_WINDOW:
         return None
     if x0 + pw > frame.shape[1] or y0 + ph > frame.shape[0]:
         return None  # a frame of another size than the one the window was cut from
@@ -100,7 +151,7 @@ def own_step(previous: FlowPatch, frame: np.ndarray, center: Sequence[float],
     start = (grid - origin).astype(np.float32).reshape(-1, 1, 2)
     guess = (with_ground + lead - origin).astype(np.float32).reshape(-1, 1, 2)
     after = _gray(frame[y0:y0 + ph, x0:x0 + pw])
-    params = {"winSize": (WINDOW, WINDOW), "maxLevel": LEVELS}
+    params = {"winSize": (LK_WINDOW, LK_WINDOW), "maxLevel": LK_LEVELS}
     moved, found, _ = cv2.calcOpticalFlowPyrLK(previous.gray, after, start, guess.copy(),
                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **params)
     back, found_back, _ = cv2.calcOpticalFlowPyrLK(after, previous.gray, moved, start.copy(),

@@ -1,7 +1,8 @@
 """The tracking state machine: one frame through crop, the graphs, decoding and the memory rule.
 
 Per target and frame (``Tracker.advance``):
-  under ``camera_zoom``, scale the size by the background's zoom since the last frame -> crop
+  under ``camera_zoom`` or ``target_flow``, measure the background's motion since the last
+  frame, and under ``camera_zoom`` scale the size by its zoom -> crop
   the search region around the last centre, led by ``motion_lead`` times the last step and
   widened to ``search_per_step`` times that step's length when this is larger -> the per-frame
   graphs, each fed its states and what the earlier graph of the frame gave it, as the manifest
@@ -53,14 +54,7 @@ from .manifest import GRAPH_NAMES
 from .memory import push_memory, should_update
 from .snapshot import STATE_PREFIX, SnapshotError
 from .state_wiring import TAU_RULE, State, StateWiring
-from .target_flow import (
-    FLOW_LEAN,
-    FLOW_TOLERANCE,
-    FlowPatch,
-    consistent_step,
-    flow_patch,
-    own_step,
-)
+from .target_flow import FlowPatch, FlowTrack, next_track, placed_center, tracked_step
 
 __all__ = ["STAGES", "Box", "SnapshotError", "TargetState", "TrackResult", "Tracker"]
 
@@ -94,15 +88,9 @@ class TargetState:
     # Under ``correlation_filter``: the filter learnt on the target's boxes so far (None when
     # off); each frame makes a new one, so copies may share it (it is read-only).
     target_filter: FilterState | None = None
-    # Under ``target_flow``: the last frame's grey window about the target, whose points the
-    # next frame's flow starts from (None when off).
-    flow_patch: FlowPatch | None = None
-    # Under ``target_flow``: the target's own step (beyond the ground's, frame pixels) last
-    # measured by the flow and counted, which the next one must continue (None before any).
-    flow_step: np.ndarray | None = None
-    # ... and where the flow placed the target on the last frame, which the next frame's flow
-    # starts from (None where it measured nothing: it starts again from the box).
-    flow_center: np.ndarray | None = None
+    # Under ``target_flow``: what the next frame's flow of the target's own points starts from
+    # (its last window, own step and track; None when off).
+    flow: FlowTrack | None = None
 
     @property
     def step_length(self) -> float:
@@ -135,11 +123,13 @@ class TargetState:
             **({} if self.target_filter is None else {
                 "filter_numerator": self.target_filter.numerator,
                 "filter_denominator": self.target_filter.denominator}),
-            **({} if self.flow_patch is None else {
-                "flow_gray": self.flow_patch.gray,
-                "flow_origin": np.array(self.flow_patch.origin, dtype=np.int64)}),
-            **({} if self.flow_step is None else {"flow_step": self.flow_step}),
-            **({} if self.flow_center is None else {"flow_center": self.flow_center}),
+            **({} if self.flow is None else {
+                "flow_gray": self.flow.patch.gray,
+                "flow_origin": np.array(self.flow.patch.origin, dtype=np.int64)}),
+            **({} if self.flow is None or self.flow.step is None else {
+                "flow_step": self.flow.step}),
+            **({} if self.flow is None or self.flow.center is None else {
+                "flow_center": self.flow.center}),
         }
         arrays.update({STATE_PREFIX + k: v for k, v in self.tensors.items()})
         return snapshot.encode(arrays)
@@ -164,11 +154,10 @@ class TargetState:
             first_patch=z.get("first_patch"),
             target_filter=(FilterState(z["filter_numerator"], z["filter_denominator"])
                            if "filter_numerator" in z else None),
-            flow_patch=(FlowPatch(z["flow_gray"], (int(z["flow_origin"][0]),
-                                                   int(z["flow_origin"][1])))
-                        if "flow_gray" in z else None),
-            flow_step=z.get("flow_step"),
-            flow_center=z.get("flow_center"),
+            flow=(FlowTrack(FlowPatch(z["flow_gray"], (int(z["flow_origin"][0]),
+                                                       int(z["flow_origin"][1]))),
+                            z.get("flow_step"), z.get("flow_center"))
+                  if "flow_gray" in z else None),
         )
 
 
@@ -292,7 +281,8 @@ class Tracker:
                         first_patch=first_patch(frame, center, size) if c.box_refine else None,
                         target_filter=(new_filter(frame, center, size) if c.correlation_filter
                                        else None),
-                        flow_patch=flow_patch(frame, center, size) if c.target_flow else None)
+                        flow=(next_track(frame, center, size, None, None, None)
+                              if c.target_flow else None))
             for i, (center, size, s_z) in enumerate(targets)
         ]
 
@@ -365,9 +355,7 @@ class Tracker:
         # none (a state's old filter is dropped rather than carried on unlearnt).
         filters: list[FilterState | None] = [None] * n
         # Without target_flow a state's flow is dropped, as its filter is.
-        flow_steps = [s.flow_step if c.target_flow else None for s in states]
-        flow_centers: list[np.ndarray | None] = [None] * n
-        patches: list[FlowPatch | None] = [None] * n
+        flows: list[FlowTrack | None] = [None] * n
         learns = bool(c.correlation_filter)
         for i, s in enumerate(states):
             refines = s.first_patch is not None and bool(c.box_refine)
@@ -381,31 +369,19 @@ class Tracker:
                                              s.center + s.velocity, size)
                 if psr >= MIN_PSR:
                     center = peak
-            if c.target_flow and s.flow_patch is not None and motions[i] is not None:
-                # The flow's own track of the target: moved by the step the points that move
-                # unlike the ground agree on, where it continues the target's last; where the
-                # box strays from that track, the box follows it.
-                anchor = s.center if s.flow_center is None else s.flow_center
-                step = own_step(s.flow_patch, frame, anchor, s.size, motions[i], s.flow_step)
-                if step is not None and consistent_step(step, s.flow_step):
-                    tracked = motions[i][:, :2] @ anchor + motions[i][:, 2] + step
-                    scale = float(np.sqrt(max(size[0] * size[1], 1.0)))
-                    if np.hypot(*(tracked - center)) > FLOW_TOLERANCE * scale:
-                        center = tracked
-                    flow_steps[i], flow_centers[i] = step, tracked
+            tracked = step = None
+            if c.target_flow and s.flow is not None and motions[i] is not None:
+                # The flow's track of the target's own points; where the box strays from it,
+                # the box follows it.
+                tracked, step = tracked_step(s.flow, frame, s.center, s.size, motions[i])
+                if tracked is not None:
+                    center = placed_center(center, tracked, size)
             if refines:
                 center, size = refined_box(frame, center, size, s.first_patch)
             center, size = clip_box(center, size, frame_wh, c.min_size)
             centers[i], sizes[i] = np.array(center), np.array(size)
             if c.target_flow:
-                tracked = flow_centers[i]
-                if tracked is not None:
-                    # The track leans toward the box by a small share a frame: the box is
-                    # placed finer, so the track's own errors do not add up, while a box that
-                    # drifts from the target faster than the lean leaves the track behind.
-                    flow_centers[i] = tracked + FLOW_LEAN * (centers[i] - tracked)
-                patches[i] = flow_patch(frame, centers[i] if tracked is None
-                                        else flow_centers[i], sizes[i])
+                flows[i] = next_track(frame, centers[i], sizes[i], s.flow, tracked, step)
             if learns:
                 filters[i] = (new_filter(frame, centers[i], sizes[i]) if s.target_filter is None
                               else learnt_filter(s.target_filter, frame, centers[i], sizes[i]))
@@ -416,8 +392,7 @@ class Tracker:
             new_states.append(
                 replace(s, center=centers[i], size=sizes[i], tensors=_row(new_batch, i),
                         frames=s.frames + 1, velocity=centers[i] - s.center,
-                        zoom_frame=current_zoom, flow_patch=patches[i],
-                        flow_step=flow_steps[i], flow_center=flow_centers[i],
+                        zoom_frame=current_zoom, flow=flows[i],
                         target_filter=filters[i])
             )
             box = report_box(centers[i][0], centers[i][1], sizes[i][0], sizes[i][1], rules)

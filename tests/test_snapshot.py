@@ -11,7 +11,7 @@ import pytest
 from mtt_runtime import snapshot
 from mtt_runtime.camera_zoom import ZoomFrame
 from mtt_runtime.snapshot import MAX_PIXELS
-from mtt_runtime.target_flow import FlowPatch
+from mtt_runtime.target_flow import FlowPatch, FlowTrack
 from mtt_runtime.tracker import SnapshotError, TargetState
 
 
@@ -67,21 +67,22 @@ def test_round_trip_restores_the_first_patch(shape: tuple[int, ...]) -> None:
 
 def test_round_trip_restores_the_target_flows_window_and_step() -> None:
     gray = np.arange(30, dtype=np.uint8).reshape(5, 6)
-    state = _with(flow_patch=FlowPatch(gray, (12, 7)), flow_step=np.array([-2.5, 0.75]),
-                  flow_center=np.array([118.0, 82.5]))
-    restored = TargetState.from_bytes(state.to_bytes())
-    assert restored.flow_patch is not None and restored.flow_patch.origin == (12, 7)
-    np.testing.assert_array_equal(restored.flow_patch.gray, gray)
-    assert restored.flow_patch.gray.dtype == np.uint8
-    np.testing.assert_array_equal(restored.flow_step, [-2.5, 0.75])
-    np.testing.assert_array_equal(restored.flow_center, [118.0, 82.5])
-    plain = TargetState.from_bytes(_state().to_bytes())
-    assert plain.flow_patch is None and plain.flow_step is None and plain.flow_center is None
+    state = _with(flow=FlowTrack(FlowPatch(gray, (12, 7)), np.array([-2.5, 0.75]),
+                                 np.array([118.0, 82.5])))
+    flow = TargetState.from_bytes(state.to_bytes()).flow
+    assert flow is not None and flow.patch.origin == (12, 7)
+    np.testing.assert_array_equal(flow.patch.gray, gray)
+    assert flow.patch.gray.dtype == np.uint8
+    np.testing.assert_array_equal(flow.step, [-2.5, 0.75])
+    np.testing.assert_array_equal(flow.center, [118.0, 82.5])
+    started = TargetState.from_bytes(_with(flow=FlowTrack(FlowPatch(gray, (0, 0)))).to_bytes())
+    assert started.flow is not None and started.flow.step is None and started.flow.center is None
+    assert TargetState.from_bytes(_state().to_bytes()).flow is None
 
 
 def test_half_of_the_flow_pair_is_refused() -> None:
-    arrays = snapshot.decode(_with(flow_patch=FlowPatch(np.zeros((4, 5), np.uint8),
-                                                        (0, 0))).to_bytes())
+    arrays = snapshot.decode(_with(flow=FlowTrack(FlowPatch(np.zeros((4, 5), np.uint8),
+                                                            (0, 0)))).to_bytes())
     del arrays["flow_origin"]
     with pytest.raises(SnapshotError, match="flow_gray without its pair"):
         TargetState.from_bytes(snapshot.encode(arrays))
@@ -126,6 +127,9 @@ def test_foreign_bytes_are_refused(data: bytes) -> None:
         TargetState.from_bytes(data)
 
 
+_PATCH = FlowPatch(np.zeros((4, 5), np.uint8), (0, 0))
+
+
 def _with(**changes) -> TargetState:
     state = _state()
     for name, value in changes.items():
@@ -159,12 +163,12 @@ def _with(**changes) -> TargetState:
         ({"first_patch": np.zeros((0, 5, 3), np.uint8)}, "first_patch"),
         ({"first_patch": np.zeros((4, 200), np.uint8)}, "first_patch"),
         ({"first_patch": np.zeros((4, 200, 3), np.uint8)}, "first_patch"),
-        ({"flow_patch": FlowPatch(np.zeros((4, 5), np.float32), (0, 0))}, "flow_gray"),
-        ({"flow_patch": FlowPatch(np.zeros((0, 5), np.uint8), (0, 0))}, "flow_gray"),
-        ({"flow_patch": FlowPatch(np.zeros((4, 5), np.uint8), (-1, 0))}, "flow_origin"),
-        ({"flow_step": np.array([np.nan, 0.0])}, "flow_step"),
-        ({"flow_step": np.zeros(3)}, "flow_step"),
-        ({"flow_center": np.array([MAX_PIXELS * 2, 0.0])}, "flow_center"),
+        ({"flow": FlowTrack(FlowPatch(np.zeros((4, 5), np.float32), (0, 0)))}, "flow_gray"),
+        ({"flow": FlowTrack(FlowPatch(np.zeros((0, 5), np.uint8), (0, 0)))}, "flow_gray"),
+        ({"flow": FlowTrack(FlowPatch(np.zeros((4, 5), np.uint8), (-1, 0)))}, "flow_origin"),
+        ({"flow": FlowTrack(_PATCH, np.array([np.nan, 0.0]))}, "flow_step"),
+        ({"flow": FlowTrack(_PATCH, np.zeros(3))}, "flow_step"),
+        ({"flow": FlowTrack(_PATCH, None, np.array([MAX_PIXELS * 2, 0.0]))}, "flow_center"),
     ],
 )
 def test_intact_bytes_of_an_impossible_state_are_refused(changes: dict, problem: str) -> None:

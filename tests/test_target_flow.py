@@ -13,8 +13,6 @@ from mtt_runtime.camera_zoom import background_motion, zoom_frame
 from mtt_runtime.target_flow import (
     FLOW_TOLERANCE,
     MIN_SIDE,
-    STEP_CHANGE,
-    STEP_SHARE,
     consistent_step,
     flow_patch,
     own_step,
@@ -97,15 +95,16 @@ def test_a_fast_target_is_found_from_its_last_own_step() -> None:
     after = _frame(np.zeros(2), [(7, center + step, SIZE)])
     np.testing.assert_allclose(_measured(before, after, center, expected=step - (1.0, 0.5)),
                                step, atol=0.1)
-    lost = _measured(before, after, center)  # searched from the ground's step alone
-    assert lost is None or np.hypot(*(lost - step)) > 1.0
+    assert _measured(before, after, center) is None  # searched from the ground's step alone
 
 
 def test_a_step_continues_the_last_within_its_margin_only() -> None:
     last = np.array([4.0, 0.0])
-    margin = STEP_CHANGE + STEP_SHARE * 4.0
-    assert consistent_step(np.array([4.0 + 0.9 * margin, 0.0]), last)
-    assert not consistent_step(np.array([4.0, 1.1 * margin]), last)
+    # 0.5 px plus a tenth of the last step's 4 px: 0.9 px either way.
+    assert consistent_step(np.array([4.85, 0.0]), last)
+    assert consistent_step(np.array([4.0, -0.85]), last)
+    assert not consistent_step(np.array([4.0, 0.95]), last)
+    assert not consistent_step(np.array([3.0, 0.0]), last)
     assert consistent_step(np.array([-30.0, 9.0]), None)  # nothing measured yet
 
 
@@ -140,13 +139,13 @@ def test_the_tracker_keeps_a_window_and_step_only_under_target_flow(small_model_
     frames, centers = _crossing_clip(3)
     on = Tracker(small_model_dir, constants={"target_flow": 1})
     on.init(frames[0], _box(centers[0]))
-    assert on.states[0].flow_patch is not None and on.states[0].flow_step is None
+    assert on.states[0].flow is not None and on.states[0].flow.step is None
     on.update(frames[1])
-    np.testing.assert_allclose(on.states[0].flow_step, (4.0, 0.5), atol=0.1)
+    np.testing.assert_allclose(on.states[0].flow.step, (4.0, 0.5), atol=0.1)
     off = Tracker(small_model_dir)
     off.init(frames[0], _box(centers[0]))
     off.update(frames[1])
-    assert off.states[0].flow_patch is None and off.states[0].flow_step is None
+    assert off.states[0].flow is None
 
 
 def test_turning_the_flow_off_mid_track_drops_its_state(small_model_dir) -> None:
@@ -154,12 +153,11 @@ def test_turning_the_flow_off_mid_track_drops_its_state(small_model_dir) -> None
     on = Tracker(small_model_dir, constants={"target_flow": 1})
     on.init(frames[0], _box(centers[0]))
     on.update(frames[1])
-    assert on.states[0].flow_step is not None
+    assert on.states[0].flow is not None and on.states[0].flow.step is not None
     off = Tracker(small_model_dir)
     off.states = on.states
     off.update(frames[2])
-    state = off.states[0]
-    assert state.flow_patch is None and state.flow_step is None and state.flow_center is None
+    assert off.states[0].flow is None
 
 
 def test_a_snapshot_under_target_flow_continues_identically(small_model_dir) -> None:

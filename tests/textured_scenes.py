@@ -3,6 +3,8 @@ correlation filter's and the target flow's tests both need one."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import cv2
 import numpy as np
 
@@ -18,7 +20,7 @@ def texture(seed: int, wh: tuple[int, int], blur: int = 5) -> np.ndarray:
                             (blur, blur), 0)
 
 
-def paste(frame: np.ndarray, seed: int, center, size) -> None:
+def paste(frame: np.ndarray, seed: int, center: Sequence[float], size: Sequence[float]) -> None:
     """A 64x48 texture stretched to ``size`` with its centre exactly at ``center``, in place."""
     stretched = texture(seed, (64, 48))
     wh = (frame.shape[1], frame.shape[0])
@@ -31,6 +33,7 @@ def paste(frame: np.ndarray, seed: int, center, size) -> None:
     frame[inside] = pasted[inside]
 
 
-def box_around(center, size) -> tuple[float, float, float, float]:
+def box_around(center: Sequence[float], size: Sequence[float]
+               ) -> tuple[float, float, float, float]:
     """The (x, y, w, h) box whose centre, in the init convention, is ``center``."""
     return (center[0] - (size[0] - 1) / 2, center[1] - (size[1] - 1) / 2, size[0], size[1])
