@@ -73,21 +73,15 @@ def frame_zoom(previous: ZoomFrame, current: ZoomFrame,
 
 
 def zoom_of(motion: np.ndarray | None) -> float:
-    """The scale of a :func:`background_motion` fit; 1.0 for no fit or one beyond
-    ``MAX_ZOOM_STEP``."""
-    if motion is None:
-        return 1.0
-    zoom = math.hypot(float(motion[0, 0]), float(motion[1, 0]))
-    if not (math.isfinite(zoom) and 1.0 / MAX_ZOOM_STEP < zoom < MAX_ZOOM_STEP):
-        return 1.0
-    return zoom
+    """The scale of a :func:`background_motion` fit; 1.0 for no fit."""
+    return 1.0 if motion is None else math.hypot(float(motion[0, 0]), float(motion[1, 0]))
 
 
 def background_motion(previous: ZoomFrame, current: ZoomFrame,
                       targets: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray | None:
     """The similarity transform (2x3, frame pixels to frame pixels) that carries the background
     of ``previous`` onto ``current``, fitted outside every target's region; None where too few
-    points agree."""
+    points agree or the fit zooms beyond ``MAX_ZOOM_STEP``."""
     if previous.gray.shape != current.gray.shape or previous.factor != current.factor:
         return None  # another video's frame, or a resized one: nothing to compare
     f = previous.factor
@@ -108,6 +102,10 @@ def background_motion(previous: ZoomFrame, current: ZoomFrame,
     fit, inliers = cv2.estimateAffinePartial2D(points[found], moved[found], method=cv2.RANSAC,
                                                ransacReprojThreshold=RANSAC_THRESHOLD)
     if fit is None or inliers is None or int(inliers.sum()) < MIN_POINTS:
+        return None
+    # A zoom of more than MAX_ZOOM_STEP is a cut or a failed fit: no motion at all.
+    zoom = math.hypot(float(fit[0, 0]), float(fit[1, 0]))
+    if not (math.isfinite(zoom) and 1.0 / MAX_ZOOM_STEP < zoom < MAX_ZOOM_STEP):
         return None
     # Measured on the downscaled frames; the scale and rotation carry over, the shift scales.
     motion = fit.astype(np.float64)

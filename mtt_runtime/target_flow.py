@@ -154,8 +154,8 @@ def own_step(previous: FlowPatch, frame: np.ndarray, center: Sequence[float],
     params = {"winSize": (LK_WINDOW, LK_WINDOW), "maxLevel": LK_LEVELS}
     moved, found, _ = cv2.calcOpticalFlowPyrLK(previous.gray, after, start, guess.copy(),
                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **params)
-    back, found_back, _ = cv2.calcOpticalFlowPyrLK(after, previous.gray, moved, start.copy(),
-                                                   flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **params)
+    # Back from where each point went, with no hint of where it started.
+    back, found_back, _ = cv2.calcOpticalFlowPyrLK(after, previous.gray, moved, None, **params)
     moved, back, start = moved.reshape(-1, 2), back.reshape(-1, 2), start.reshape(-1, 2)
     inside = ((start >= 0) & (start < [pw, ph])).all(axis=1)
     good = (inside & (found.ravel() == 1) & (found_back.ravel() == 1)

@@ -6,7 +6,13 @@ import cv2
 import numpy as np
 import pytest
 
-from mtt_runtime.camera_zoom import ZOOM_SIDE, frame_zoom, zoom_frame
+from mtt_runtime.camera_zoom import (
+    MAX_ZOOM_STEP,
+    ZOOM_SIDE,
+    background_motion,
+    frame_zoom,
+    zoom_frame,
+)
 from mtt_runtime.tracker import TargetState, Tracker
 
 SCENE_WH = (320, 240)
@@ -31,6 +37,24 @@ def test_a_zoomed_scene_gives_its_zoom(zoom: float) -> None:
     scene = _scene()
     measured = frame_zoom(zoom_frame(scene), zoom_frame(_zoomed_about_centre(scene, zoom)), [])
     assert measured == pytest.approx(zoom, abs=2e-3)
+
+
+def test_the_motion_is_the_backgrounds_shift_in_frame_pixels() -> None:
+    # Measured at a quarter of the frame's size, the shift is given in the frame's pixels.
+    scene = _scene(2, (1280, 720))
+    shifted = cv2.warpAffine(scene, np.array([[1.0, 0.0, 6.0], [0.0, 1.0, -3.0]]), (1280, 720),
+                             borderMode=cv2.BORDER_REFLECT)
+    motion = background_motion(zoom_frame(scene), zoom_frame(shifted), [])
+    assert motion is not None
+    np.testing.assert_allclose(motion[:, 2], (6.0, -3.0), atol=0.3)
+    np.testing.assert_allclose(motion[:, :2], np.eye(2), atol=5e-3)
+
+
+def test_a_zoom_beyond_the_largest_step_is_no_motion() -> None:
+    scene = _scene()
+    zoomed = zoom_frame(_zoomed_about_centre(scene, MAX_ZOOM_STEP * 1.1))
+    assert background_motion(zoom_frame(scene), zoomed, []) is None
+    assert frame_zoom(zoom_frame(scene), zoomed, []) == 1.0
 
 
 def test_a_large_frame_is_measured_downscaled() -> None:

@@ -98,6 +98,20 @@ def test_a_fast_target_is_found_from_its_last_own_step() -> None:
     assert _measured(before, after, center) is None  # searched from the ground's step alone
 
 
+def test_a_float_frame_reads_as_its_uint8_twin_and_an_edge_box_does_not_fail() -> None:
+    center, step = np.array([150.0, 120.0]), np.array([2.0, 1.0])
+    before = _frame(np.zeros(2), [(7, center, SIZE)])
+    after = _frame(np.zeros(2), [(7, center + step, SIZE)])
+    motion = background_motion(zoom_frame(before), zoom_frame(after), [(center, SIZE)])
+    as_uint8 = own_step(flow_patch(before, center, SIZE), after, center, SIZE, motion)
+    as_float = own_step(flow_patch(before.astype(np.float32), center, SIZE),
+                        after.astype(np.float32), center, SIZE, motion)
+    np.testing.assert_array_equal(as_float, as_uint8)
+    for edge in (np.array([-5.0, 3.0]), np.array([318.0, 239.5])):  # half off the frame
+        measured = own_step(flow_patch(before, edge, SIZE), after, edge, SIZE, motion)
+        assert measured is None or np.isfinite(measured).all()
+
+
 def test_a_step_continues_the_last_within_its_margin_only() -> None:
     last = np.array([4.0, 0.0])
     # 0.5 px plus a tenth of the last step's 4 px: 0.9 px either way.
@@ -146,6 +160,23 @@ def test_the_tracker_keeps_a_window_and_step_only_under_target_flow(small_model_
     off.init(frames[0], _box(centers[0]))
     off.update(frames[1])
     assert off.states[0].flow is None
+
+
+def test_targets_tracked_together_each_follow_their_own_points(small_model_dir) -> None:
+    # Two targets with their own steps over one panning ground, tracked as one batch.
+    steps = [np.array([2.5, 1.0]), np.array([-2.0, 1.5])]
+    starts = [np.array([90.0, 80.0]), np.array([220.0, 150.0])]
+    frames = [_frame(np.array([-1.5 * k, 0.5 * k]),
+                     [(7 + j, start + k * step, SIZE)
+                      for j, (start, step) in enumerate(zip(starts, steps, strict=True))])
+              for k in range(4)]
+    tracker = Tracker(small_model_dir, constants={"target_flow": 1})
+    tracker.init_many(frames[0], [_box(start) for start in starts])
+    for frame in frames[1:]:
+        tracker.update_many(frame)
+    for state, step in zip(tracker.states, steps, strict=True):
+        assert state.flow is not None and state.flow.step is not None
+        np.testing.assert_allclose(state.flow.step, step - (-1.5, 0.5), atol=0.15)
 
 
 def test_turning_the_flow_off_mid_track_drops_its_state(small_model_dir) -> None:
