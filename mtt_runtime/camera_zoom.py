@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 __all__ = ["MAX_ZOOM_STEP", "ZOOM_SIDE", "ZoomFrame", "background_motion", "frame_zoom",
-           "zoom_frame", "zoom_of"]
+           "grey_uint8", "zoom_frame", "zoom_of"]
 
 # Frames are measured at most this many pixels on their longer side: the flow's cost stays a
 # few milliseconds whatever the video, and a zoom shows in the whole image's geometry anyway.
@@ -56,12 +56,17 @@ def zoom_frame(frame: np.ndarray) -> ZoomFrame:
     """The :class:`ZoomFrame` of an HxWx3 BGR frame (uint8, or float in 0..255)."""
     h, w = frame.shape[:2]
     factor = min(1.0, ZOOM_SIDE / max(h, w))
-    image = frame if frame.dtype == np.uint8 else np.clip(frame, 0, 255).astype(np.uint8)
-    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    gray = grey_uint8(frame)
     if factor < 1.0:
         size = (max(1, round(w * factor)), max(1, round(h * factor)))
         gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
     return ZoomFrame(gray=gray, factor=factor)
+
+
+def grey_uint8(image: np.ndarray) -> np.ndarray:
+    """An HxWx3 BGR image (uint8, or float in 0..255; a view is fine) in grey, uint8."""
+    pixels = image if image.dtype == np.uint8 else np.clip(image, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(np.ascontiguousarray(pixels), cv2.COLOR_BGR2GRAY)
 
 
 def frame_zoom(previous: ZoomFrame, current: ZoomFrame,

@@ -121,11 +121,13 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         raise SnapshotError(f"not a target-state snapshot (missing {missing or 'nothing'}, "
                             f"unexpected {extra or 'nothing'}"
                             f"{'' if tensors else ', no state tensors'})")
-    for name in (*_GEOMETRY, "context", *tensors, *(["fill"] if "fill" in arrays else [])):
+    # The flow's step and track are pixel pairs like the geometry, where a snapshot has them.
+    pairs = [*_GEOMETRY, *(k for k in ("flow_step", "flow_center") if k in arrays)]
+    for name in (*pairs, "context", *tensors, *(["fill"] if "fill" in arrays else [])):
         value = arrays[name]
         if value.dtype.kind != "f" or not np.isfinite(value).all():
             raise SnapshotError(f"target-state snapshot: {name} is not finite floating point")
-    for name in _GEOMETRY:
+    for name in pairs:
         value = arrays[name]
         if value.shape != (2,) or np.abs(value).max() > MAX_PIXELS:
             raise SnapshotError(f"target-state snapshot: {name} {value!r} is not a pixel pair")
@@ -201,12 +203,6 @@ def _check_filter(arrays: dict[str, np.ndarray]) -> None:
 
 
 def _check_flow(arrays: dict[str, np.ndarray]) -> None:
-    for name in ("flow_step", "flow_center"):
-        pair = arrays.get(name)
-        if pair is not None and (pair.dtype.kind != "f" or pair.shape != (2,)
-                                 or not np.isfinite(pair).all()
-                                 or np.abs(pair).max() > MAX_PIXELS):
-            raise SnapshotError(f"target-state snapshot: {name} {pair!r} is not a pixel pair")
     if not _pair_present(arrays, _FLOW):
         return
     gray, origin = arrays["flow_gray"], arrays["flow_origin"]

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .camera_zoom import grey_uint8
+
 __all__ = ["FLOW_LEAN", "FLOW_TOLERANCE", "STEP_CHANGE", "STEP_SHARE", "FlowPatch",
            "FlowTrack", "consistent_step", "flow_patch", "next_track", "own_step",
            "placed_center", "tracked_step"]
@@ -124,7 +126,7 @@ def flow_patch(frame: np.ndarray, center: Sequence[float], size: Sequence[float]
     y0 = min(max(0, math.floor(float(center[1]) - reach)), h - 1)
     x1 = max(min(w, math.ceil(float(center[0]) + reach) + 1), x0 + 1)
     y1 = max(min(h, math.ceil(float(center[1]) + reach) + 1), y0 + 1)
-    return FlowPatch(_gray(frame[y0:y1, x0:x1]), (x0, y0))
+    return FlowPatch(grey_uint8(frame[y0:y1, x0:x1]), (x0, y0))
 
 
 def own_step(previous: FlowPatch, frame: np.ndarray, center: Sequence[float],
@@ -150,7 +152,7 @@ def own_step(previous: FlowPatch, frame: np.ndarray, center: Sequence[float],
     origin = np.array([x0, y0], dtype=np.float64)
     start = (grid - origin).astype(np.float32).reshape(-1, 1, 2)
     guess = (with_ground + lead - origin).astype(np.float32).reshape(-1, 1, 2)
-    after = _gray(frame[y0:y0 + ph, x0:x0 + pw])
+    after = grey_uint8(frame[y0:y0 + ph, x0:x0 + pw])
     params = {"winSize": (LK_WINDOW, LK_WINDOW), "maxLevel": LK_LEVELS}
     moved, found, _ = cv2.calcOpticalFlowPyrLK(previous.gray, after, start, guess.copy(),
                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **params)
@@ -182,7 +184,3 @@ def consistent_step(measured: np.ndarray, last: np.ndarray | None) -> bool:
     change = float(np.hypot(*(measured - last)))
     return change <= STEP_CHANGE + STEP_SHARE * float(np.hypot(*last))
 
-
-def _gray(image: np.ndarray) -> np.ndarray:
-    pixels = image if image.dtype == np.uint8 else np.clip(image, 0, 255).astype(np.uint8)
-    return cv2.cvtColor(np.ascontiguousarray(pixels), cv2.COLOR_BGR2GRAY)
