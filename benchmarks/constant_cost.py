@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from mtt_runtime.constants import parse_constant_options
-from mtt_runtime.cpu_features import speed_flags_text
+from mtt_runtime.engines.cpu_features import speed_flags_text
 from mtt_runtime.errors import InputError, ModelError
 from mtt_runtime.frontends.cli_support import parse_box_option
 from mtt_runtime.frontends.video import open_source

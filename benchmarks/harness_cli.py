@@ -16,7 +16,8 @@ from pathlib import Path
 
 from mtt_runtime.atomic_output import StagedFile, commit_all
 from mtt_runtime.errors import MttError
-from mtt_runtime.evaluation.backend import BACKENDS, Backend, make_backend
+from mtt_runtime.evaluation.backend import Backend
+from mtt_runtime.evaluation.backend_factory import BACKENDS, make_backend
 from mtt_runtime.evaluation.datasets import Dataset, load_dataset
 from mtt_runtime.evaluation.suite import ensure_suite, suite_names
 

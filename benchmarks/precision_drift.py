@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from mtt_runtime.engine_factory import make_engine  # noqa: E402
+from mtt_runtime.engines.factory import make_engine  # noqa: E402
 from mtt_runtime.evaluation.scoring import score_sequence  # noqa: E402
 from mtt_runtime.frontends.video import open_source, parse_box, read_boxes  # noqa: E402
 from mtt_runtime.tracker import Tracker  # noqa: E402

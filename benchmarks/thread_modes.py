@@ -26,7 +26,7 @@ if str(ROOT) not in sys.path:
 
 from mtt_export.checkpoint import load_checkpoint  # noqa: E402
 from mtt_export.reference import reference_tracker  # noqa: E402
-from mtt_runtime.engine import OnnxEngine, SessionConfig  # noqa: E402
+from mtt_runtime.engines.onnx_engine import OnnxEngine, SessionConfig  # noqa: E402
 from mtt_runtime.profiler.bench import CpuMeter, FrameLoop, Samples, bench_clip  # noqa: E402
 from mtt_runtime.tracker import Tracker  # noqa: E402
 

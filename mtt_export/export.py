@@ -28,6 +28,7 @@ from torch import nn
 
 from mtt_runtime.atomic_output import staged_folder
 from mtt_runtime.constants import TrackingConstants
+from mtt_runtime.engines.state_wiring import TAU_RULE, StateWiring
 from mtt_runtime.errors import MttError
 from mtt_runtime.manifest import (
     GRAPH_NAMES,
@@ -38,7 +39,6 @@ from mtt_runtime.manifest import (
     TensorSpec,
     sha256_of,
 )
-from mtt_runtime.state_wiring import TAU_RULE, StateWiring
 
 from .graph_stats import count_graph
 from .model import SEARCH_SIZE, TEMPLATE_SIZE, MTTrack, tracking_constants

@@ -1,7 +1,8 @@
 """int8 graphs by static quantization, calibrated on real frames.
 
 ``quantize_model(model_dir, frames)`` writes ``<graph>.int8.onnx`` beside each fp32 graph and
-lists them, with their SHA-256, under the manifest's ``variants.int8`` (``mtt_runtime.variants``).
+lists them, with their SHA-256, under the manifest's ``variants.int8``
+(``mtt_runtime.engines.variants``).
 
 Calibration inputs are what the graphs see when tracking: the fp32 tracker (the runtime's own
 crop code, on the fp32 graphs) runs over the calibration frames, and a recording engine keeps
@@ -45,7 +46,8 @@ from onnxruntime.quantization import (
 )
 
 from mtt_runtime.atomic_output import write_text
-from mtt_runtime.engine import OnnxEngine, SessionConfig
+from mtt_runtime.engines.onnx_engine import OnnxEngine, SessionConfig
+from mtt_runtime.engines.variants import VARIANTS_KEY
 from mtt_runtime.errors import InputError, MttError
 from mtt_runtime.manifest import (
     GRAPH_NAMES,
@@ -55,7 +57,6 @@ from mtt_runtime.manifest import (
     split_binding,
 )
 from mtt_runtime.tracker import Box, Tracker
-from mtt_runtime.variants import VARIANTS_KEY
 
 from .verify import relative_difference
 

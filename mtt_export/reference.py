@@ -17,8 +17,8 @@ import torch
 from torch import nn
 
 from mtt_runtime.constants import TrackingConstants
+from mtt_runtime.engines.state_wiring import StateWiring
 from mtt_runtime.manifest import GRAPH_NAMES
-from mtt_runtime.state_wiring import StateWiring
 from mtt_runtime.tracker import Tracker
 from mtt_runtime.tracking_rules import MTT_RULES, TrackingRules
 
@@ -27,7 +27,7 @@ from .model import MTTrack, tracking_constants
 
 
 class TorchGraphEngine:
-    """The ``mtt_runtime.engine.Engine`` interface on an eager PyTorch model."""
+    """The ``mtt_runtime.engines.onnx_engine.Engine`` interface on an eager PyTorch model."""
 
     def __init__(
         self, model: nn.Module, plans: Sequence[GraphPlan], constants: TrackingConstants,

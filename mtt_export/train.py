@@ -23,7 +23,7 @@ from torch.nn import functional as F
 
 from mtt_runtime.atomic_output import atomic_open
 from mtt_runtime.constants import TrackingConstants
-from mtt_runtime.cpu_features import native_bf16
+from mtt_runtime.engines.cpu_features import native_bf16
 from mtt_runtime.errors import InputError
 
 from .batch_norm_stats import recompute_batch_norms

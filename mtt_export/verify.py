@@ -15,7 +15,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from mtt_runtime.engine import Engine, OnnxEngine
+from mtt_runtime.engines.onnx_engine import OnnxEngine
+from mtt_runtime.engines.protocol import Engine
 from mtt_runtime.manifest import GRAPH_NAMES
 from mtt_runtime.tracker import Box, Tracker
 

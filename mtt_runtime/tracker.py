@@ -46,14 +46,14 @@ from .crop import (
     report_box,
     search_side,
 )
-from .engine import Engine
-from .engine_factory import make_engine
+from .engines.factory import make_engine
+from .engines.protocol import Engine
+from .engines.state_wiring import TAU_RULE, State, StateWiring
 from .errors import ModelError, SettingError
 from .heads import clip_box, decode_heads, hanning_window, select_box, update_target
 from .manifest import GRAPH_NAMES
 from .memory import push_memory, should_update
 from .snapshot import STATE_PREFIX, SnapshotError
-from .state_wiring import TAU_RULE, State, StateWiring
 from .target_flow import FlowPatch, FlowTrack, next_track, placed_center, tracked_step
 
 __all__ = ["STAGES", "Box", "SnapshotError", "TargetState", "TrackResult", "Tracker"]

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from mtt_runtime.errors import InputError
-from mtt_runtime.evaluation.backend import make_backend
+from mtt_runtime.evaluation.backend_factory import make_backend
 from mtt_runtime.evaluation.datasets import Dataset, load_dataset
 from mtt_runtime.evaluation.local_backend import LocalBackend
 from mtt_runtime.evaluation.model_bundle import materialise, pack_folder

@@ -22,18 +22,18 @@ import pytest
 from click.testing import CliRunner
 
 from mtt_runtime import cpu_features
-from mtt_runtime.engine import OnnxEngine, SessionConfig
-from mtt_runtime.engine_factory import make_engine, preflight
-from mtt_runtime.errors import ModelError, MttError
-from mtt_runtime.manifest import GRAPH_NAMES, MANIFEST_NAME, load_manifest
-from mtt_runtime.precision import (
+from mtt_runtime.engines.factory import make_engine, preflight
+from mtt_runtime.engines.onnx_engine import OnnxEngine, SessionConfig
+from mtt_runtime.engines.precision import (
     MissingExtraError,
     PrecisionError,
     bf16_fallback_reason,
     check_precision,
 )
+from mtt_runtime.engines.threads import ThreadCountError, check_threads, usable_cores
+from mtt_runtime.errors import ModelError, MttError
+from mtt_runtime.manifest import GRAPH_NAMES, MANIFEST_NAME, load_manifest
 from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
-from mtt_runtime.threads import ThreadCountError, check_threads, usable_cores
 from mtt_runtime.tracker import Tracker
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -152,8 +152,8 @@ def test_bf16_needs_openvino_in_one_line(small_model_dir):
                 if name.split(".")[0] == "openvino":
                     raise ImportError("blocked")
         sys.meta_path.insert(0, Block())
-        from mtt_runtime.engine_factory import make_engine
-        from mtt_runtime.precision import MissingExtraError
+        from mtt_runtime.engines.factory import make_engine
+        from mtt_runtime.engines.precision import MissingExtraError
         try:
             make_engine({str(small_model_dir)!r}, precision="bf16")
         except MissingExtraError as exc:
@@ -247,7 +247,7 @@ def test_threads_above_the_cores_are_one_line_errors_in_every_command(threads, s
 
 
 def test_manifest_lists_int8_graphs_with_hashes(demo_int8_dir, demo_dir):
-    from mtt_runtime.variants import variant_graph_files
+    from mtt_runtime.engines.variants import variant_graph_files
 
     manifest = load_manifest(demo_int8_dir)
     files = variant_graph_files(demo_int8_dir, manifest, "int8")

@@ -16,7 +16,7 @@ import pytest
 from torchless import run_without_torch
 
 from mtt_runtime.crop import channel_mean, crop, crop_sides, search_side
-from mtt_runtime.engine import OnnxEngine
+from mtt_runtime.engines.onnx_engine import OnnxEngine
 from mtt_runtime.errors import InputError, ModelError
 from mtt_runtime.frontends.video import check_box_in_frame
 from mtt_runtime.heads import decode_heads, select_box

@@ -34,9 +34,9 @@ from mtt_export.tctrack.random_init import build_tctrack, seeded_random_tctrack
 from mtt_export.tctrack.reference import ReferenceTCTrack, get_subwindow, torch_engine
 from mtt_export.tctrack.verify import compare_trackers
 from mtt_export.verify import TOLERANCE, compare_along_clip, compare_random
-from mtt_runtime.engine import OnnxEngine
+from mtt_runtime.engines.onnx_engine import OnnxEngine
+from mtt_runtime.engines.state_wiring import StateWiring
 from mtt_runtime.manifest import Manifest, load_manifest
-from mtt_runtime.state_wiring import StateWiring
 from mtt_runtime.tracker import Tracker
 from mtt_runtime.tracking_rules import TrackingRules, rules_of
 

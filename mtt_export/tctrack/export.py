@@ -19,8 +19,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from mtt_runtime.engines.state_wiring import StateWiring
 from mtt_runtime.manifest import Manifest, StateSpec
-from mtt_runtime.state_wiring import StateWiring
 from mtt_runtime.tracking_rules import SECTION
 
 from ..export import (

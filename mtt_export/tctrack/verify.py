@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mtt_runtime.engine import OnnxEngine
+from mtt_runtime.engines.onnx_engine import OnnxEngine
 from mtt_runtime.tracker import Tracker
 
 from ..verify import (

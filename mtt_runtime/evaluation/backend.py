@@ -21,12 +21,11 @@ from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-from mtt_runtime.errors import InputError, MttError
+from mtt_runtime.errors import MttError
 
 from .datasets import Sequence as DatasetSequence
 from .tracking import SequenceRun, SequenceTracker, TrackerFactory, track_sequence
 
-BACKENDS: tuple[str, ...] = ("local", "ray")
 # A sequence is tried at most this often: once, and once more after a fault.
 ATTEMPTS = 2
 
@@ -128,19 +127,3 @@ class TrackerCache:
         except Exception:
             self.forget(key)
             raise
-
-
-def make_backend(kind: str, workers: int | None = None, address: str | None = None) -> Backend:
-    """The backend ``kind`` names (``local`` or ``ray``), checked but not started: a missing
-    Ray is a one-line error naming the extra that installs it."""
-    if kind == "local":
-        if address:
-            raise InputError("--address is for --backend ray (a Ray cluster's HOST:PORT)")
-        from .local_backend import LocalBackend
-
-        return LocalBackend(workers)
-    if kind == "ray":
-        from .ray_backend import RayBackend
-
-        return RayBackend(workers, address)
-    raise InputError(f"--backend {kind!r}: choose one of {', '.join(BACKENDS)}")

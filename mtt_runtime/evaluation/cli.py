@@ -30,14 +30,15 @@ import numpy as np
 
 from mtt_runtime.atomic_output import write_all
 from mtt_runtime.defaults import resolve_model_dir
-from mtt_runtime.engine_factory import preflight
+from mtt_runtime.engines.factory import preflight
+from mtt_runtime.engines.precision import PRECISIONS
+from mtt_runtime.engines.threads import check_threads
 from mtt_runtime.errors import InputError, MttError
 from mtt_runtime.frontends.cli_support import NUMBER, MttCommand, user_errors
 from mtt_runtime.manifest import MANIFEST_NAME
-from mtt_runtime.precision import PRECISIONS
-from mtt_runtime.threads import check_threads
 
-from .backend import BACKENDS, Backend, make_backend
+from .backend import Backend
+from .backend_factory import BACKENDS, make_backend
 from .datasets import LAYOUT_ALIASES, LAYOUTS, Dataset, load_dataset
 from .ope import TrackerEvaluation, evaluate, load_results, markdown_table, results_fps
 from .runner import DatasetRun, MttFactory, memory_update_rate, run_dataset, run_fps

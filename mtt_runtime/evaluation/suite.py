@@ -38,21 +38,16 @@ import dataclasses
 import hashlib
 import json
 import os
-import shutil
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from mtt_runtime.atomic_output import staged_folder
-from mtt_runtime.defaults import mtt_home
 from mtt_runtime.errors import InputError
+from mtt_runtime.realdata.suites import REAL_SUITES, ensure_real_suite
 from mtt_runtime.synthetic import clips as synthetic
 from mtt_runtime.synthetic.clips import ClipSpec, generate_clip, write_otb_sequence
 
 from .datasets import ATTRIBUTES_FILE
-
-SUITES_DIR_NAME = "suites"
-_COMPLETE = ".complete"
+from .suite_cache import default_cache_dir, render_cached
 
 
 @dataclass(frozen=True)
@@ -121,9 +116,6 @@ SUITES["uav-test"] = _reseeded(TEST_SEED_OFFSETS)
 
 def suite_names() -> list[str]:
     """The generated suites and the real-imagery ones (``real-val``, ``real``)."""
-    # Imported here: mtt_runtime.realdata.suites imports this module.
-    from mtt_runtime.realdata.suites import REAL_SUITES
-
     return sorted([*SUITES, *REAL_SUITES])
 
 
@@ -131,11 +123,6 @@ def suite_sequences(name: str) -> tuple[SuiteSequence, ...]:
     if name not in SUITES:
         raise InputError(f"unknown suite {name!r}; choose one of {', '.join(suite_names())}")
     return SUITES[name]
-
-
-def default_cache_dir() -> Path:
-    """``$MTT_HOME/suites`` (``~/.cache/mtt/suites``)."""
-    return mtt_home() / SUITES_DIR_NAME
 
 
 def suite_digest(entries: tuple[SuiteSequence, ...]) -> str:
@@ -161,8 +148,6 @@ def ensure_suite(name: str, cache_dir: str | os.PathLike[str] | None = None) -> 
     Rendering goes to a temporary folder renamed when complete, so an interrupted run or two
     runs at once never leave a half-written suite that a later run would trust.
     """
-    from mtt_runtime.realdata.suites import REAL_SUITES, ensure_real_suite
-
     if name in REAL_SUITES:  # real imagery: needs `make data`, says so otherwise
         return ensure_real_suite(name, cache_dir)
     entries = suite_sequences(name)
@@ -175,21 +160,3 @@ def ensure_suite(name: str, cache_dir: str | os.PathLike[str] | None = None) -> 
         return len(entries)
 
     return render_cached(base, target, write_all)
-
-
-def render_cached(base: Path, target: Path, write_all: Callable[[Path], int]) -> Path:
-    """``target``, made by ``write_all(work)`` (which returns how many sequences it wrote)
-    unless a complete copy is there: into a temporary folder renamed when complete."""
-    if (target / _COMPLETE).is_file():
-        return target
-    try:
-        base.mkdir(parents=True, exist_ok=True)
-        if target.exists() and not (target / _COMPLETE).is_file():
-            shutil.rmtree(target)  # incomplete: made by hand, or by a copy interrupted midway
-        # A second run that finishes first wins: its suite is the same, and may be in use.
-        with staged_folder(target, replace_existing=False) as work:
-            count = write_all(work)
-            (work / _COMPLETE).write_text(f"{count} sequences\n", "utf-8")
-    except OSError as exc:
-        raise InputError(f"{base}: cannot write suite ({exc.strerror or exc})") from None
-    return target

@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from mtt_runtime.constants import parse_constant_options
+from mtt_runtime.engines.precision import check_precision
 from mtt_runtime.errors import InputError
-from mtt_runtime.precision import check_precision
 
 from .backend import Backend
 from .datasets import Dataset

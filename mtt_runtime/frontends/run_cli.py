@@ -27,7 +27,9 @@ import numpy as np
 
 from mtt_runtime.atomic_output import OutputError, StagedFile, check_writable, commit_all
 from mtt_runtime.defaults import resolve_model_dir
-from mtt_runtime.engine_factory import engine_notes, preflight
+from mtt_runtime.engines.factory import engine_notes, preflight
+from mtt_runtime.engines.precision import PRECISIONS, check_precision
+from mtt_runtime.engines.threads import check_threads
 from mtt_runtime.errors import InputError
 from mtt_runtime.evaluation.scoring import PRECISION_PX, score_sequence
 from mtt_runtime.frontends.cli_support import NUMBER, MttCommand, parse_box_option, user_errors
@@ -43,8 +45,6 @@ from mtt_runtime.frontends.video import (
     read_boxes,
     source_files,
 )
-from mtt_runtime.precision import PRECISIONS, check_precision
-from mtt_runtime.threads import check_threads
 from mtt_runtime.tracker import STAGES, Box, Tracker
 
 PROG = "mtt-run"

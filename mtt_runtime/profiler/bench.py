@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from mtt_runtime.cpu_features import SPEED_FLAGS, cpu_flags
+from mtt_runtime.engines.cpu_features import SPEED_FLAGS, cpu_flags
 from mtt_runtime.manifest import GRAPH_NAMES, Manifest
 from mtt_runtime.tracker import STAGES, Box, TargetState, Tracker
 

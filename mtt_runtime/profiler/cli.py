@@ -14,13 +14,13 @@ import onnxruntime as ort
 
 from mtt_runtime.atomic_output import check_writable, write_text
 from mtt_runtime.defaults import resolve_model_dir
-from mtt_runtime.engine_factory import preflight
+from mtt_runtime.engines.factory import preflight
+from mtt_runtime.engines.precision import PRECISIONS, check_precision
+from mtt_runtime.engines.threads import check_threads
 from mtt_runtime.errors import InputError
 from mtt_runtime.frontends.cli_support import MttCommand, user_errors
 from mtt_runtime.manifest import load_manifest
-from mtt_runtime.precision import PRECISIONS, check_precision
 from mtt_runtime.profiler.bench import format_table, run_benchmark
-from mtt_runtime.threads import check_threads
 
 PROG = "mtt-bench"
 OPTIMIZATIONS = ("disable", "basic", "extended", "all")

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from mtt_runtime.errors import InputError
 from mtt_runtime.evaluation.datasets import ATTRIBUTES_FILE
-from mtt_runtime.evaluation.suite import default_cache_dir, render_cached
+from mtt_runtime.evaluation.suite_cache import default_cache_dir, render_cached
 from mtt_runtime.synthetic import clips as synthetic
 from mtt_runtime.synthetic.clips import write_otb_sequence
 

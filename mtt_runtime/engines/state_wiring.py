@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import ModelError
-from .manifest import GRAPH_NAMES, RUNTIME_INPUTS, Manifest, StateSpec, split_binding
+from ..errors import ModelError
+from ..manifest import GRAPH_NAMES, RUNTIME_INPUTS, Manifest, StateSpec, split_binding
 
 State = dict[str, np.ndarray]  # state name -> array (with a batch axis in a batch)
 Outputs = dict[str, dict[str, np.ndarray]]  # graph -> its outputs of this frame

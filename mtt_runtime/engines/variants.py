@@ -15,8 +15,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from .errors import ModelError
-from .manifest import GRAPH_NAMES, Manifest, sha256_of
+from ..errors import ModelError
+from ..manifest import GRAPH_NAMES, Manifest, sha256_of
 
 VARIANTS_KEY = "variants"
 

@@ -19,14 +19,14 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import ModelError
+from ..manifest import GRAPH_NAMES, Manifest, load_manifest
+from ..memory import roi_windows
+from ..tracking_rules import rules_of
 from .cpu_features import cpu_flags
-from .errors import ModelError
-from .manifest import GRAPH_NAMES, Manifest, load_manifest
-from .memory import roi_windows
 from .precision import bf16_fallback_reason, check_precision, import_openvino
 from .state_wiring import StateWiring
 from .threads import check_threads
-from .tracking_rules import rules_of
 from .variants import fp32_graph_files, variant_graph_files
 
 DEVICE = "CPU"

@@ -14,9 +14,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from .engine import Engine, OnnxEngine, SessionConfig
-from .manifest import load_manifest
+from ..manifest import load_manifest
+from .onnx_engine import OnnxEngine, SessionConfig
 from .precision import PrecisionError, check_precision, import_openvino
+from .protocol import Engine
 from .threads import check_threads
 from .variants import variant_graph_files
 

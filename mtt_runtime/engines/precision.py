@@ -11,8 +11,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 from types import ModuleType
 
+from ..errors import InputError, MttError
 from .cpu_features import NATIVE_BF16_FLAGS
-from .errors import InputError, MttError
 
 PRECISIONS = ("fp32", "bf16", "int8")
 OPENVINO_EXTRA = "pip install '.[openvino]'"

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 
-from .errors import InputError
+from ..errors import InputError
 
 
 class ThreadCountError(InputError, ValueError):

@@ -1,45 +1,23 @@
-"""What runs the three graphs: the ``Engine`` interface and its onnxruntime implementation.
+"""The ``Engine`` on onnxruntime: the exported graphs of any architecture.
 
-The tracker's state machine (``tracker.py``) talks only to an ``Engine``: it runs one graph at a
-time on NumPy arrays with a leading batch axis N, inputs and outputs named as the manifest names
-them, and says how its state is wired (``StateWiring``) and which tracking rules it follows.
-``OnnxEngine`` runs the exported graphs of any architecture; the PyTorch reference trackers in
-``mtt_export`` implement the same interface on the PyTorch models, so both trackers share every
-line of crop, decode and update logic and differ only in the network that computes.
+``OnnxEngine`` runs the three graphs of a model folder (fp32, or the int8 files ``variants``
+names) in one onnxruntime session each; ``SessionConfig`` is how those sessions use the cores.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 import onnxruntime as ort
 
-from .constants import TrackingConstants
-from .errors import ModelError
-from .manifest import GRAPH_NAMES, GraphSpec, Manifest, load_manifest
-from .memory import roi_windows
+from ..errors import ModelError
+from ..manifest import GRAPH_NAMES, GraphSpec, Manifest, load_manifest
+from ..memory import roi_windows
+from ..tracking_rules import rules_of
 from .state_wiring import StateWiring
 from .threads import check_threads
-from .tracking_rules import TrackingRules, rules_of
-
-
-class Engine(Protocol):
-    """Runs an export's graphs: inputs and outputs keyed by the manifest's tensor names."""
-
-    constants: TrackingConstants
-    rules: TrackingRules
-    wiring: StateWiring
-
-    def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Every output of ``graph`` for these inputs (float32, a leading batch axis N)."""
-        ...
-
-    def roi(self, feature: np.ndarray, centers: np.ndarray) -> np.ndarray:
-        """Region-of-interest windows of the search feature at centres (search-crop pixels)."""
-        ...
 
 
 @dataclass(frozen=True)
