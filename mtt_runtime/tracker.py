@@ -167,6 +167,10 @@ class TrackResult:
     confidence: float  # score of the selected cell; compared against tau
     memory_updated: bool
     timings: dict[str, float] = field(default_factory=dict)  # seconds per stage, whole frame
+    # Whether the tracker says the target is in view on this frame, and the score that says
+    # it (higher is more likely present; the presence rule compares it with its thresholds).
+    present: bool = True
+    presence: float = float("nan")
 
 
 class _Scratch(threading.local):
