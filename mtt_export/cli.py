@@ -31,6 +31,7 @@ from .checkpoint import (
 )
 from .config import ModelConfig
 from .model import tracking_constants
+from .presets import PRESETS, preset_constants, presets_help
 
 
 def _load(ckpt: Path, allow_partial: bool):
@@ -124,8 +125,12 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
               help="int8 calibration frames: a video or a folder of images.")
 @click.option("--calibrate-frames", default=64, show_default=True, metavar="N",
               help="At most N calibration frames, spread over DATA.")
+@click.option("--preset", type=click.Choice(sorted(PRESETS)), default=None,
+              help="Start from a named set of tracking constants (mtt_export/presets.py); "
+                   "--constant flags override its values. " + presets_help() + ".")
 @click.option("--constant", "constants", multiple=True, metavar="NAME=VALUE",
-              help="Set a tracking constant in the manifest (repeatable): penalty_k, "
+              help="Set a tracking constant in the manifest (repeatable; over --preset's "
+                   "value): penalty_k, "
                    "window_influence, lr (size smoothing), tau, min_size, motion_lead (0..1: how "
                    "far the search crop leads the target along its last step), search_per_step "
                    "(the search side is at least this many times the last step's length), "
@@ -139,7 +144,7 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
 @user_errors("mtt-export")
 def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partial: bool,
                 arch: str | None, check_frames: int, precision: str, calibrate: Path | None,
-                calibrate_frames: int, constants: tuple[str, ...]) -> None:
+                calibrate_frames: int, preset: str | None, constants: tuple[str, ...]) -> None:
     """Export checkpoint CKPT to three ONNX graphs and manifest.json in folder OUT.
 
     \b
@@ -162,16 +167,13 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     Example:
       mtt-checkpoint random ckpt.pt && mtt-export ckpt.pt model/
       mtt-export tctrack.pth tctrack-model/ --arch tctrack
-      mtt-export weights/demo.pt model/ --constant window_influence=0.15 \\
-          --constant penalty_k=1 --constant lr=0.01 --constant motion_lead=0.75 \\
-          --constant search_per_step=4 --constant camera_zoom=1 \\
-          --constant box_refine=1 --constant min_size=4 \\
-          --constant correlation_filter=1 --constant target_flow=1  # the demo's
+      mtt-export weights/demo.pt model/ --preset demo   # as make demo
+      mtt-export weights/demo.pt model/ --preset demo --constant target_flow=0
     """
     from .export import ExportError, export_model, prepare_destination
 
-    overrides = {name: values[0]
-                 for name, (_, values) in parse_constant_options(constants).items()}
+    overrides = preset_constants(preset, {
+        name: values[0] for name, (_, values) in parse_constant_options(constants).items()})
     calibration = _calibration(precision, calibrate, calibrate_frames)
     prepare_destination(out, force)  # refuse early, before the slow checkpoint load
     if check_frames < 2:
@@ -181,6 +183,10 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
                          "--arch tctrack")
     loaded = load_model(ckpt, arch, allow_partial)
     model = loaded.model
+    if preset is not None and PRESETS[preset].architecture != loaded.architecture:
+        meant = ARCHITECTURE_NAMES[PRESETS[preset].architecture]
+        raise InputError(f"--preset {preset} is for {meant} checkpoints; {ckpt} holds "
+                         f"{ARCHITECTURE_NAMES[loaded.architecture]}")
     try:  # validated like a manifest's, before any tracing or output
         if loaded.architecture == "tctrack":
             from .tctrack.settings import tctrack_constants
@@ -191,6 +197,9 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     except (TypeError, ValueError) as exc:
         raise InputError(f"--constant: {exc}") from None
     _print_architecture(loaded, arch, allow_partial)
+    if preset is not None:
+        given = " ".join(f"{name}={value:g}" for name, value in overrides.items())
+        click.echo(f"constants: {given} (preset {preset}; --constant over it)", err=True)
     if allow_partial:
         _print_partial(loaded.report)
     if loaded.architecture == "tctrack":
