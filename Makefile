@@ -10,21 +10,13 @@ DEMO_DIR := demo_out
 # The committed demo checkpoint (quarter width, trained on generated sequences and real imagery:
 # weights/README.md)
 DEMO_WEIGHTS := weights/demo.pt
-# Tracking constants chosen for the demo weights on the uav-val and real-val suites
-# (weights/README.md): a weaker window, a box size that follows the network's answer slowly
-# (its size answer on real imagery is the weak part), a search crop that leads the target by
-# three quarters of its last step, and is at least four of those steps wide (at most twice its
-# usual side: max_search_widening keeps its default, 2), a size that
-# follows the camera's zoom, measured on the background, a box refined against the first
-# frame's patch of the target where it matches strongly nearby, a centre placed by a
-# correlation filter learnt online on the target where its peak is clear, a box that moves
-# with the target's own points where it strays from them (the points of the box that move
-# unlike the background), and box sides down to 4 px (pysot's floor of 10 px is larger than
-# the smallest UAV targets).
-DEMO_CONSTANTS := --constant window_influence=0.15 --constant penalty_k=1 --constant lr=0.01 \
-	--constant motion_lead=0.75 --constant search_per_step=4 --constant camera_zoom=1 \
-	--constant box_refine=1 --constant min_size=4 --constant correlation_filter=1 \
-	--constant target_flow=1
+# The demo weights' tracking constants are mtt-export's preset `demo` (mtt_export/presets.py:
+# what it sets and why; weights/README.md: how they were chosen).
+PRESETS_SOURCE := mtt_export/presets.py
+# A short real clip of make data's test split, shipped in demo/ (its source and licence:
+# demo/README.md), and its hand-marked key frames (benchmarks/marked/README.md).
+DEMO_REAL := demo/cup.mp4
+DEMO_REAL_GT := benchmarks/marked/cup.mp4.gt.txt
 # Phases 1 to 3 of weights/demo.pt: the first 800 steps of a 3000-step schedule on
 # the base sequences, then 1200 steps from there on the uav mix (tiny targets, blur, darkness,
 # full occlusion, leaving the view) with a schedule that continues the first one's lr, then 400
@@ -82,14 +74,21 @@ data: install
 	$(BIN)/mtt-data fetch
 
 # The committed demo weights, exported, and run on a held-out generated clip (its seed is
-# outside the training range), with the accuracy against the clip's ground truth.
+# outside the training range), with the accuracy against the clip's ground truth, then on the
+# real cup clip from its first key frame's box, scored on its marked key frames (mtt-run --gt
+# leaves the unmarked NaN rows out). Needs no make data.
 demo: install
 	mkdir -p $(DEMO_DIR) $(MTT_HOME)
-	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force $(DEMO_CONSTANTS)
+	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force --preset demo
 	$(BIN)/mtt-clip $(DEMO_DIR)/clip.mp4 --frames 150 --seed 900002 > $(DEMO_DIR)/init.txt
+	@echo "== a generated clip (seed 900002, never seen in training), scored on every frame"
 	$(BIN)/mtt-run $(DEMO_DIR)/clip.mp4 --init "$$(cat $(DEMO_DIR)/init.txt)" \
 		--output $(DEMO_DIR)/boxes.txt --json $(DEMO_DIR)/track.json \
 		--save-video $(DEMO_DIR)/tracked.mp4 --gt $(DEMO_DIR)/clip.mp4.gt.txt
+	@echo "== real footage: $(DEMO_REAL) (test split), scored on its 22 hand-marked key frames"
+	$(BIN)/mtt-run $(DEMO_REAL) --init "$$(head -n 1 $(DEMO_REAL_GT))" --gt $(DEMO_REAL_GT) \
+		--output $(DEMO_DIR)/cup_boxes.txt --json $(DEMO_DIR)/cup_track.json \
+		--save-video $(DEMO_DIR)/cup_tracked.mp4
 
 # Retrain the demo checkpoint from scratch (seeded) into demo_out/train7/model.pt; the real-imagery
 # phases (they need make data) resume where they stopped.
@@ -115,9 +114,9 @@ $(BENCH_STAMP): pyproject.toml
 
 bench-env: $(BENCH_STAMP)
 
-$(DEMO_MODEL)/manifest.json: $(DEMO_WEIGHTS) Makefile | $(STAMP)
+$(DEMO_MODEL)/manifest.json: $(DEMO_WEIGHTS) $(PRESETS_SOURCE) Makefile | $(STAMP)
 	mkdir -p $(MTT_HOME)
-	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force $(DEMO_CONSTANTS)
+	$(BIN)/mtt-export $(DEMO_WEIGHTS) $(DEMO_MODEL) --force --preset demo
 
 # The held-out benchmarks: `real` (32 sequences of real imagery from sources training never
 # sees; make data) and `real-96` (the same conditions six times over, beside CSRT), then the
