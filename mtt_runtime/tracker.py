@@ -1,21 +1,16 @@
 """The tracking state machine: one frame through crop, the graphs, decoding and the memory rule.
 
-Per target and frame (``Tracker.advance``):
-  under ``camera_zoom`` or ``target_flow``, measure the background's motion since the last
-  frame, and under ``camera_zoom`` scale the size by its zoom -> crop
-  the search region around the last centre, led by ``motion_lead`` times the last step and
-  widened to ``search_per_step`` times that step's length when this is larger -> the per-frame
-  graphs, each fed its states and what the earlier graph of the frame gave it, as the manifest
-  wires them -> decode the heads and select a box -> move the target (under
-  ``correlation_filter``, then to a clear peak of the filter learnt on its earlier boxes, found
-  about the network's box or the constant-velocity prediction, and the filter then learns this
-  box; under ``target_flow``, then to the flow's track of the target where the box strays
-  from it; under ``box_refine``, then toward a strong match of its first-frame patch nearby) -> the
-  runtime's own state rule where the manifest names one (MT-Track's tau rule: if the confidence
-  beats tau, the region of interest of the search feature becomes ``T_prev`` and its descriptor
-  is pushed into the MTF memory). What differs between architectures (the crop, the score,
-  the state) comes from the manifest and its tracking rules, never from a branch on the
-  network's name.
+Per target and frame (``Tracker.advance``): the aids act before the crop (``AidChain.
+before_crop``: the background's motion, and under ``camera_zoom`` the size scaled by its zoom)
+-> crop the search region around the last centre, led by ``motion_lead`` times the last step
+and widened to ``search_per_step`` times that step's length when this is larger -> the
+per-frame graphs, each fed its states and what the earlier graph of the frame gave it, as the
+manifest wires them -> decode the heads and select a box -> the runtime's own state rule where
+the manifest names one (MT-Track's tau rule: if the confidence beats tau, the region of interest
+of the search feature becomes ``T_prev`` and its descriptor is pushed into the MTF memory) ->
+the aids refine the box and learn from it (``AidChain.after_decode``; ``mtt_runtime.aids``).
+What differs between architectures (the crop, the score, the state) comes from the manifest
+and its tracking rules, never from a branch on the network's name.
 Several targets in one frame run through each graph as one batch. The functional API
 (``start``/``advance``) keeps no state in the tracker, so one ``Tracker`` can serve many threads.
 """
@@ -32,10 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from . import snapshot
-from .box_refine import first_patch, refined_box
-from .camera_zoom import ZoomFrame, background_motion, zoom_frame, zoom_of
+from .aids import AidChain, AidState, active_aids
+from .aids.background import ZoomFrame
 from .constants import TUNABLE_CONSTANTS
-from .correlation_filter import MIN_PSR, FilterState, best_filter_peak, learnt_filter, new_filter
 from .crop import (
     box_problem,
     box_to_center,
@@ -50,11 +44,10 @@ from .engines.factory import make_engine
 from .engines.protocol import Engine
 from .engines.state_wiring import TAU_RULE, State, StateWiring
 from .errors import ModelError, SettingError
-from .heads import clip_box, decode_heads, hanning_window, select_box, update_target
+from .heads import decode_heads, hanning_window, select_box, update_target
 from .manifest import GRAPH_NAMES
 from .memory import push_memory, should_update
 from .snapshot import STATE_PREFIX, SnapshotError
-from .target_flow import FlowPatch, FlowTrack, next_track, placed_center, tracked_step
 
 __all__ = ["STAGES", "Box", "SnapshotError", "TargetState", "TrackResult", "Tracker"]
 
@@ -78,19 +71,12 @@ class TargetState:
     # ``crop_fill: first_frame_mean``.
     context: float = 0.0
     fill: np.ndarray | None = None
-    # Under ``camera_zoom`` or ``target_flow``: the last frame, downscaled in grey, that the next
-    # frame's background motion is measured against (one object shared by the targets of a
-    # frame; None when both are off).
-    zoom_frame: ZoomFrame | None = None
-    # Under ``box_refine``: the first frame's box in colour (uint8 BGR, never changed), which each
-    # frame's box is matched against (None when off).
-    first_patch: np.ndarray | None = None
-    # Under ``correlation_filter``: the filter learnt on the target's boxes so far (None when
-    # off); each frame makes a new one, so copies may share it (it is read-only).
-    target_filter: FilterState | None = None
-    # Under ``target_flow``: what the next frame's flow of the target's own points starts from
-    # (its last window, own step and track; None when off).
-    flow: FlowTrack | None = None
+    # Under an aid that reads the background's motion: the last frame, downscaled in grey, that
+    # the next frame's motion is measured against (one object shared by the targets of a
+    # frame; None when no such aid runs).
+    background: ZoomFrame | None = None
+    # Each aid's state by the aid's name (``mtt_runtime.aids``); read-only, so copies share them.
+    aids: dict[str, AidState] = field(default_factory=dict)
 
     @property
     def step_length(self) -> float:
@@ -105,6 +91,7 @@ class TargetState:
             size=self.size.copy(),
             tensors={k: v.copy() for k, v in self.tensors.items()},
             fill=None if self.fill is None else self.fill.copy(),
+            aids=dict(self.aids),
         )
 
     def to_bytes(self) -> bytes:
@@ -116,20 +103,7 @@ class TargetState:
             "velocity": self.velocity,
             "context": np.array(float(self.context)),
             **({} if self.fill is None else {"fill": self.fill}),
-            **({} if self.zoom_frame is None else {
-                "zoom_gray": self.zoom_frame.gray,
-                "zoom_factor": np.array(float(self.zoom_frame.factor))}),
-            **({} if self.first_patch is None else {"first_patch": self.first_patch}),
-            **({} if self.target_filter is None else {
-                "filter_numerator": self.target_filter.numerator,
-                "filter_denominator": self.target_filter.denominator}),
-            **({} if self.flow is None else {
-                "flow_gray": self.flow.patch.gray,
-                "flow_origin": np.array(self.flow.patch.origin, dtype=np.int64)}),
-            **({} if self.flow is None or self.flow.step is None else {
-                "flow_step": self.flow.step}),
-            **({} if self.flow is None or self.flow.center is None else {
-                "flow_center": self.flow.center}),
+            **snapshot.aid_arrays(self.background, self.aids),
         }
         arrays.update({STATE_PREFIX + k: v for k, v in self.tensors.items()})
         return snapshot.encode(arrays)
@@ -140,6 +114,7 @@ class TargetState:
         are damaged, truncated or not a snapshot. Whether it fits a model is checked when a
         tracker advances it."""
         z = snapshot.decode(data)
+        background, aids = snapshot.aid_states(z)
         return cls(
             center=z["center"],
             size=z["size"],
@@ -149,15 +124,8 @@ class TargetState:
             velocity=z["velocity"],
             context=float(z["context"]),
             fill=z.get("fill"),
-            zoom_frame=(ZoomFrame(z["zoom_gray"], float(z["zoom_factor"]))
-                        if "zoom_gray" in z else None),
-            first_patch=z.get("first_patch"),
-            target_filter=(FilterState(z["filter_numerator"], z["filter_denominator"])
-                           if "filter_numerator" in z else None),
-            flow=(FlowTrack(FlowPatch(z["flow_gray"], (int(z["flow_origin"][0]),
-                                                       int(z["flow_origin"][1]))),
-                            z.get("flow_step"), z.get("flow_center"))
-                  if "flow_gray" in z else None),
+            background=background,  # type: ignore[arg-type]
+            aids=aids,
         )
 
 
@@ -231,6 +199,8 @@ class Tracker:
         self._dtypes = {st.name: np.dtype(st.dtype) for st in self.wiring.state}
         self.window = hanning_window(self.constants.score_size)
         self._scratch = _Scratch()
+        # The aids the constants switch on, in their declared order (mtt_runtime.aids.registry).
+        self.aids = AidChain(active_aids(self.constants))
         self.states: list[TargetState] = []
 
     # ---- stateful convenience API (one caller at a time) ----
@@ -278,15 +248,10 @@ class Tracker:
             targets.append((np.array([cx, cy], np.float64), np.array([w, h], np.float64), s_z))
         outputs = self.engine.run(GRAPH_NAMES[0], self.wiring.embed_feeds(templates, searches))
         batch = self.wiring.initial(outputs)
-        zoom = zoom_frame(frame) if c.camera_zoom or c.target_flow else None
+        background, aid_states = self.aids.start(frame, [(t[0], t[1]) for t in targets])
         return [
             TargetState(center, size, _row(batch, i), context=s_z, fill=fill.copy(),
-                        zoom_frame=zoom,
-                        first_patch=first_patch(frame, center, size) if c.box_refine else None,
-                        target_filter=(new_filter(frame, center, size) if c.correlation_filter
-                                       else None),
-                        flow=(next_track(frame, center, size, None, None, None)
-                              if c.target_flow else None))
+                        background=background, aids=aid_states[i])
             for i, (center, size, s_z) in enumerate(targets)
         ]
 
@@ -302,11 +267,9 @@ class Tracker:
         for s in states:
             self._check_state(s)
         frame_fill = _frame_fill(frame)
-        current_zoom = None
-        motions: list[np.ndarray | None] = [None] * n
-        if c.camera_zoom or c.target_flow:
-            current_zoom = zoom_frame(frame)
-            states, motions = _zoomed(states, current_zoom, bool(c.camera_zoom))
+        seen = self.aids.before_crop(frame, states)
+        states = [s if v.size is s.size else replace(s, size=v.size)
+                  for s, v in zip(states, seen.targets, strict=True)]
         first_fill = rules.crop_fill == "first_frame_mean"
         searches = self._scratch.get(n, c.search_size)
         scales = np.empty(n)
@@ -354,41 +317,8 @@ class Tracker:
         update = np.zeros(n, dtype=bool)
         if self._tau_states is not None:
             update = self._tau_rule(new_batch, outputs, confidences, crop_centers, widened)
-        # Under correlation_filter every target leaves the frame with a filter (a state that
-        # had none, from a tracker without it, starts one on this frame's box); without it,
-        # none (a state's old filter is dropped rather than carried on unlearnt).
-        filters: list[FilterState | None] = [None] * n
-        # Without target_flow a state's flow is dropped, as its filter is.
-        flows: list[FlowTrack | None] = [None] * n
-        learns = bool(c.correlation_filter)
-        for i, s in enumerate(states):
-            refines = s.first_patch is not None and bool(c.box_refine)
-            if not (learns or refines or c.target_flow):
-                continue
-            center, size = centers[i], sizes[i]
-            if learns and s.target_filter is not None:
-                # About the network's box, not the lead: a fast target leaves the lead's region;
-                # and about the constant-velocity prediction, where the network lost the target.
-                peak, psr = best_filter_peak(s.target_filter, frame, center,
-                                             s.center + s.velocity, size)
-                if psr >= MIN_PSR:
-                    center = peak
-            tracked = step = None
-            if c.target_flow and s.flow is not None and motions[i] is not None:
-                # The flow's track of the target's own points; where the box strays from it,
-                # the box follows it.
-                tracked, step = tracked_step(s.flow, frame, s.center, s.size, motions[i])
-                if tracked is not None:
-                    center = placed_center(center, tracked, size)
-            if refines:
-                center, size = refined_box(frame, center, size, s.first_patch)
-            center, size = clip_box(center, size, frame_wh, c.min_size)
-            centers[i], sizes[i] = np.array(center), np.array(size)
-            if c.target_flow:
-                flows[i] = next_track(frame, centers[i], sizes[i], s.flow, tracked, step)
-            if learns:
-                filters[i] = (new_filter(frame, centers[i], sizes[i]) if s.target_filter is None
-                              else learnt_filter(s.target_filter, frame, centers[i], sizes[i]))
+        centers, sizes, aid_states = self.aids.after_decode(frame, states, seen, centers, sizes,
+                                                            c.min_size)
         timings["decode_update"] = time.perf_counter() - t3
 
         new_states, results = [], []
@@ -396,8 +326,7 @@ class Tracker:
             new_states.append(
                 replace(s, center=centers[i], size=sizes[i], tensors=_row(new_batch, i),
                         frames=s.frames + 1, velocity=centers[i] - s.center,
-                        zoom_frame=current_zoom, flow=flows[i],
-                        target_filter=filters[i])
+                        background=seen.background, aids=aid_states[i])
             )
             box = report_box(centers[i][0], centers[i][1], sizes[i][0], sizes[i][1], rules)
             results.append(
@@ -467,42 +396,6 @@ def _frame_fill(frame: np.ndarray) -> np.ndarray:
     if frame.dtype != np.uint8 and not np.isfinite(fill).all():
         raise ValueError("frame has NaN or infinite pixels")
     return fill
-
-
-def _zoomed(states: Sequence[TargetState], current: ZoomFrame, zooms: bool
-            ) -> tuple[list[TargetState], list[np.ndarray | None]]:
-    """Each state's background motion since the frame it last saw (None where unmeasured),
-    and under ``zooms`` the states with each size scaled by that motion's zoom. The motion is
-    measured once per such frame, with every target that saw it left out of the background; a
-    state without one (a snapshot from a tracker with the zoom off) keeps its size."""
-    # States restored from snapshots hold equal frames in separate objects: grouped by content,
-    # they are measured together (each target masked) as if they had never been saved.
-    groups: list[tuple[ZoomFrame, list[int]]] = []
-    for i, s in enumerate(states):
-        frame = s.zoom_frame
-        if frame is None:
-            continue
-        for seen, members in groups:
-            if seen is frame or _same_frame(seen, frame):
-                members.append(i)
-                break
-        else:
-            groups.append((frame, [i]))
-    out = list(states)
-    motions: list[np.ndarray | None] = [None] * len(states)
-    for previous, members in groups:
-        motion = background_motion(previous, current, [(states[i].center, states[i].size)
-                                                       for i in members])
-        zoom = zoom_of(motion)
-        for i in members:
-            motions[i] = motion
-            if zooms and zoom != 1.0:
-                out[i] = replace(states[i], size=states[i].size * zoom)
-    return out, motions
-
-
-def _same_frame(a: ZoomFrame, b: ZoomFrame) -> bool:
-    return a.factor == b.factor and np.array_equal(a.gray, b.gray)
 
 
 def _row(batch: State, i: int) -> dict[str, np.ndarray]:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from snapshot_replay import replayed_boxes
 
-from mtt_runtime.box_refine import STORE_SIDE, first_patch, match_box, refined_box
+from mtt_runtime.aids.box_refine import STORE_SIDE, first_patch, match_box, refined_box
 from mtt_runtime.tracker import Tracker
 
 FRAME_WH = (320, 240)
@@ -142,10 +142,11 @@ def test_the_tracker_keeps_the_first_patch_only_under_box_refine(small_model_dir
     box = (CENTER[0] - 23.5, CENTER[1] - 17.5, 48.0, 36.0)
     on = Tracker(small_model_dir, constants={"box_refine": 1})
     on.init(_frame(), box)
-    np.testing.assert_array_equal(on.states[0].first_patch, first_patch(_frame(), CENTER, SIZE))
+    np.testing.assert_array_equal(on.states[0].aids["box_refine"].patch,
+                                  first_patch(_frame(), CENTER, SIZE))
     off = Tracker(small_model_dir)
     off.init(_frame(), box)
-    assert off.states[0].first_patch is None
+    assert "box_refine" not in off.states[0].aids
 
 
 def test_a_snapshot_under_box_refine_continues_identically(small_model_dir) -> None:

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from mtt_runtime.camera_zoom import (
+from mtt_runtime.aids.background import (
     MAX_ZOOM_STEP,
     ZOOM_SIDE,
     background_motion,
@@ -166,7 +166,7 @@ def test_a_state_without_a_zoom_frame_keeps_its_size_for_one_frame(small_model_d
     frames = _zoom_clip(2)
     off = _tracker(small_model_dir, 0)
     off.init(frames[0], TARGET)
-    assert off.states[0].zoom_frame is None
+    assert off.states[0].background is None
     on = _tracker(small_model_dir, 1)
     on.states = off.states
     assert on.update(frames[1]).box[2:] == (40.0, 30.0)

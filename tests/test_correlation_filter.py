@@ -9,7 +9,7 @@ from snapshot_replay import check_snapshot_continues
 from textured_scenes import FRAME_WH, SIZE, box_around, paste, texture
 
 from mtt_runtime import snapshot
-from mtt_runtime.correlation_filter import (
+from mtt_runtime.aids.correlation_filter import (
     CHANNELS,
     MIN_PSR,
     OTHER_PEAK_MIN_PSR,
@@ -195,15 +195,15 @@ def test_the_tracker_keeps_a_filter_only_under_correlation_filter(small_model_di
     frames, centers = _moving_clip(2)
     on = Tracker(small_model_dir, constants={"correlation_filter": 1})
     on.init(frames[0], _box(centers[0]))
-    state = on.states[0].target_filter
+    state = on.states[0].aids["correlation_filter"]
     assert state is not None
     assert state.numerator.shape == (CHANNELS, SIDE, SIDE)
     on.update(frames[1])
-    assert on.states[0].target_filter is not state  # a new filter each frame
+    assert on.states[0].aids["correlation_filter"] is not state  # a new filter each frame
     off = Tracker(small_model_dir)
     off.init(frames[0], _box(centers[0]))
     off.update(frames[1])
-    assert off.states[0].target_filter is None
+    assert "correlation_filter" not in off.states[0].aids
 
 
 def test_the_filter_holds_a_target_the_untrained_network_loses(small_model_dir) -> None:
@@ -253,9 +253,9 @@ def test_turning_the_filter_on_or_off_mid_track_starts_or_drops_it(small_model_d
     off.update(frames[1])
     on = Tracker(small_model_dir, constants={"correlation_filter": 1})
     states, _ = on.advance(frames[2], off.states)
-    assert states[0].target_filter is not None  # started on this frame's box
+    assert "correlation_filter" in states[0].aids  # started on this frame's box
     again, _ = off.advance(frames[2], states)
-    assert again[0].target_filter is None
+    assert "correlation_filter" not in again[0].aids
 
 
 @pytest.mark.parametrize("damage", ["numerator_only", "denominator_only", "wrong_shape",
@@ -266,20 +266,22 @@ def test_a_snapshot_with_a_damaged_filter_is_refused(small_model_dir, damage: st
     tracker = Tracker(small_model_dir, constants={"correlation_filter": 1})
     tracker.init(frames[0], _box(centers[0]))
     arrays = snapshot.decode(tracker.states[0].to_bytes())
+    numerator = "aid:correlation_filter:numerator"
+    denominator = "aid:correlation_filter:denominator"
     if damage == "numerator_only":
-        arrays.pop("filter_denominator")
+        arrays.pop(denominator)
     elif damage == "denominator_only":
-        arrays.pop("filter_numerator")
+        arrays.pop(numerator)
     elif damage == "negative_energy":
-        arrays["filter_denominator"] = -arrays["filter_denominator"]
+        arrays[denominator] = -arrays[denominator]
     elif damage == "energy_wrong_shape":
-        arrays["filter_denominator"] = arrays["filter_denominator"][:-1]
+        arrays[denominator] = arrays[denominator][:-1]
     elif damage == "wrong_shape":
-        arrays["filter_numerator"] = arrays["filter_numerator"][:, :, :-1]
+        arrays[numerator] = arrays[numerator][:, :, :-1]
     elif damage == "wrong_dtype":
-        arrays["filter_numerator"] = arrays["filter_numerator"].astype(np.complex128)
+        arrays[numerator] = arrays[numerator].astype(np.complex128)
     else:
-        arrays["filter_numerator"] = arrays["filter_numerator"].copy()
-        arrays["filter_numerator"][0, 0, 0] = np.nan
-    with pytest.raises(SnapshotError, match="filter_"):
+        arrays[numerator] = arrays[numerator].copy()
+        arrays[numerator][0, 0, 0] = np.nan
+    with pytest.raises(SnapshotError, match="correlation_filter: "):
         TargetState.from_bytes(snapshot.encode(arrays))

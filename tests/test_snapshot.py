@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from mtt_runtime import snapshot
-from mtt_runtime.camera_zoom import ZoomFrame
+from mtt_runtime.aids.background import ZoomFrame
+from mtt_runtime.aids.box_refine import FirstPatch
+from mtt_runtime.aids.target_flow import FlowPatch, FlowTrack
 from mtt_runtime.snapshot import MAX_PIXELS
-from mtt_runtime.target_flow import FlowPatch, FlowTrack
 from mtt_runtime.tracker import SnapshotError, TargetState
 
 
@@ -47,52 +48,54 @@ def test_round_trip_restores_every_array() -> None:
 
 def test_round_trip_restores_the_camera_zooms_frame() -> None:
     gray = np.arange(20, dtype=np.uint8).reshape(4, 5)
-    state = _with(zoom_frame=ZoomFrame(gray, 0.25))
+    state = _with(background=ZoomFrame(gray, 0.25))
     restored = TargetState.from_bytes(state.to_bytes())
     _same(restored, state)
-    assert restored.zoom_frame is not None and restored.zoom_frame.factor == 0.25
-    np.testing.assert_array_equal(restored.zoom_frame.gray, gray)
-    assert restored.zoom_frame.gray.dtype == np.uint8
-    assert TargetState.from_bytes(_state().to_bytes()).zoom_frame is None
+    assert restored.background is not None and restored.background.factor == 0.25
+    np.testing.assert_array_equal(restored.background.gray, gray)
+    assert restored.background.gray.dtype == np.uint8
+    assert TargetState.from_bytes(_state().to_bytes()).background is None
 
 
 @pytest.mark.parametrize("shape", [(6, 8, 3), (6, 8)])  # BGR, and grey as older snapshots hold
 def test_round_trip_restores_the_first_patch(shape: tuple[int, ...]) -> None:
     patch = np.arange(int(np.prod(shape)), dtype=np.uint8).reshape(shape)
-    restored = TargetState.from_bytes(_with(first_patch=patch).to_bytes())
-    assert restored.first_patch is not None and restored.first_patch.dtype == np.uint8
-    np.testing.assert_array_equal(restored.first_patch, patch)
-    assert TargetState.from_bytes(_state().to_bytes()).first_patch is None
+    restored = TargetState.from_bytes(_with(aids={"box_refine": FirstPatch(patch)}).to_bytes())
+    restored_patch = restored.aids["box_refine"].patch
+    assert restored_patch.dtype == np.uint8
+    np.testing.assert_array_equal(restored_patch, patch)
+    assert TargetState.from_bytes(_state().to_bytes()).aids == {}
 
 
 def test_round_trip_restores_the_target_flows_window_and_step() -> None:
     gray = np.arange(30, dtype=np.uint8).reshape(5, 6)
-    state = _with(flow=FlowTrack(FlowPatch(gray, (12, 7)), np.array([-2.5, 0.75]),
-                                 np.array([118.0, 82.5])))
-    flow = TargetState.from_bytes(state.to_bytes()).flow
-    assert flow is not None and flow.patch.origin == (12, 7)
+    state = _flow(FlowTrack(FlowPatch(gray, (12, 7)), np.array([-2.5, 0.75]),
+                            np.array([118.0, 82.5])))
+    flow = TargetState.from_bytes(state.to_bytes()).aids["target_flow"]
+    assert flow.patch.origin == (12, 7)
     np.testing.assert_array_equal(flow.patch.gray, gray)
     assert flow.patch.gray.dtype == np.uint8
     np.testing.assert_array_equal(flow.step, [-2.5, 0.75])
     np.testing.assert_array_equal(flow.center, [118.0, 82.5])
-    started = TargetState.from_bytes(_with(flow=FlowTrack(FlowPatch(gray, (0, 0)))).to_bytes())
-    assert started.flow is not None and started.flow.step is None and started.flow.center is None
-    assert TargetState.from_bytes(_state().to_bytes()).flow is None
+    started = TargetState.from_bytes(_flow(FlowTrack(FlowPatch(gray, (0, 0)))).to_bytes())
+    flow = started.aids["target_flow"]
+    assert flow.step is None and flow.center is None
+    assert "target_flow" not in TargetState.from_bytes(_state().to_bytes()).aids
 
 
 def test_half_of_the_flow_pair_is_refused() -> None:
-    arrays = snapshot.decode(_with(flow=FlowTrack(FlowPatch(np.zeros((4, 5), np.uint8),
-                                                            (0, 0)))).to_bytes())
-    del arrays["flow_origin"]
-    with pytest.raises(SnapshotError, match="flow_gray without its pair"):
+    arrays = snapshot.decode(_flow(FlowTrack(FlowPatch(np.zeros((4, 5), np.uint8),
+                                                       (0, 0)))).to_bytes())
+    del arrays["aid:target_flow:origin"]
+    with pytest.raises(SnapshotError, match=r"target_flow: missing \['origin'\]"):
         TargetState.from_bytes(snapshot.encode(arrays))
 
 
 def test_half_of_the_zoom_pair_is_refused() -> None:
-    arrays = snapshot.decode(_with(zoom_frame=ZoomFrame(np.zeros((4, 5), np.uint8),
+    arrays = snapshot.decode(_with(background=ZoomFrame(np.zeros((4, 5), np.uint8),
                                                         0.5)).to_bytes())
-    del arrays["zoom_factor"]
-    with pytest.raises(SnapshotError, match="zoom_gray without its pair"):
+    del arrays["background:factor"]
+    with pytest.raises(SnapshotError, match=r"background: missing \['factor'\]"):
         TargetState.from_bytes(snapshot.encode(arrays))
 
 
@@ -130,6 +133,18 @@ def test_foreign_bytes_are_refused(data: bytes) -> None:
 _PATCH = FlowPatch(np.zeros((4, 5), np.uint8), (0, 0))
 
 
+def _patch(patch: np.ndarray) -> dict:
+    return {"aids": {"box_refine": FirstPatch(patch)}}
+
+
+def _track(track: FlowTrack) -> dict:
+    return {"aids": {"target_flow": track}}
+
+
+def _flow(track: FlowTrack) -> TargetState:
+    return _with(aids={"target_flow": track})
+
+
 def _with(**changes) -> TargetState:
     state = _state()
     for name, value in changes.items():
@@ -153,22 +168,22 @@ def _with(**changes) -> TargetState:
         ({"context": -1.0}, "context"),
         ({"fill": np.zeros(2)}, "fill"),
         ({"frames": -1}, "frames"),
-        ({"zoom_frame": ZoomFrame(np.zeros((4, 5), np.float32), 0.5)}, "zoom_gray"),
-        ({"zoom_frame": ZoomFrame(np.zeros((4, 5), np.uint8), 0.0)}, "zoom_factor"),
-        ({"zoom_frame": ZoomFrame(np.zeros((4, 5), np.uint8), 1.5)}, "zoom_factor"),
-        ({"zoom_frame": ZoomFrame(np.zeros((4, 400), np.uint8), 1.0)}, "zoom_gray"),
-        ({"first_patch": np.zeros((4, 5), np.float32)}, "first_patch"),
-        ({"first_patch": np.zeros((4, 5, 4), np.uint8)}, "first_patch"),
-        ({"first_patch": np.zeros((4, 5, 3, 1), np.uint8)}, "first_patch"),
-        ({"first_patch": np.zeros((0, 5, 3), np.uint8)}, "first_patch"),
-        ({"first_patch": np.zeros((4, 200), np.uint8)}, "first_patch"),
-        ({"first_patch": np.zeros((4, 200, 3), np.uint8)}, "first_patch"),
-        ({"flow": FlowTrack(FlowPatch(np.zeros((4, 5), np.float32), (0, 0)))}, "flow_gray"),
-        ({"flow": FlowTrack(FlowPatch(np.zeros((0, 5), np.uint8), (0, 0)))}, "flow_gray"),
-        ({"flow": FlowTrack(FlowPatch(np.zeros((4, 5), np.uint8), (-1, 0)))}, "flow_origin"),
-        ({"flow": FlowTrack(_PATCH, np.array([np.nan, 0.0]))}, "flow_step"),
-        ({"flow": FlowTrack(_PATCH, np.zeros(3))}, "flow_step"),
-        ({"flow": FlowTrack(_PATCH, None, np.array([MAX_PIXELS * 2, 0.0]))}, "flow_center"),
+        ({"background": ZoomFrame(np.zeros((4, 5), np.float32), 0.5)}, "background: gray"),
+        ({"background": ZoomFrame(np.zeros((4, 5), np.uint8), 0.0)}, "background: factor"),
+        ({"background": ZoomFrame(np.zeros((4, 5), np.uint8), 1.5)}, "background: factor"),
+        ({"background": ZoomFrame(np.zeros((4, 400), np.uint8), 1.0)}, "background: gray"),
+        (_patch(np.zeros((4, 5), np.float32)), "box_refine: patch"),
+        (_patch(np.zeros((4, 5, 4), np.uint8)), "box_refine: patch"),
+        (_patch(np.zeros((4, 5, 3, 1), np.uint8)), "box_refine: patch"),
+        (_patch(np.zeros((0, 5, 3), np.uint8)), "box_refine: patch"),
+        (_patch(np.zeros((4, 200), np.uint8)), "box_refine: patch"),
+        (_patch(np.zeros((4, 200, 3), np.uint8)), "box_refine: patch"),
+        (_track(FlowTrack(FlowPatch(np.zeros((4, 5), np.float32), (0, 0)))), "target_flow: gray"),
+        (_track(FlowTrack(FlowPatch(np.zeros((0, 5), np.uint8), (0, 0)))), "target_flow: gray"),
+        (_track(FlowTrack(FlowPatch(np.zeros((4, 5), np.uint8), (-1, 0)))), "target_flow: origin"),
+        (_track(FlowTrack(_PATCH, np.array([np.nan, 0.0]))), "target_flow: step"),
+        (_track(FlowTrack(_PATCH, np.zeros(3))), "target_flow: step"),
+        (_track(FlowTrack(_PATCH, None, np.array([MAX_PIXELS * 2, 0.0]))), "target_flow: center"),
     ],
 )
 def test_intact_bytes_of_an_impossible_state_are_refused(changes: dict, problem: str) -> None:

@@ -9,8 +9,8 @@ import pytest
 from snapshot_replay import check_snapshot_continues
 from textured_scenes import FRAME_WH, SIZE, box_around, paste, texture
 
-from mtt_runtime.camera_zoom import background_motion, zoom_frame
-from mtt_runtime.target_flow import (
+from mtt_runtime.aids.background import background_motion, zoom_frame
+from mtt_runtime.aids.target_flow import (
     FLOW_TOLERANCE,
     MIN_SIDE,
     consistent_step,
@@ -153,13 +153,13 @@ def test_the_tracker_keeps_a_window_and_step_only_under_target_flow(small_model_
     frames, centers = _crossing_clip(3)
     on = Tracker(small_model_dir, constants={"target_flow": 1})
     on.init(frames[0], _box(centers[0]))
-    assert on.states[0].flow is not None and on.states[0].flow.step is None
+    assert on.states[0].aids["target_flow"].step is None
     on.update(frames[1])
-    np.testing.assert_allclose(on.states[0].flow.step, (4.0, 0.5), atol=0.1)
+    np.testing.assert_allclose(on.states[0].aids["target_flow"].step, (4.0, 0.5), atol=0.1)
     off = Tracker(small_model_dir)
     off.init(frames[0], _box(centers[0]))
     off.update(frames[1])
-    assert off.states[0].flow is None
+    assert "target_flow" not in off.states[0].aids
 
 
 def test_targets_tracked_together_each_follow_their_own_points(small_model_dir) -> None:
@@ -175,8 +175,8 @@ def test_targets_tracked_together_each_follow_their_own_points(small_model_dir) 
     for frame in frames[1:]:
         tracker.update_many(frame)
     for state, step in zip(tracker.states, steps, strict=True):
-        assert state.flow is not None and state.flow.step is not None
-        np.testing.assert_allclose(state.flow.step, step - (-1.5, 0.5), atol=0.15)
+        assert "target_flow" in state.aids and state.aids["target_flow"].step is not None
+        np.testing.assert_allclose(state.aids["target_flow"].step, step - (-1.5, 0.5), atol=0.15)
 
 
 def test_turning_the_flow_off_mid_track_drops_its_state(small_model_dir) -> None:
@@ -184,11 +184,11 @@ def test_turning_the_flow_off_mid_track_drops_its_state(small_model_dir) -> None
     on = Tracker(small_model_dir, constants={"target_flow": 1})
     on.init(frames[0], _box(centers[0]))
     on.update(frames[1])
-    assert on.states[0].flow is not None and on.states[0].flow.step is not None
+    assert on.states[0].aids["target_flow"].step is not None
     off = Tracker(small_model_dir)
     off.states = on.states
     off.update(frames[2])
-    assert off.states[0].flow is None
+    assert "target_flow" not in off.states[0].aids
 
 
 def test_a_snapshot_under_target_flow_continues_identically(small_model_dir) -> None:

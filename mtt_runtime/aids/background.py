@@ -1,24 +1,24 @@
-"""The camera's zoom from one frame to the next, measured on the background.
+"""The background's motion from one frame to the next, which the camera's zoom and the target's
+flow read (measured once per frame for all of them, by ``chain.AidChain``).
 
-A camera that zooms, or a drone that climbs or sinks over flat ground, scales the whole image;
-the network's size answer follows such a change only slowly (``lr``), so under
-``camera_zoom: 1`` each target's size is scaled by the background's own change before the frame
-is tracked. The change is the scale of a similarity transform fitted (RANSAC) to points of a
-regular grid tracked by pyramidal Lucas-Kanade flow from the previous frame, with every target's
-region left out, on frames downscaled to ``ZOOM_SIDE``. The flow itself drops points on flat
-ground (its minimum-eigenvalue test), so no corner detector runs. Where too few points agree (a
-flat or dark frame, a cut), or the fit is beyond ``MAX_ZOOM_STEP``, the zoom is 1: the target
-keeps its size.
+The motion is a similarity transform fitted (RANSAC) to points of a regular grid tracked by
+pyramidal Lucas-Kanade flow from the previous frame, with every target's region left out, on
+frames downscaled to ``ZOOM_SIDE``; its scale is the camera's zoom. The flow itself drops
+points on flat ground (its minimum-eigenvalue test), so no corner detector runs. Where too few
+points agree (a flat or dark frame, a cut), or the fit zooms beyond ``MAX_ZOOM_STEP``, there is
+no motion (and a zoom of 1).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from .base import AidState
 
 __all__ = ["MAX_ZOOM_STEP", "ZOOM_SIDE", "ZoomFrame", "background_motion", "frame_zoom",
            "grey_uint8", "zoom_frame", "zoom_of"]
@@ -43,13 +43,33 @@ TARGET_MARGIN = 1.5
 RANSAC_THRESHOLD = 1.0
 
 
-@dataclass(frozen=True)
-class ZoomFrame:
-    """What the next frame's zoom is measured against: the frame in grey, downscaled by
-    ``factor`` (at most 1) so that its longer side is at most ``ZOOM_SIDE``."""
+@dataclass(frozen=True, eq=False)
+class ZoomFrame(AidState):
+    """What the next frame's background motion is measured against: the frame in grey,
+    downscaled by ``factor`` (at most 1) so that its longer side is at most ``ZOOM_SIDE``. One
+    object is shared by the targets of a frame."""
 
     gray: np.ndarray  # (h, w) uint8
     factor: float
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> ZoomFrame:
+        factor = arrays.get("factor")
+        if factor is not None and (factor.shape != () or factor.dtype not in (np.float32,
+                                                                             np.float64)):
+            raise ValueError(f"factor {factor!r} is not in (0, 1]")
+        state = super().from_arrays({k: (float(v) if k == "factor" else v)
+                                     for k, v in arrays.items()})
+        return state  # type: ignore[return-value]
+
+    def check(self) -> None:
+        gray = self.gray
+        if (gray.dtype != np.uint8 or gray.ndim != 2 or 0 in gray.shape
+                or max(gray.shape) > ZOOM_SIDE):
+            raise ValueError(f"gray {gray.dtype} {gray.shape} is not a grey image of at most "
+                             f"{ZOOM_SIDE} pixels a side")
+        if not 0.0 < float(self.factor) <= 1.0:
+            raise ValueError(f"factor {self.factor!r} is not in (0, 1]")
 
 
 def zoom_frame(frame: np.ndarray) -> ZoomFrame:

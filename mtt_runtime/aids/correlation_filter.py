@@ -32,10 +32,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .base import Aid, AidState, AidTarget
 from .peak import parabola_offset
 
-__all__ = ["CHANNELS", "MIN_PSR", "SIDE", "FilterState", "best_filter_peak", "filter_peak",
-           "learnt_filter", "new_filter"]
+__all__ = ["CHANNELS", "MIN_PSR", "SIDE", "CorrelationFilter", "FilterState", "best_filter_peak",
+           "filter_peak", "learnt_filter", "new_filter"]
 
 # The patch side the filter works at, whatever the target's size (a 64-point FFT is cheap).
 SIDE = 64
@@ -85,7 +86,7 @@ _LABEL = _label_spectrum()
 
 
 @dataclass(frozen=True, eq=False)
-class FilterState:
+class FilterState(AidState):
     """One target's learnt filter, in the Fourier domain (``SIDE`` x ``SIDE``). Never changed
     in place (its arrays are read-only): learning makes a new one, so states may share it."""
 
@@ -95,6 +96,43 @@ class FilterState:
     def __post_init__(self) -> None:
         self.numerator.flags.writeable = False
         self.denominator.flags.writeable = False
+
+    def check(self) -> None:
+        numerator, denominator = self.numerator, self.denominator
+        shape = (SIDE, SIDE)
+        if (numerator.dtype != np.complex64 or numerator.shape != (CHANNELS, *shape)
+                or not np.isfinite(numerator).all()):
+            raise ValueError(f"numerator {numerator.dtype} {numerator.shape} is not "
+                             f"{CHANNELS} finite complex spectra of {shape}")
+        if (denominator.dtype != np.float32 or denominator.shape != shape
+                or not np.isfinite(denominator).all() or (denominator < 0).any()):
+            raise ValueError(f"denominator {denominator.dtype} {denominator.shape} is not a "
+                             f"non-negative finite spectrum of {shape}")
+
+
+class CorrelationFilter(Aid):
+    """The aid: the box's centre moves to the filter's clear peak; the filter learns the final
+    box."""
+
+    name = "correlation_filter"
+
+    def start(self, frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> FilterState:
+        return new_filter(frame, center, size)
+
+    def refine(self, state: AidState, frame: np.ndarray, target: AidTarget, center: np.ndarray,
+               size: np.ndarray) -> tuple[np.ndarray, np.ndarray, None]:
+        assert isinstance(state, FilterState)
+        # About the network's box, not the lead: a fast target leaves the lead's region; and
+        # about the constant-velocity prediction, where the network lost the target.
+        peak, psr = best_filter_peak(state, frame, center, target.center + target.velocity, size)
+        return (peak if psr >= MIN_PSR else center), size, None
+
+    def learn(self, state: AidState | None, frame: np.ndarray, center: np.ndarray,
+              size: np.ndarray, note: None) -> FilterState:
+        if state is None:  # a target from a tracker without the filter starts one here
+            return new_filter(frame, center, size)
+        assert isinstance(state, FilterState)
+        return learnt_filter(state, frame, center, size)
 
 
 def new_filter(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> FilterState:

@@ -14,13 +14,16 @@ turned target gives a weak match, and the network's box stands.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from .base import Aid, AidState, AidTarget
 from .peak import parabola_offset
 
-__all__ = ["MIN_PEAK", "STORE_SIDE", "first_patch", "match_box", "refined_box"]
+__all__ = ["MIN_PEAK", "STORE_SIDE", "BoxRefine", "FirstPatch", "first_patch", "match_box",
+           "refined_box"]
 
 # The stored patch's longer side: enough detail to be matched at MATCH_SIDE after the target
 # doubles, a few kB per target in a snapshot.
@@ -144,3 +147,40 @@ def _peak_offset(line: np.ndarray, i: int) -> float:
     if i <= 0 or i >= len(line) - 1:
         return 0.0
     return parabola_offset(float(line[i - 1]), float(line[i]), float(line[i + 1]))
+
+
+@dataclass(frozen=True, eq=False)
+class FirstPatch(AidState):
+    """The first frame's box in colour (uint8 BGR, longer side ``STORE_SIDE``; grey in older
+    snapshots), which each frame's box is matched against. Never changed."""
+
+    patch: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.patch.flags.writeable = False
+
+    def check(self) -> None:
+        patch = self.patch
+        # BGR, or grey as older snapshots hold it (match_box matches those in grey).
+        channels_ok = patch.ndim == 2 or (patch.ndim == 3 and patch.shape[2] == 3)
+        if (patch.dtype != np.uint8 or not channels_ok or 0 in patch.shape[:2]
+                or max(patch.shape[:2]) > STORE_SIDE):
+            raise ValueError(f"patch {patch.dtype} {patch.shape} is not a BGR or grey image of "
+                             f"at most {STORE_SIDE} pixels a side")
+
+
+class BoxRefine(Aid):
+    """The aid: the box moves toward a strong match of the first frame's patch nearby. Only
+    the first frame has that patch, so a target without it never gets one."""
+
+    name = "box_refine"
+    joins_late = False
+
+    def start(self, frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> FirstPatch:
+        return FirstPatch(first_patch(frame, center, size))
+
+    def refine(self, state: AidState, frame: np.ndarray, target: AidTarget, center: np.ndarray,
+               size: np.ndarray) -> tuple[np.ndarray, np.ndarray, None]:
+        assert isinstance(state, FirstPatch)
+        center, size = refined_box(frame, center, size, state.patch)
+        return center, size, None

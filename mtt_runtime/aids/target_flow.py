@@ -3,7 +3,7 @@ unlike the background.
 
 A box that holds more ground than target (a thin animal, a small object over busy texture)
 lets the network and the correlation filter follow the ground as the camera moves. The points
-of the box that the background's motion (``camera_zoom.background_motion``) does not explain
+of the box that the background's motion (``background.background_motion``) does not explain
 are the target's: where enough of them agree on one step, that step says where the target
 went, whatever the box's appearance says. A target that moves with the ground gives no such
 points, and no step.
@@ -12,16 +12,17 @@ points, and no step.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from .camera_zoom import grey_uint8
+from .background import grey_uint8
+from .base import MAX_PIXELS, Aid, AidState, AidTarget, check_pixel_pair
 
 __all__ = ["FLOW_LEAN", "FLOW_TOLERANCE", "STEP_CHANGE", "STEP_SHARE", "FlowPatch",
-           "FlowTrack", "consistent_step", "flow_patch", "next_track", "own_step",
+           "FlowTrack", "TargetFlow", "consistent_step", "flow_patch", "next_track", "own_step",
            "placed_center", "tracked_step"]
 
 # Points on a GRID x GRID lattice inside the box.
@@ -67,10 +68,11 @@ class FlowPatch:
     origin: tuple[int, int]  # its top-left corner in frame pixels (x, y)
 
 
-@dataclass(frozen=True)
-class FlowTrack:
+@dataclass(frozen=True, eq=False)
+class FlowTrack(AidState):
     """What one target's flow on the next frame starts from (read-only, so copies may share
-    it)."""
+    it). Its arrays: the window's ``gray`` and ``origin``, and ``step`` and ``center`` where
+    measured."""
 
     patch: FlowPatch  # the last frame's grey window about the target
     # The target's own step (beyond the ground's, frame pixels) last measured and counted,
@@ -79,6 +81,58 @@ class FlowTrack:
     # Where the flow placed the target on the last frame, which the next frame's points are
     # laid about (None where it counted no step: they are laid about the box).
     center: np.ndarray | None = None
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {"gray": self.patch.gray, "origin": np.array(self.patch.origin, dtype=np.int64)}
+        out.update({k: v for k, v in (("step", self.step), ("center", self.center))
+                    if v is not None})
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> FlowTrack:
+        unknown = sorted(set(arrays) - {"gray", "origin", "step", "center"})
+        missing = [k for k in ("gray", "origin") if k not in arrays]
+        if unknown or missing:
+            raise ValueError(f"missing {missing or 'nothing'}, unexpected {unknown or 'nothing'}")
+        gray, origin = arrays["gray"], arrays["origin"]
+        if gray.dtype != np.uint8 or gray.ndim != 2 or 0 in gray.shape:
+            raise ValueError(f"gray {gray.dtype} {gray.shape} is not a grey image")
+        if (origin.dtype.kind not in "iu" or origin.shape != (2,) or (origin < 0).any()
+                or origin.max() > MAX_PIXELS):
+            raise ValueError(f"origin {origin!r} is not a corner in the frame")
+        # The step and track are pixel pairs like a target's geometry, where measured.
+        for name in ("step", "center"):
+            if name in arrays:
+                check_pixel_pair(name, arrays[name])
+        return cls(FlowPatch(gray, (int(origin[0]), int(origin[1]))), arrays.get("step"),
+                   arrays.get("center"))
+
+
+class TargetFlow(Aid):
+    """The aid: where the box strays from the flow's track of the target's own points, it
+    moves to the track; the track then takes the final box's window."""
+
+    name = "target_flow"
+    uses_motion = True
+
+    def start(self, frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> FlowTrack:
+        return next_track(frame, center, size, None, None, None)
+
+    def refine(self, state: AidState, frame: np.ndarray, target: AidTarget, center: np.ndarray,
+               size: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray | None, ...]]:
+        assert isinstance(state, FlowTrack)
+        if target.motion is None:
+            return center, size, (None, None)
+        tracked, step = tracked_step(state, frame, target.center, target.size, target.motion)
+        if tracked is not None:
+            center = placed_center(center, tracked, size)
+        return center, size, (tracked, step)
+
+    def learn(self, state: AidState | None, frame: np.ndarray, center: np.ndarray,
+              size: np.ndarray, note: tuple[np.ndarray | None, ...] | None) -> FlowTrack:
+        assert state is None or isinstance(state, FlowTrack)
+        tracked, step = note if note is not None else (None, None)
+        return next_track(frame, center, size, state, tracked, step)
 
 
 def tracked_step(track: FlowTrack, frame: np.ndarray, box_center: np.ndarray,

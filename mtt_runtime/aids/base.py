@@ -1,0 +1,129 @@
+"""The interface every aid implements, and the state it keeps.
+
+An aid is a classical method beside the network, switched on by the tracking constant it is
+named after. Per target it may start on the first frame's box (``start``), act on the size
+before the crop (``before_crop``, as the camera's zoom does), refine the network's box after
+decoding (``refine``) and learn from the final box (``learn``). What several aids read, the
+background's motion since the target's last frame, is measured once per frame by the chain
+(``chain.AidChain``) and handed to them in :class:`AidTarget`.
+
+An aid's state is a frozen dataclass of named arrays (:class:`AidState`): read-only, so copies
+of a target state share it, and stored in snapshots under ``aid:<name>:<array>`` with no code
+of the snapshot's own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+
+__all__ = ["MAX_PIXELS", "Aid", "AidState", "AidTarget", "TrackedTarget", "check_pixel_pair"]
+
+# Centre, size and step in frame pixels: far beyond any frame, a number is damage, not a state.
+MAX_PIXELS = 1e7
+
+
+class AidState:
+    """Base of an aid's state: a frozen dataclass whose fields are arrays (None: not measured).
+
+    ``arrays`` and ``from_arrays`` are its snapshot form; ``check`` raises ValueError for
+    values no aid could have made (a snapshot may come from anywhere)."""
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The state's arrays by field name, those that are None left out."""
+        out = {}
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            if value is not None:
+                out[f.name] = np.asarray(value)
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> AidState:
+        """The state whose ``arrays`` these are; ValueError for missing, unknown or impossible
+        arrays."""
+        fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+        unknown = sorted(set(arrays) - set(fields))
+        required = [n for n, f in fields.items()
+                    if f.default is dataclasses.MISSING
+                    and f.default_factory is dataclasses.MISSING]
+        missing = [n for n in required if n not in arrays]
+        if unknown or missing:
+            raise ValueError(f"missing {missing or 'nothing'}, unexpected {unknown or 'nothing'}")
+        state = cls(**arrays)
+        state.check()
+        return state
+
+    def check(self) -> None:
+        """ValueError naming the first array that no aid could have made."""
+
+
+@dataclass(frozen=True)
+class AidTarget:
+    """One target as the aids see it on a frame: where it was on its last frame (its size
+    already scaled by any aid that acted before the crop) and the background's motion since
+    then (a 2x3 similarity, frame pixels; None where unmeasured)."""
+
+    center: np.ndarray
+    size: np.ndarray
+    velocity: np.ndarray
+    motion: np.ndarray | None
+
+
+class TrackedTarget(Protocol):
+    """What the chain reads of a tracker's target state (``tracker.TargetState``)."""
+
+    center: np.ndarray
+    size: np.ndarray
+    velocity: np.ndarray
+    background: Any
+    aids: Mapping[str, AidState]
+
+
+class Aid(ABC):
+    """One aid. ``name`` is its tracking constant; the class flags tell the chain what it does:
+    ``uses_motion`` (it reads the background's motion), ``moves_box`` (its ``refine`` may move
+    the box, which is then clipped to the frame) and ``joins_late`` (a target without its state,
+    from a tracker that ran without it, gets one from the next final box)."""
+
+    name: ClassVar[str]
+    uses_motion: ClassVar[bool] = False
+    moves_box: ClassVar[bool] = True
+    joins_late: ClassVar[bool] = True
+
+    def enabled(self, constants: Any) -> bool:
+        """Whether a tracker with these tracking constants runs the aid."""
+        return bool(getattr(constants, self.name, 0))
+
+    @abstractmethod
+    def start(self, frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> AidState | None:
+        """The state for a target first seen at the box (center, size) of ``frame``."""
+
+    def before_crop(self, state: AidState | None, target: AidTarget) -> np.ndarray:
+        """The target's size for this frame's crop (by default the size it had)."""
+        return target.size
+
+    def refine(self, state: AidState, frame: np.ndarray, target: AidTarget, center: np.ndarray,
+               size: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any]:
+        """(centre, size, a note for ``learn``) after this aid looked at the box (by default
+        unchanged). Called only for a target that holds the aid's state."""
+        return center, size, None
+
+    def learn(self, state: AidState | None, frame: np.ndarray, center: np.ndarray,
+              size: np.ndarray, note: Any) -> AidState | None:
+        """The state the next frame starts from, after the frame's final box (center, size);
+        ``state`` is None for a target without one (see ``joins_late``)."""
+        return state
+
+
+def check_pixel_pair(name: str, value: np.ndarray) -> None:
+    """ValueError unless ``value`` is two finite floats within ``MAX_PIXELS``."""
+    if value.dtype.kind != "f" or not np.isfinite(value).all():
+        raise ValueError(f"{name} is not finite floating point")
+    if value.shape != (2,) or np.abs(value).max() > MAX_PIXELS:
+        raise ValueError(f"{name} {value!r} is not a pixel pair")
