@@ -175,9 +175,10 @@ tau-ablation: install $(DEMO_MODEL)/manifest.json
 	$(BIN)/python -m benchmarks.tau_ablation --suite uav --model $(DEMO_MODEL) --taus $(TAUS) \
 		--work $(EVAL_DIR)/tau --out benchmarks/results
 
-# Speed side by side on the full-size network (a quiet machine gives figures worth quoting).
+# Speed side by side on the full-size network (a quiet machine gives figures worth quoting);
+# its summary table goes into docs/speed.md.
 bench: install
-	$(BIN)/python benchmarks/run_bench.py --out benchmarks/results --readme README.md
+	$(BIN)/python benchmarks/run_bench.py --out benchmarks/results --readme docs/speed.md
 
 clean:
 	rm -rf $(VENV) $(BENCH_VENV) build *.egg-info .pytest_cache $(DEMO_DIR) $(EVAL_DIR)
