@@ -68,8 +68,9 @@ def checkpoint_main() -> None:
 @click.option("--seed", default=0, show_default=True, help="Seed of every random weight.")
 @click.option("--width", default=1.0, show_default=True,
               help="Channel width relative to the paper's network (1.0 = full size).")
+@click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @user_errors("mtt-checkpoint")
-def random_command(out: Path, seed: int, width: float) -> None:
+def random_command(out: Path, seed: int, width: float, force: bool) -> None:
     """Write a seeded random-weight checkpoint to OUT, for trying the tools untrained.
 
     Every weight is random (the same for the same seed) and batch-norm statistics are measured
@@ -85,6 +86,8 @@ def random_command(out: Path, seed: int, width: float) -> None:
         raise InputError(f"--width {width}: must lie in 0.05..4")
     if out.parent and not out.parent.is_dir():
         raise InputError(f"folder does not exist: {out.parent}")
+    if out.exists() and not force:
+        raise InputError(f"{out} exists (use --force to replace it)")
     config = ModelConfig() if width == 1.0 else ModelConfig.scaled(width)
     save_checkpoint(seeded_random_model(seed, config), out)
     click.echo(f"wrote {out} (seed {seed}, width {width})")
@@ -175,7 +178,8 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     overrides = preset_constants(preset, {
         name: values[0] for name, (_, values) in parse_constant_options(constants).items()})
     calibration = _calibration(precision, calibrate, calibrate_frames)
-    prepare_destination(out, force)  # refuse early, before the slow checkpoint load
+    # Refused early, before the slow checkpoint load.
+    prepare_destination(out, force, [p for p in (ckpt, calibrate) if p is not None])
     if check_frames < 2:
         raise InputError("--check-frames must be at least 2")
     if allow_partial and arch == "tctrack":

@@ -29,6 +29,7 @@ from torch import nn
 from mtt_runtime.atomic_output import staged_folder
 from mtt_runtime.constants import TrackingConstants
 from mtt_runtime.engines.state_wiring import TAU_RULE, StateWiring
+from mtt_runtime.engines.variants import VARIANTS_KEY
 from mtt_runtime.errors import MttError
 from mtt_runtime.manifest import (
     GRAPH_NAMES,
@@ -37,6 +38,7 @@ from mtt_runtime.manifest import (
     Manifest,
     StateSpec,
     TensorSpec,
+    load_manifest,
     sha256_of,
 )
 
@@ -293,12 +295,54 @@ def build_manifest(model: MTTrack, folder: Path, **constant_overrides: float) ->
                              model.config.to_dict())
 
 
-def prepare_destination(out: Path, force: bool) -> None:
-    """Refuse a non-empty destination unless forced; fail early if its parent is unwritable."""
+def foreign_files(folder: Path) -> list[str]:
+    """The names in ``folder`` that no export wrote: all of them unless it holds an export's
+    manifest, else those that are neither the manifest nor a graph it lists (fp32 or a
+    variant's)."""
+    names = sorted(p.name for p in folder.iterdir())
+    try:
+        manifest = load_manifest(folder, check_hashes=False)
+    except MttError:
+        return names
+    ours = {MANIFEST_NAME, *(g.file for g in manifest.graphs.values())}
+    variants = manifest.extra.get(VARIANTS_KEY)
+    for info in (variants.values() if isinstance(variants, dict) else ()):
+        graphs = info.get("graphs") if isinstance(info, dict) else None
+        for entry in (graphs.values() if isinstance(graphs, dict) else ()):
+            if isinstance(entry, dict) and isinstance(entry.get("file"), str):
+                ours.add(entry["file"])
+    return [n for n in names if n not in ours or not (folder / n).is_file()]
+
+
+def _shown(names: Sequence[str], limit: int = 3) -> str:
+    more = len(names) - limit
+    return ", ".join(names[:limit]) + (f" and {more} more" if more > 0 else "")
+
+
+def prepare_destination(out: Path, force: bool, inputs: Sequence[Path] = ()) -> None:
+    """Refuse a destination the export must not replace, before any work: one that is or holds
+    one of ``inputs`` (the checkpoint, the calibration data) or the current folder, a
+    non-empty one unless forced, and even forced one holding files no export wrote; fail early
+    if its parent is unwritable."""
     if out.exists() and not out.is_dir():
         raise ExportError(f"output exists and is not a folder: {out}")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise ExportError(f"output folder is not empty: {out} (use --force to replace it)")
+    resolved = out.resolve()
+    if resolved == Path.cwd().resolve() or resolved in Path.cwd().resolve().parents:
+        raise ExportError(f"output folder {out} is the current folder or holds it; name a new "
+                          "folder for the export")
+    for path in inputs:
+        held = Path(path).resolve()
+        if held == resolved or resolved in held.parents:
+            raise ExportError(f"output folder {out} holds the input {path}: the export would "
+                              "replace it; name another folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise ExportError(f"output folder is not empty: {out} (use --force to replace it)")
+        foreign = foreign_files(out)
+        if foreign:
+            raise ExportError(f"output folder {out} holds files no export wrote "
+                              f"({_shown(foreign)}): --force replaces only an earlier export; "
+                              "name another folder")
     parent = out.parent if str(out.parent) else Path(".")
     if not parent.is_dir():
         raise ExportError(f"parent folder does not exist: {parent}")

@@ -234,8 +234,13 @@ def staged_folder(target: str | os.PathLike[str], tag: str = "partial",
     it replaces ``target`` (an existing folder is moved aside first, then removed; with
     ``replace_existing`` False an existing ``target`` wins and the new folder is dropped),
     otherwise it is removed and ``target`` is untouched. Staging folders left by a killed
-    earlier run for the same target are removed first."""
+    earlier run for the same target are removed first. The current folder, or one holding
+    it, is refused (one-line :class:`InputError`): it cannot be renamed away from under the
+    process."""
     target = Path(target)
+    here = Path.cwd().resolve()
+    if target.resolve() == here or target.resolve() in here.parents:
+        raise InputError(f"{target}: is the current folder or holds it; name another folder")
     parent = target.parent if str(target.parent) else Path(".")
     for stale in stale_staging(target, tag):
         shutil.rmtree(stale, ignore_errors=True)
@@ -248,8 +253,16 @@ def staged_folder(target: str | os.PathLike[str], tag: str = "partial",
         elif target.is_dir():
             old = Path(tempfile.mkdtemp(dir=parent,
                                         prefix=f".{target.name}.{tag}-{os.getpid()}-old-"))
-            os.replace(target, old)
-            os.replace(work, target)
+            try:
+                os.replace(target, old)
+            except BaseException:
+                old.rmdir()  # still the empty folder mkdtemp made
+                raise
+            try:
+                os.replace(work, target)
+            except BaseException:
+                os.replace(old, target)  # the old folder back under its name
+                raise
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(work, target)

@@ -413,13 +413,27 @@ def test_random_on_a_full_disk_is_one_line_and_keeps_the_old_file(tmp_path: Path
     old = tmp_path / "ckpt.pt"
     old.write_bytes(b"an earlier checkpoint")
     proc = subprocess.run(
-        [*_tool("mtt-checkpoint"), "random", str(old), "--width", "0.05"], cwd=tmp_path,
+        [*_tool("mtt-checkpoint"), "random", str(old), "--width", "0.05", "--force"],
+        cwd=tmp_path,
         capture_output=True, text=True, timeout=300, preexec_fn=file_size_limit(16384),
     )
     line = _assert_one_line_error(proc, "mtt-checkpoint")
     assert line == f"mtt-checkpoint: error: checkpoint {old}: cannot write (File too large)"
     assert list(tmp_path.iterdir()) == [old] and old.read_bytes() == b"an earlier checkpoint"
 
+
+
+def test_random_refuses_an_existing_file_without_force(tmp_path: Path) -> None:
+    old = tmp_path / "precious.pt"
+    old.write_bytes(b"a trained checkpoint")
+    line = _assert_one_line_error(
+        _run("mtt-checkpoint", "random", old, "--width", "0.05", cwd=tmp_path),
+        "mtt-checkpoint")
+    assert line == f"mtt-checkpoint: error: {old} exists (use --force to replace it)"
+    assert list(tmp_path.iterdir()) == [old] and old.read_bytes() == b"a trained checkpoint"
+    forced = _run("mtt-checkpoint", "random", old, "--width", "0.05", "--force", cwd=tmp_path)
+    assert forced.returncode == 0, forced.stderr
+    assert old.read_bytes() != b"a trained checkpoint"
 
 # ---- a TCTrack-lineage checkpoint ------------------------------------------------------------
 @pytest.fixture(scope="module")

@@ -170,14 +170,62 @@ def test_a_failed_export_leaves_nothing_behind(random_model, tmp_path: Path) -> 
     assert list(tmp_path.iterdir()) == []
 
 
-def test_force_replaces_an_existing_export(small_model, tmp_path: Path) -> None:
+def test_force_replaces_an_existing_export(small_model, small_model_dir: Path,
+                                           tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    shutil.copytree(small_model_dir, out)
+    before = {p.name: p.stat().st_ino for p in out.iterdir()}
+    export_model(small_model, out, force=True)
+    after = {p.name: p.stat().st_ino for p in out.iterdir()}
+    assert after.keys() == before.keys() and not set(after.values()) & set(before.values())
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+@pytest.mark.parametrize("foreign", ["notes.txt", "sub/"])
+def test_force_refuses_a_folder_holding_files_no_export_wrote(
+    small_model, small_model_dir: Path, tmp_path: Path, foreign: str
+) -> None:
+    out = tmp_path / "out"
+    shutil.copytree(small_model_dir, out)
+    if foreign.endswith("/"):
+        (out / foreign).mkdir()
+    else:
+        (out / foreign).write_text("mine")
+    before = sorted(p.name for p in out.iterdir())
+    name = foreign.rstrip("/")
+    with pytest.raises(ExportError, match=f"holds files no export wrote \\({name}\\): --force "
+                                          "replaces only an earlier export"):
+        export_model(small_model, out, force=True)
+    assert sorted(p.name for p in out.iterdir()) == before
+    plain = tmp_path / "plain"  # a folder of the user's, no manifest at all
+    plain.mkdir()
+    (plain / "a.txt").write_text("a")
+    with pytest.raises(ExportError, match="no export wrote \\(a.txt\\)"):
+        export_model(small_model, plain, force=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "plain"]
+
+
+def test_a_failed_rename_of_the_old_folder_leaves_nothing_beside_it(tmp_path: Path,
+                                                                    monkeypatch) -> None:
+    import errno
+
+    from mtt_runtime.atomic_output import staged_folder
+
     out = tmp_path / "out"
     out.mkdir()
-    (out / "old.txt").write_text("old")
-    export_model(small_model, out, force=True)
-    assert not (out / "old.txt").exists()
-    assert (out / MANIFEST_NAME).is_file()
+    (out / "old").write_text("old")
+    real = os.replace
+
+    def busy(src, dst):
+        if Path(src) == out:
+            raise OSError(errno.EBUSY, os.strerror(errno.EBUSY))
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", busy)
+    with pytest.raises(OSError), staged_folder(out) as work:
+        (work / "new").write_text("new")
     assert [p.name for p in tmp_path.iterdir()] == ["out"]
+    assert [p.name for p in out.iterdir()] == ["old"]
 
 
 def _dead_pid() -> int:
@@ -255,6 +303,43 @@ def test_cli_refuses_non_empty_out_with_one_line(small_checkpoint, tmp_path: Pat
     assert len(lines) == 1 and lines[0].startswith("mtt-export: error:")
     assert "not empty" in lines[0] and "--force" in lines[0]
     assert [p.name for p in out.iterdir()] == ["x"]
+
+
+@pytest.mark.parametrize("force", [[], ["--force"]])
+def test_cli_refuses_an_output_that_holds_the_checkpoint(small_checkpoint, tmp_path: Path,
+                                                         force: list[str]) -> None:
+    folder = tmp_path / "ckdir"
+    folder.mkdir()
+    ckpt = folder / "my.pt"
+    shutil.copy(small_checkpoint, ckpt)
+    for out in (folder, tmp_path):  # the checkpoint's own folder, and one above it
+        result = _cli("mtt-export", str(ckpt), str(out), "--no-check", *force)
+        assert result.returncode == 2, result.stderr
+        assert result.stderr.splitlines() == [
+            f"mtt-export: error: output folder {out} holds the input {ckpt}: the export would "
+            "replace it; name another folder"]
+    assert [p.name for p in folder.iterdir()] == ["my.pt"]
+    assert ckpt.read_bytes() == small_checkpoint.read_bytes()
+
+
+@pytest.mark.parametrize("out", [".", "..", "CWD"])
+def test_cli_refuses_the_current_folder_up_front(small_checkpoint, tmp_path: Path,
+                                                out: str) -> None:
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "mine.txt").write_text("mine")
+    ckpt = tmp_path / "demo.pt"
+    shutil.copy(small_checkpoint, ckpt)
+    target = str(work) if out == "CWD" else out
+    result = subprocess.run([str(BIN / "mtt-export"), str(ckpt), target, "--force",
+                             "--no-check"], capture_output=True, text=True, timeout=600,
+                            cwd=work)
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.splitlines() == [
+        f"mtt-export: error: output folder {target} is the current folder or holds it; name a "
+        "new folder for the export"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demo.pt", "work"]
+    assert [p.name for p in work.iterdir()] == ["mine.txt"]
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root ignores folder permissions")
