@@ -4,12 +4,14 @@ constants. The Ray tests (marked ``ray``) start a local Ray of two CPUs once for
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import os
 import subprocess
 import sys
 import textwrap
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -246,6 +248,86 @@ def test_an_address_where_no_head_listens_fails_at_once_in_one_line() -> None:
     with pytest.raises(ClusterError, match="expected HOST:PORT"):
         make_backend("ray", None, "head-node")
 
+
+
+@contextlib.contextmanager
+def _listener(reply: bytes | None) -> Iterator[str]:
+    """HOST:PORT of a TCP server that is no Ray head: it accepts, then sends ``reply`` (None:
+    nothing) and keeps the connection open."""
+    import socket
+    import threading
+
+    server = socket.create_server(("127.0.0.1", 0))
+    held: list[socket.socket] = []
+
+    def serve() -> None:
+        with contextlib.suppress(OSError):
+            while True:
+                conn, _ = server.accept()
+                held.append(conn)
+                if reply is not None:
+                    conn.sendall(reply)
+
+    threading.Thread(target=serve, daemon=True).start()
+    try:
+        yield f"127.0.0.1:{server.getsockname()[1]}"
+    finally:
+        server.close()
+        for conn in held:
+            conn.close()
+
+
+@pytest.mark.parametrize("reply, why", [
+    (None, "no gRPC answer within 1 s"),
+    (b"HTTP/1.1 400 Bad Request\r\n\r\n", "it does not speak gRPC"),
+])
+def test_a_port_that_is_no_ray_head_fails_at_once_in_one_line(reply: bytes | None,
+                                                              why: str) -> None:
+    import time
+
+    from mtt_runtime.evaluation.ray_backend import ClusterError, check_address
+
+    with _listener(reply) as address:
+        start = time.monotonic()
+        with pytest.raises(ClusterError) as caught:
+            check_address(address, timeout=1.0)
+        assert time.monotonic() - start < 3.0
+    assert str(caught.value) == (
+        f"--address {address}: something listens there but it is not a Ray head ({why}); "
+        "give the head's address (its ray start --head --port)")
+
+
+@requires_ray
+def test_mtt_eval_at_a_port_that_is_no_ray_head_stops_in_seconds(tmp_path: Path) -> None:
+    with _listener(None) as address:
+        done = subprocess.run(
+            [sys.executable, "-c", "from mtt_runtime.evaluation.cli import eval_main; "
+             "eval_main()", "--suite", "tiny", "--cache", str(tmp_path / "cache"),
+             "--backend", "ray", "--address", address, "--out", str(tmp_path / "out")],
+            capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.splitlines() == [
+        f"mtt-eval: error: --address {address}: something listens there but it is not a Ray "
+        "head (no gRPC answer within 5 s); give the head's address (its ray start --head "
+        "--port)"]
+
+
+def test_an_address_whose_port_is_out_of_range_says_so() -> None:
+    from mtt_runtime.evaluation.ray_backend import ClusterError, check_address
+
+    for port in ("99999", "0"):
+        with pytest.raises(ClusterError) as caught:
+            check_address(f"127.0.0.1:{port}")
+        assert str(caught.value) == (
+            f"--address 127.0.0.1:{port}: port {port} is out of range (1-65535)")
+
+
+@pytest.mark.ray
+@requires_ray
+def test_a_ray_head_passes_the_address_check(ray_session) -> None:
+    from mtt_runtime.evaluation.ray_backend import check_address
+
+    check_address(ray_session.get_runtime_context().gcs_address, timeout=5.0)
 
 # -- the model folder on its way to the workers -----------------------------------------------
 

@@ -118,17 +118,53 @@ class _FrameSink:
 
 
 def check_address(address: str, timeout: float = _PROBE_S) -> None:
-    """One-line ClusterError unless ``address`` is HOST:PORT and something accepts a TCP
-    connection there (a Ray head's GCS port)."""
+    """One-line ClusterError unless ``address`` is HOST:PORT and a gRPC server (a Ray head's
+    GCS) answers there within ``timeout`` seconds: something that accepts the connection but
+    says nothing (or not HTTP/2) is no Ray head, and Ray itself would wait on it for minutes."""
     host, sep, port = address.rpartition(":")
     if not sep or not host or not port.isdigit():
         raise ClusterError(f"--address {address}: expected HOST:PORT (the head's --port)")
+    if not 1 <= int(port) <= 65535:
+        raise ClusterError(f"--address {address}: port {int(port)} is out of range (1-65535)")
+    deadline = time.monotonic() + timeout
     try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+        connection = socket.create_connection((host.strip("[]"), int(port)), timeout=timeout)
     except OSError as exc:
         raise ClusterError(
             f"--address {address}: no Ray head answers there ({exc.strerror or exc}); start "
             f"one with: ray start --head --port {port}") from None
+    with connection:
+        answer = _http2_settings(connection, deadline, timeout)
+    if answer is not None:
+        raise ClusterError(
+            f"--address {address}: something listens there but it is not a Ray head ({answer}); "
+            f"give the head's address (its ray start --head --port)")
+
+
+# HTTP/2's client connection preface and an empty SETTINGS frame: a gRPC server (Ray's GCS)
+# answers with a SETTINGS frame of its own (frame type 4).
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+_H2_SETTINGS = 4
+
+
+def _http2_settings(connection: socket.socket, deadline: float, timeout: float) -> str | None:
+    """None where the peer answers HTTP/2's preface with a SETTINGS frame before ``deadline``,
+    else what it did instead (a few words)."""
+    header = b""
+    try:
+        connection.settimeout(max(deadline - time.monotonic(), 0.01))
+        connection.sendall(_H2_PREFACE)
+        while len(header) < 9:
+            connection.settimeout(max(deadline - time.monotonic(), 0.01))
+            chunk = connection.recv(9 - len(header))
+            if not chunk:
+                return "it closed the connection"
+            header += chunk
+    except TimeoutError:
+        return f"no gRPC answer within {timeout:g} s"
+    except OSError as exc:
+        return f"the connection failed: {exc.strerror or exc}"
+    return None if header[3] == _H2_SETTINGS else "it does not speak gRPC"
 
 
 def _shipped(factory: TrackerFactory) -> str | None:
