@@ -129,6 +129,23 @@ class TrackingConstants:
     target_flow: int = _const(0, "1: each box moves to where the points inside it that move "
                                  "unlike the background went, where the box strays from them",
                               low=0, high=1, tunable=True, optional=True)
+    # 0 is the spec's tracker, which always answers; under 1 a target can be lost (presence.py)
+    # and is searched for over the whole frame until found (redetect.py).
+    presence: int = _const(0, "1: each target is declared lost after weak frames, and searched "
+                              "for over the frame until a strong candidate holds", low=0,
+                           high=1, tunable=True, optional=True)
+    lost_below: float = _const(0.9, "a frame is weak where the running confidence is below "
+                                    "this (under presence)", low=0, tunable=True,
+                               optional=True)
+    lost_frames: int = _const(3, "this many weak frames in a row lose the target (under "
+                                 "presence)", tunable=True, optional=True, **_POSITIVE)
+    found_above: float = _const(1.1, "a search candidate at least this confident counts "
+                                     "(under presence)", low=0, tunable=True, optional=True)
+    found_frames: int = _const(2, "this many frames in a row with a counted candidate find the "
+                                  "target again (under presence)", tunable=True, optional=True,
+                               **_POSITIVE)
+    search_tiles: int = _const(8, "search crops per frame while a target is lost (under "
+                                  "presence)", tunable=True, optional=True, **_POSITIVE)
 
     def __post_init__(self) -> None:
         # Coerce to plain Python numbers so to_dict() is always JSON-serialisable, even when the

@@ -3,8 +3,9 @@
 Format 4: ``MAGIC``, one version byte, the SHA-256 of the payload, then the payload: NumPy's
 .npz of the state's arrays (no pickle): the geometry, the frame count, what the first frame
 fixed (its context side and channel mean), every state tensor under ``state:<name>`` (the
-names the model's manifest gives them), the background's last frame under ``background:<array>``
-and each aid's state under ``aid:<aid>:<array>``, the arrays its state class names
+names the model's manifest gives them), the background's last frame under ``background:<array>``,
+the presence rule's state under ``presence:<array>`` and each aid's state under
+``aid:<aid>:<array>``, the arrays its state class names
 (``mtt_runtime.aids``; the class checks their values). The digest makes any damaged byte an
 error rather than a silently different state; the values are then checked (finite,
 pixel-sized, positive sizes), since a snapshot may come from anywhere. Whether the tensors fit
@@ -25,6 +26,7 @@ import numpy as np
 
 from .aids.base import MAX_PIXELS, AidState, check_pixel_pair
 from .aids.registry import BACKGROUND, state_type
+from .presence import Presence
 
 MAGIC = b"MTTS"
 VERSION = 4
@@ -37,6 +39,7 @@ _GEOMETRY = ("center", "size", "velocity")
 STATE_PREFIX = "state:"
 AID_PREFIX = "aid:"
 BACKGROUND_PREFIX = BACKGROUND + ":"
+PRESENCE_PREFIX = "presence:"
 # Format 3's names of the aids' arrays, and where format 4 keeps them.
 _FORMAT3_NAMES = {
     "zoom_gray": BACKGROUND_PREFIX + "gray", "zoom_factor": BACKGROUND_PREFIX + "factor",
@@ -116,37 +119,50 @@ def _upgrade(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return out
 
 
-def aid_arrays(background: AidState | None, aids: Mapping[str, AidState]
-               ) -> dict[str, np.ndarray]:
-    """The snapshot arrays of a state's background frame and aid states."""
+def aid_arrays(background: AidState | None, aids: Mapping[str, AidState],
+               presence: Presence | None = None) -> dict[str, np.ndarray]:
+    """The snapshot arrays of a state's background frame, aid states and presence."""
     out = {} if background is None else {BACKGROUND_PREFIX + k: v
                                          for k, v in background.arrays().items()}
     for name, state in aids.items():
         out.update({f"{AID_PREFIX}{name}:{k}": v for k, v in state.arrays().items()})
+    if presence is not None:
+        out.update({PRESENCE_PREFIX + k: v for k, v in presence.arrays().items()})
     return out
 
 
 def aid_states(arrays: Mapping[str, np.ndarray]
-               ) -> tuple[AidState | None, dict[str, AidState]]:
-    """(background frame, aid states by name) of a decoded snapshot; :class:`SnapshotError`
-    for an unknown aid or arrays its state class refuses."""
+               ) -> tuple[AidState | None, dict[str, AidState], Presence | None]:
+    """(background frame, aid states by name, presence) of a decoded snapshot;
+    :class:`SnapshotError` for an unknown aid or arrays its state class refuses."""
     grouped: dict[str, dict[str, np.ndarray]] = {}
+    kept: dict[str, dict[str, np.ndarray]] = {}
     for key, value in arrays.items():
-        if key.startswith(BACKGROUND_PREFIX):
-            grouped.setdefault(BACKGROUND, {})[key[len(BACKGROUND_PREFIX):]] = value
-        elif key.startswith(AID_PREFIX):
+        for prefix in (BACKGROUND_PREFIX, PRESENCE_PREFIX):
+            if key.startswith(prefix):
+                kept.setdefault(prefix, {})[key[len(prefix):]] = value
+        if key.startswith(AID_PREFIX):
             name, _, field = key[len(AID_PREFIX):].partition(":")
             grouped.setdefault(name, {})[field] = value
     states: dict[str, AidState] = {}
     for name, fields in grouped.items():
         kind = state_type(name)
-        if kind is None:
+        if kind is None or name == BACKGROUND:
             raise SnapshotError(f"target-state snapshot: state of an unknown aid {name!r}")
-        try:
-            states[name] = kind.from_arrays(fields)
-        except (TypeError, ValueError) as exc:
-            raise SnapshotError(f"target-state snapshot: {name}: {exc}") from None
-    return states.pop(BACKGROUND, None), states
+        states[name] = _restored(name, kind, fields)
+    background = (_restored(BACKGROUND, state_type(BACKGROUND), kept[BACKGROUND_PREFIX])
+                  if BACKGROUND_PREFIX in kept else None)
+    presence = (_restored("presence", Presence, kept[PRESENCE_PREFIX])
+                if PRESENCE_PREFIX in kept else None)
+    return background, states, presence  # type: ignore[return-value]
+
+
+def _restored(name: str, kind: type | None, fields: dict[str, np.ndarray]) -> object:
+    assert kind is not None
+    try:
+        return kind.from_arrays(fields)
+    except (TypeError, ValueError) as exc:
+        raise SnapshotError(f"target-state snapshot: {name}: {exc}") from None
 
 
 def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -154,7 +170,7 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     expected = {*_GEOMETRY, "frames", "context", *tensors}
     missing = sorted(expected - set(arrays))
     extra = sorted(k for k in set(arrays) - expected - {"fill"}
-                   if not k.startswith((AID_PREFIX, BACKGROUND_PREFIX)))
+                   if not k.startswith((AID_PREFIX, BACKGROUND_PREFIX, PRESENCE_PREFIX)))
     if missing or extra or not tensors:
         raise SnapshotError(f"not a target-state snapshot (missing {missing or 'nothing'}, "
                             f"unexpected {extra or 'nothing'}"
@@ -175,7 +191,7 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         raise SnapshotError(f"target-state snapshot: context {context!r} is not a side")
     if "fill" in arrays and arrays["fill"].shape != (3,):
         raise SnapshotError(f"target-state snapshot: fill {arrays['fill']!r} is not 3 values")
-    aid_states(arrays)  # each aid's arrays, checked by its state class
+    aid_states(arrays)  # each aid's arrays, and the presence's, checked by its class
     frames = arrays["frames"]
     if frames.shape != () or frames.dtype.kind not in "iu" or int(frames) < 0:
         raise SnapshotError(f"target-state snapshot: frames {frames!r} is not a count")

@@ -47,6 +47,8 @@ from .errors import ModelError, SettingError
 from .heads import decode_heads, hanning_window, select_box, update_target
 from .manifest import GRAPH_NAMES
 from .memory import push_memory, should_update
+from .presence import Presence, held, held_update, lost_update
+from .redetect import search_centres, tile_grid
 from .snapshot import STATE_PREFIX, SnapshotError
 
 __all__ = ["STAGES", "Box", "SnapshotError", "TargetState", "TrackResult", "Tracker"]
@@ -77,6 +79,8 @@ class TargetState:
     background: ZoomFrame | None = None
     # Each aid's state by the aid's name (``mtt_runtime.aids``); read-only, so copies share them.
     aids: dict[str, AidState] = field(default_factory=dict)
+    # Under ``presence``: whether the target is held or lost, and what the rule counts.
+    presence: Presence | None = None
 
     @property
     def step_length(self) -> float:
@@ -103,7 +107,7 @@ class TargetState:
             "velocity": self.velocity,
             "context": np.array(float(self.context)),
             **({} if self.fill is None else {"fill": self.fill}),
-            **snapshot.aid_arrays(self.background, self.aids),
+            **snapshot.aid_arrays(self.background, self.aids, self.presence),
         }
         arrays.update({STATE_PREFIX + k: v for k, v in self.tensors.items()})
         return snapshot.encode(arrays)
@@ -114,7 +118,7 @@ class TargetState:
         are damaged, truncated or not a snapshot. Whether it fits a model is checked when a
         tracker advances it."""
         z = snapshot.decode(data)
-        background, aids = snapshot.aid_states(z)
+        background, aids, presence = snapshot.aid_states(z)
         return cls(
             center=z["center"],
             size=z["size"],
@@ -126,6 +130,7 @@ class TargetState:
             fill=z.get("fill"),
             background=background,  # type: ignore[arg-type]
             aids=aids,
+            presence=presence,
         )
 
 
@@ -135,8 +140,10 @@ class TrackResult:
     confidence: float  # score of the selected cell; compared against tau
     memory_updated: bool
     timings: dict[str, float] = field(default_factory=dict)  # seconds per stage, whole frame
-    # Whether the tracker says the target is in view on this frame, and the score that says
-    # it (higher is more likely present; the presence rule compares it with its thresholds).
+    # Whether the tracker says the target is in view on this frame (always, without the
+    # presence rule), and the score that says it: the rule's running score, the best search
+    # candidate's confidence while lost, the confidence without the rule. While lost, ``box``
+    # is where the target was last held.
     present: bool = True
     presence: float = float("nan")
 
@@ -198,6 +205,9 @@ class Tracker:
         self._shapes = self.wiring.per_target_shapes()
         self._dtypes = {st.name: np.dtype(st.dtype) for st in self.wiring.state}
         self.window = hanning_window(self.constants.score_size)
+        # A lost target's search crops are read with no window.
+        self._flat_window = np.zeros_like(self.window)
+        self._search_constants = self.constants.replace(window_influence=0.0)
         self._scratch = _Scratch()
         # The aids the constants switch on, in their declared order (mtt_runtime.aids.registry).
         self.aids = AidChain(active_aids(self.constants))
@@ -251,7 +261,8 @@ class Tracker:
         background, aid_states = self.aids.start(frame, [(t[0], t[1]) for t in targets])
         return [
             TargetState(center, size, _row(batch, i), context=s_z, fill=fill.copy(),
-                        background=background, aids=aid_states[i])
+                        background=background, aids=aid_states[i],
+                        presence=held(c.found_above) if c.presence else None)
             for i, (center, size, s_z) in enumerate(targets)
         ]
 
@@ -263,30 +274,32 @@ class Tracker:
         (a snapshot of another model, say)."""
         c, rules, wiring = self.constants, self.rules, self.wiring
         n = len(states)
+        if n == 0:  # an app that dropped every target
+            return [], []
         t0 = time.perf_counter()
         for s in states:
             self._check_state(s)
         frame_fill = _frame_fill(frame)
-        seen = self.aids.before_crop(frame, states)
-        states = [s if v.size is s.size else replace(s, size=v.size)
-                  for s, v in zip(states, seen.targets, strict=True)]
+        frame_wh = (frame.shape[1], frame.shape[0])
+        lost = [bool(c.presence) and s.presence is not None and not s.presence.present
+                for s in states]
+        held_ids = [i for i in range(n) if not lost[i]]
+        seen = self.aids.before_crop(frame, [states[i] for i in held_ids])
+        states = list(states)
+        for i, view in zip(held_ids, seen.targets, strict=True):
+            if view.size is not states[i].size:
+                states[i] = replace(states[i], size=view.size)
+        crops = [crop for i, s in enumerate(states)
+                 for crop in (self._search_crops(i, s, frame_wh) if lost[i]
+                              else [self._tracking_crop(i, s, frame.shape)])]
         first_fill = rules.crop_fill == "first_frame_mean"
-        searches = self._scratch.get(n, c.search_size)
-        scales = np.empty(n)
-        widened = np.zeros(n, dtype=bool)
-        # Where each search crop is cut; the selected offsets are relative to it, so a selection
-        # with no offset (all head cells non-finite, say) leaves the target at the lead: it
-        # coasts, its step shrinking by motion_lead each frame.
-        leads = [s.center + c.motion_lead * s.velocity for s in states]
-        for i, s in enumerate(states):
-            s_x, scales[i], widened[i] = search_side(
-                float(s.size[0]), float(s.size[1]), s.step_length, c, rules, frame.shape,
-                s.context,
-            )
+        searches = self._scratch.get(len(crops), c.search_size)
+        for row, crop in enumerate(crops):
+            s = states[crop.target]
             fill = s.fill if first_fill and s.fill is not None else frame_fill
-            crop_with_rules(frame, (leads[i][0], leads[i][1]), s_x, c.search_size, fill,
-                            searches[i], rules)
-        batch = _stack(states)
+            crop_with_rules(frame, (crop.center[0], crop.center[1]), crop.side, c.search_size,
+                            fill, searches[row], rules)
+        batch = _stack(states, [crop.target for crop in crops])
         timings = {"crop": time.perf_counter() - t0}
         outputs: dict[str, dict[str, np.ndarray]] = {}
         for graph in FRAME_GRAPHS:
@@ -300,40 +313,121 @@ class Tracker:
         score, boxes = decode_heads(wiring.output("cls", outputs),
                                     wiring.output("quality", outputs),
                                     wiring.output("loc", outputs), c, rules)
-        frame_wh = (frame.shape[1], frame.shape[0])
-        centers, sizes, confidences = [], [], np.empty(n)
-        crop_centers = np.empty((n, 2))
-        for i, s in enumerate(states):
-            sel = select_box(score[i], boxes[i], (s.size[0], s.size[1]), scales[i], self.window,
-                             c, rules)
-            center, size = update_target(
-                (leads[i][0], leads[i][1]), (s.size[0], s.size[1]), sel, scales[i], frame_wh, c
-            )
+        centers, sizes = [], []
+        confidences = np.empty(len(crops))
+        crop_centers = np.empty((len(crops), 2))
+        for row, crop in enumerate(crops):
+            s = states[crop.target]
+            # A search crop has no prior on where in it the target lies: no window.
+            window, consts = ((self.window, c) if not crop.search
+                              else (self._flat_window, self._search_constants))
+            sel = select_box(score[row], boxes[row], (crop.size[0], crop.size[1]), crop.scale,
+                             window, consts, rules)
+            center, size = update_target((crop.center[0], crop.center[1]),
+                                         (crop.size[0], crop.size[1]), sel, crop.scale,
+                                         frame_wh, consts)
             centers.append(np.array(center, np.float64))
             sizes.append(np.array(size, np.float64))
-            confidences[i] = sel.confidence
+            confidences[row] = sel.confidence
             # The region of interest sits at the predicted box centre in search-crop pixels.
-            crop_centers[i] = (c.search_center + sel.dx, c.search_center + sel.dy)
-        update = np.zeros(n, dtype=bool)
+            crop_centers[row] = (c.search_center + sel.dx, c.search_center + sel.dy)
+        tracked_rows = np.array([not crop.search for crop in crops])
+        update = np.zeros(len(crops), dtype=bool)
         if self._tau_states is not None:
-            update = self._tau_rule(new_batch, outputs, confidences, crop_centers, widened)
-        centers, sizes, aid_states = self.aids.after_decode(frame, states, seen, centers, sizes,
-                                                            c.min_size)
-        timings["decode_update"] = time.perf_counter() - t3
-
+            # A searched crop never teaches the memory: it is not yet known to hold the target.
+            update = self._tau_rule(new_batch, outputs, np.where(tracked_rows, confidences,
+                                                                 -np.inf),
+                                    crop_centers, np.array([crop.widened for crop in crops]))
+        row_of = {crop.target: row for row, crop in enumerate(crops) if not crop.search}
+        held_rows = [row_of[i] for i in held_ids]
+        refined = self.aids.after_decode(frame, [states[i] for i in held_ids], seen,
+                                         [centers[r] for r in held_rows],
+                                         [sizes[r] for r in held_rows], c.min_size)
         new_states, results = [], []
-        for i, s in enumerate(states):
-            new_states.append(
-                replace(s, center=centers[i], size=sizes[i], tensors=_row(new_batch, i),
-                        frames=s.frames + 1, velocity=centers[i] - s.center,
-                        background=seen.background, aids=aid_states[i])
-            )
-            box = report_box(centers[i][0], centers[i][1], sizes[i][0], sizes[i][1], rules)
-            results.append(
-                TrackResult(tuple(float(v) for v in box), float(confidences[i]),
-                            bool(update[i]), dict(timings))
-            )
+        for k, i in enumerate(held_ids):
+            new_states.append(self._tracked(states[i], refined[0][k], refined[1][k],
+                                            _row(new_batch, held_rows[k]), refined[2][k],
+                                            seen.background, float(confidences[held_rows[k]])))
+        for i in (i for i in range(n) if lost[i]):
+            rows = [r for r, crop in enumerate(crops) if crop.target == i]
+            best = max(rows, key=lambda r: confidences[r])
+            new_states.append(self._searched(states[i], frame, centers[best], sizes[best],
+                                             float(confidences[best]), crops[rows[0]].sweep,
+                                             seen.background))
+        order = held_ids + [i for i in range(n) if lost[i]]
+        new_states = [st for _, st in sorted(zip(order, new_states, strict=True),
+                                             key=lambda pair: pair[0])]
+        timings["decode_update"] = time.perf_counter() - t3
+        for i, st in enumerate(new_states):
+            row = row_of.get(i)
+            confidence = (float(confidences[row]) if row is not None else st.presence.score)
+            results.append(self._result(st, confidence, row is not None and bool(update[row]),
+                                        timings))
         return new_states, results
+
+    def _tracking_crop(self, target: int, s: TargetState, frame_shape: tuple[int, ...]
+                       ) -> SearchCrop:
+        """The crop of a held target: at its centre led by ``motion_lead`` times its last step,
+        widened for a long step (``crop.search_side``)."""
+        c = self.constants
+        side, scale, widened = search_side(float(s.size[0]), float(s.size[1]), s.step_length, c,
+                                           self.rules, frame_shape, s.context)
+        # Where the crop is cut; the selected offsets are relative to it, so a selection with
+        # no offset (all head cells non-finite, say) leaves the target at the lead: it coasts,
+        # its step shrinking by motion_lead each frame.
+        return SearchCrop(target, s.center + c.motion_lead * s.velocity, side, scale, widened,
+                          s.size)
+
+    def _search_crops(self, target: int, s: TargetState, frame_wh: tuple[int, int]
+                      ) -> list[SearchCrop]:
+        """The crops a lost target is searched in on this frame (``redetect``)."""
+        p = s.presence
+        assert p is not None and p.last_center is not None and p.last_size is not None
+        side, scale, _ = search_side(float(p.last_size[0]), float(p.last_size[1]), 0.0,
+                                     self.constants, self.rules, None, s.context)
+        grid = tile_grid(frame_wh, side, self.constants, p.last_center)
+        first = p.candidate if p.candidate is not None else p.last_center
+        centres, sweep = search_centres(grid, first, self.constants.search_tiles, p.sweep)
+        return [SearchCrop(target, centre, side, scale, False, p.last_size, True, sweep)
+                for centre in centres]
+
+    def _tracked(self, s: TargetState, center: np.ndarray, size: np.ndarray,
+                 tensors: dict[str, np.ndarray], aids: dict[str, AidState],
+                 background: ZoomFrame | None, confidence: float) -> TargetState:
+        """A held target's next state; under ``presence``, lost where this frame makes it so
+        (its box then stays where it was last held, its network state as it is)."""
+        presence = None
+        if self.constants.presence:
+            start = s.presence if s.presence is not None else held(self.constants.found_above)
+            presence = held_update(start, confidence, center, size, self.constants)
+            if not presence.present:
+                assert presence.last_center is not None and presence.last_size is not None
+                center, size = presence.last_center.copy(), presence.last_size.copy()
+        return replace(s, center=center, size=size, tensors=tensors, frames=s.frames + 1,
+                       velocity=(center - s.center if presence is None or presence.present
+                                 else np.zeros(2)),
+                       background=background, aids=aids, presence=presence)
+
+    def _searched(self, s: TargetState, frame: np.ndarray, center: np.ndarray,
+                  size: np.ndarray, confidence: float, sweep: int,
+                  background: ZoomFrame | None) -> TargetState:
+        """A lost target's next state after its best candidate (center, size, confidence):
+        found again, it resumes there with the network state it was lost with; else it stays
+        lost, nothing of it learnt."""
+        presence = lost_update(s.presence, confidence, center, size, self.constants, sweep)
+        if not presence.present:
+            return replace(s, frames=s.frames + 1, background=background, presence=presence)
+        return replace(s, center=center.copy(), size=size.copy(), frames=s.frames + 1,
+                       velocity=np.zeros(2), background=background,
+                       aids=self.aids.resume(frame, s.aids, center, size), presence=presence)
+
+    def _result(self, s: TargetState, confidence: float, memory_updated: bool,
+                timings: dict[str, float]) -> TrackResult:
+        box = report_box(s.center[0], s.center[1], s.size[0], s.size[1], self.rules)
+        p = s.presence
+        return TrackResult(tuple(float(v) for v in box), confidence, memory_updated,
+                           dict(timings), present=p is None or p.present,
+                           presence=confidence if p is None else p.score)
 
     def _tau_rule(self, batch: State, outputs: dict[str, dict[str, np.ndarray]],
                   confidences: np.ndarray, crop_centers: np.ndarray,
@@ -402,7 +496,24 @@ def _row(batch: State, i: int) -> dict[str, np.ndarray]:
     return {k: v[i] for k, v in batch.items()}
 
 
-def _stack(states: Sequence[TargetState]) -> State:
-    if len(states) == 1:  # views, not copies: the common single-target case
-        return {k: v[None] for k, v in states[0].tensors.items()}
-    return {k: np.stack([s.tensors[k] for s in states]) for k in states[0].tensors}
+def _stack(states: Sequence[TargetState], rows: Sequence[int]) -> State:
+    """The batch of ``rows``' targets' tensors (a target searched in several crops repeats)."""
+    if len(rows) == 1:  # views, not copies: the common single-target case
+        return {k: v[None] for k, v in states[rows[0]].tensors.items()}
+    return {k: np.stack([states[i].tensors[k] for i in rows]) for k in states[0].tensors}
+
+
+@dataclass(frozen=True)
+class SearchCrop:
+    """One row of a frame's batch: which target, where its crop is cut (centre and side in
+    frame pixels, the scale to crop pixels), whether it is widened, the size it is read
+    with, and for a lost target's search the next sweep position."""
+
+    target: int
+    center: np.ndarray
+    side: float
+    scale: float
+    widened: bool
+    size: np.ndarray
+    search: bool = False
+    sweep: int = 0

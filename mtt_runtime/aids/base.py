@@ -121,6 +121,16 @@ class Aid(ABC):
         return state
 
 
+    def resume(self, state: AidState | None, frame: np.ndarray, center: np.ndarray,
+               size: np.ndarray) -> AidState | None:
+        """The state after the target, lost a while, was found again at the box (center,
+        size): by default it learns that box (a target without the state gets one where the
+        aid ``joins_late``)."""
+        if state is None and not self.joins_late:
+            return None
+        return self.learn(state, frame, center, size, None)
+
+
 def check_pixel_pair(name: str, value: np.ndarray) -> None:
     """ValueError unless ``value`` is two finite floats within ``MAX_PIXELS``."""
     if value.dtype.kind != "f" or not np.isfinite(value).all():

@@ -5,12 +5,13 @@ measures the background's motion once for the targets that saw the same last fra
 target left out of the background) and lets every aid act on the size; ``after_decode`` lets
 the aids that move the box refine the network's box, in the declared order, clips it to the
 frame, and has every aid learn from the final box. States of aids the tracker does not run are
-dropped rather than carried on unlearnt.
+dropped rather than carried on unlearnt. A target the presence rule calls lost passes through
+no aid (none learns the background); found again, ``resume`` sets its aids on the new box.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -99,6 +100,17 @@ class AidChain:
                     learnt[aid.name] = state
             out_states.append(learnt)
         return out_centers, out_sizes, out_states
+
+
+    def resume(self, frame: np.ndarray, held: Mapping[str, AidState], center: np.ndarray,
+               size: np.ndarray) -> dict[str, AidState]:
+        """The aid states of a target found again at the box (center, size) of ``frame``."""
+        out: dict[str, AidState] = {}
+        for aid in self.aids:
+            state = aid.resume(held.get(aid.name), frame, center, size)
+            if state is not None:
+                out[aid.name] = state
+        return out
 
 
 def _motions(targets: Sequence[TrackedTarget], current: ZoomFrame) -> list[np.ndarray | None]:

@@ -128,6 +128,11 @@ class TargetFlow(Aid):
             center = placed_center(center, tracked, size)
         return center, size, (tracked, step)
 
+    def resume(self, state: AidState | None, frame: np.ndarray, center: np.ndarray,
+               size: np.ndarray) -> FlowTrack:
+        # The last own step and track belong to a motion long over: start afresh.
+        return self.start(frame, center, size)
+
     def learn(self, state: AidState | None, frame: np.ndarray, center: np.ndarray,
               size: np.ndarray, note: tuple[np.ndarray | None, ...] | None) -> FlowTrack:
         assert state is None or isinstance(state, FlowTrack)
