@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,6 +54,9 @@ ASPECT_RATIO_CHANGE = "Aspect Ratio Change"
 FULL_OCCLUSION = "Full Occlusion"
 OUT_OF_VIEW = "Out-of-View"
 MOTION_BLUR = "Motion Blur"
+# Not a UAV123 attribute: the view switches to other ground and back (an edited video, a
+# camera switched between two views), the target coming back at another place.
+CAMERA_CUT = "Camera Cut"
 
 # Thresholds for tagging attributes from the realised ground truth. Fast motion and low
 # resolution use UAV123's definitions (centre moves > 20 px between frames; box < 400 px).
@@ -70,6 +74,20 @@ ASPECT_RATIO_CHANGE_RATIO = 1.2
 _COVER_WINDOW = (0.12, 0.42)
 _EXIT_WINDOW = (0.5, 0.85)
 
+# The kinds of a planned absence (:class:`Absence`).
+LEAVES_VIEW, HIDDEN, CUT_AWAY = "out-of-view", "full-occlusion", "camera-cut"
+ABSENCE_KINDS: tuple[str, ...] = (LEAVES_VIEW, HIDDEN, CUT_AWAY)
+# Frames an exit takes to leave the view (and to come back), and a cover to slide over the
+# target (and off it), before and after the frames it is away; every absence keeps this many
+# frames clear before and after it, of the clip's ends and of the other absences.
+EXIT_RAMP = 20
+COVER_SLIDE = 12
+ABSENCE_LEAD = max(EXIT_RAMP, COVER_SLIDE)
+# How far (px) the view of the first ground is shifted when a cut comes back to it.
+_CUT_SHIFT = (40.0, 120.0)
+# A cut brings the target back at least this share of the frame's diagonal from where it was.
+_CUT_JUMP_SHARE = 0.25
+
 # Periods (frames) of the sine components of the target's path. Smooth: slow drifts, a few px
 # per frame on a 640x360 clip. Fast: adds short periods, tens of px per frame.
 _SMOOTH_PERIODS = (120.0, 400.0)
@@ -80,7 +98,28 @@ _TERRAIN_BGR = ((70, 125, 95), (70, 100, 130), (115, 115, 110), (125, 160, 175),
 
 # New streams go at the end: child i of a SeedSequence depends only on i, so adding one leaves
 # every existing stream (and so every clip made without the new ingredient) bit-identical.
-_STREAMS = ("background", "target", "path", "camera", "distractor", "occluder", "cover", "exit")
+_STREAMS = ("background", "target", "path", "camera", "distractor", "occluder", "cover", "exit",
+            "absence", "elsewhere")
+
+
+@dataclass(frozen=True)
+class Absence:
+    """One planned absence of the target: from frame ``start`` it is away for ``frames``
+    frames.
+
+    kind: ``"out-of-view"``: it moves out across the frame edge nearest to it over the
+    ``EXIT_RAMP`` frames before ``start`` and back over the ``EXIT_RAMP`` after (the ground
+    truth clipped to the frame while it is partly out); ``"full-occlusion"``: an opaque cover
+    slides over it in the ``COVER_SLIDE`` frames before, stays over it and slides off it after;
+    ``"camera-cut"``: frames start..start+frames-1 show other ground, then the view is back on
+    the first ground, shifted, with the target at another place (a new path). The frames the
+    ground truth marks absent (NaN) are exactly these for a cut and a cover, and for an exit
+    these and the few frames of its ramps in which the target is already wholly out.
+    """
+
+    kind: str
+    start: int
+    frames: int
 
 
 @dataclass(frozen=True)
@@ -110,6 +149,9 @@ class ClipSpec:
         every frame but the first (the one a tracker is initialised on).
     downscale: low-resolution sensor: each frame is reduced by this integer factor and
         enlarged back to its size (1: off); fine texture is lost, the boxes still apply.
+    absences: the target's planned absences (:class:`Absence`), in time order, each with
+        ``ABSENCE_LEAD`` frames clear before and after it; not with ``out_of_view`` or
+        ``full_occlusion`` (the short absences of the benchmark suites).
     """
 
     frames: int = 100
@@ -130,6 +172,7 @@ class ClipSpec:
     out_of_view: bool = False
     motion_blur: float = 0.0
     downscale: int = 1
+    absences: tuple[Absence, ...] = ()
 
     def __post_init__(self) -> None:
         def bad(message: str) -> InputError:
@@ -169,6 +212,24 @@ class ClipSpec:
             raise bad(f"downscale must be a positive integer, got {self.downscale!r}")
         if self.width // self.downscale < 8 or self.height // self.downscale < 8:
             raise bad(f"downscale {self.downscale} leaves fewer than 8x8 pixels")
+        object.__setattr__(self, "absences", tuple(self.absences))
+        if self.absences and (self.out_of_view or self.full_occlusion):
+            raise bad("absences replace out_of_view and full_occlusion: give one or the other")
+        clear = 1  # the first frame the next absence's lead may use
+        for absence in self.absences:
+            if not isinstance(absence, Absence) or absence.kind not in ABSENCE_KINDS:
+                raise bad(f"an absence is an Absence of kind {', '.join(ABSENCE_KINDS)}, "
+                          f"not {absence!r}")
+            start, length = absence.start, absence.frames
+            if not all(isinstance(v, int | np.integer) for v in (start, length)) or length < 1:
+                raise bad(f"absence {absence}: start and frames must be integers, frames >= 1")
+            if start - ABSENCE_LEAD < clear:
+                raise bad(f"absence {absence}: it needs {ABSENCE_LEAD} clear frames after the "
+                          "clip's first frame and after the absence before it")
+            clear = start + length + ABSENCE_LEAD
+        if clear > self.frames:
+            raise bad(f"the last absence needs {ABSENCE_LEAD} clear frames before the clip's "
+                      f"end (frame {self.frames - 1})")
         w, h = self.target_size
         grow = max(1.0, 1.0 + self.scale_change)
         # The aspect ramp widens and flattens (or narrows and heightens) at constant area.
@@ -187,8 +248,10 @@ class Clip:
     """A generated clip: ``frames`` (HxWx3 uint8 BGR), ``boxes`` (F, 4) float64 x,y,w,h ground
     truth (0-based, sub-pixel; NaN rows where the target cannot be seen, see the module
     docstring), ``attributes`` (challenge names such as 'Scale Variation'), the distractor's
-    boxes when there is one, and ``drawn_boxes``, the target's full rectangles (equal to
-    ``boxes`` unless the target is hidden or leaves the view)."""
+    boxes when there is one, ``drawn_boxes``, the target's full rectangles (equal to
+    ``boxes`` unless the target is hidden or leaves the view; during a camera cut, where it
+    would be), and, for a spec with ``absences``, the realised ones: (kind, first frame,
+    frames) of each run of absent frames."""
 
     frames: list[np.ndarray]
     boxes: np.ndarray
@@ -196,6 +259,7 @@ class Clip:
     spec: ClipSpec
     distractor_boxes: np.ndarray | None = None
     drawn_boxes: np.ndarray | None = None
+    absences: tuple[tuple[str, int, int], ...] = ()
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -538,12 +602,13 @@ def _attributes(
     hidden: np.ndarray,
     outside: np.ndarray,
     excursion: np.ndarray,
+    cut: np.ndarray | None = None,
 ) -> list[str]:
     """Challenge tags from the drawn boxes (full rectangles) and the realised absences.
 
     ``hidden``: frames where the cover hides the target completely; ``outside``: frames where
     some part of the target is outside the frame; ``excursion``: frames of the trip out of
-    the view and back.
+    the view and back, and of camera cuts; ``cut``: frames that show other ground.
     """
     areas = boxes[:, 2] * boxes[:, 3]
     ratio = np.sqrt(areas / areas[0])
@@ -578,6 +643,8 @@ def _attributes(
         tags.append(OUT_OF_VIEW)
     if spec.motion_blur > 0 and len(boxes) > 1:
         tags.append(MOTION_BLUR)
+    if cut is not None and cut.any():
+        tags.append(CAMERA_CUT)
     return tags
 
 
@@ -668,6 +735,169 @@ def crossing_boxes(boxes: np.ndarray, start: int, stop: int, size: tuple[float, 
     return crossing
 
 
+# -- planned absences ------------------------------------------------------------------------
+
+
+@dataclass
+class AbsencePlan:
+    """Where a spec's planned absences put things (:func:`plan_absences`).
+
+    ``boxes``: the target's drawn boxes, its exits and the new path after each cut included;
+    ``camera``: (F, 2) px added to the camera's position from the end of each cut on (the view
+    comes back shifted); ``cuts``: the [start, stop) frames of each cut; ``covers``: each
+    cover's box per frame and its size (w, h); ``excursion``: the frames of the exits and cuts,
+    whose motion is no motion of the target's own.
+    """
+
+    boxes: np.ndarray
+    camera: np.ndarray
+    cuts: list[tuple[int, int]]
+    covers: list[tuple[dict[int, np.ndarray], tuple[int, int]]]
+    excursion: np.ndarray
+
+    def cut_frames(self) -> np.ndarray:
+        """(F,) True on the frames that show other ground."""
+        cut = np.zeros(len(self.boxes), dtype=bool)
+        for start, stop in self.cuts:
+            cut[start:stop] = True
+        return cut
+
+    def hidden(self) -> np.ndarray:
+        """(F,) True where a cover hides the target completely."""
+        hidden = np.zeros(len(self.boxes), dtype=bool)
+        for boxes, _ in self.covers:
+            for t, cover in boxes.items():
+                hidden[t] |= _hidden_by(self.boxes[t], cover)
+        return hidden
+
+    def target_frames(self) -> dict[int, np.ndarray] | np.ndarray:
+        """The target layer's boxes: every frame but those of the cuts."""
+        if not self.cuts:
+            return self.boxes
+        cut = self.cut_frames()
+        return {t: self.boxes[t] for t in range(len(self.boxes)) if not cut[t]}
+
+
+def _smoothstep(u: np.ndarray) -> np.ndarray:
+    return u * u * (3.0 - 2.0 * u)
+
+
+def _exit_plan(spec: ClipSpec, boxes: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """(F, 2) px that take the target out across the frame edge nearest to it at ``start`` and
+    back: over the plateau start..stop-1 its box lies a quarter of its size (+1 px) beyond that
+    edge, and over the EXIT_RAMP frames on each side it moves there and back smoothly."""
+    box = boxes[start]
+    gaps = (box[0], spec.width - box[0] - box[2], box[1], spec.height - box[1] - box[3])
+    edge = int(np.argmin(gaps))  # 0 left, 1 right, 2 top, 3 bottom
+    axis = 0 if edge < 2 else 1
+    extent = spec.width if axis == 0 else spec.height
+    low, size = boxes[:, axis], boxes[:, 2 + axis]
+    pad = 0.25 * size + 1.0
+    # Per frame, the shift that puts the box just beyond the edge.
+    beyond = -(low + size + pad) if edge in (0, 2) else extent - low + pad
+    offsets = np.zeros((spec.frames, 2))
+    offsets[start:stop, axis] = beyond[start:stop]
+    ramp = _smoothstep(np.arange(1, EXIT_RAMP + 1) / (EXIT_RAMP + 1))
+    offsets[start - EXIT_RAMP:start, axis] = ramp * beyond[start]
+    offsets[stop:stop + EXIT_RAMP, axis] = ramp[::-1] * beyond[stop - 1]
+    return offsets
+
+
+def _cover_plan(spec: ClipSpec, boxes: np.ndarray, start: int, stop: int, side: float
+                ) -> tuple[dict[int, np.ndarray], tuple[int, int]]:
+    """A cover three times the target's width that slides over it from one side (``side``
+    +1: from the left) over the COVER_SLIDE frames before ``start``, lies over it, 2 px in
+    from the cover's edges, while it drifts to the other end of the cover over frames
+    start..stop-1, and slides off over the COVER_SLIDE after; its boxes and size (w, h)."""
+    lo, hi = start - COVER_SLIDE, stop + COVER_SLIDE
+    span = boxes[lo:hi]
+    c_w = math.ceil(3.0 * span[:, 2].max())
+    c_h = math.ceil(1.5 * span[:, 3].max() + 4.0)
+    covers = {}
+    for t in range(lo, hi):
+        cx, cy = boxes[t, :2] + boxes[t, 2:] / 2
+        reach = (boxes[t, 2] + c_w) / 2  # the cover's centre this far off: they just touch
+        hold = (c_w - boxes[t, 2]) / 2 - 2.0  # this far off: the box is 2 px inside it
+        if t < start:
+            u = (t - lo + 1) / (COVER_SLIDE + 1)
+            offset = -(reach + (hold - reach) * u)
+        elif t < stop:
+            offset = -hold + 2.0 * hold * (t - start) / max(stop - start - 1, 1)
+        else:
+            u = (t - stop + 1) / (COVER_SLIDE + 1)
+            offset = hold + (reach - hold) * u
+        ox = cx - side * offset
+        covers[t] = np.array([ox - c_w / 2, cy - c_h / 2, float(c_w), float(c_h)])
+    return covers, (c_w, c_h)
+
+
+def _path_elsewhere(rng: np.random.Generator, spec: ClipSpec, sizes: np.ndarray,
+                    boxes: np.ndarray, shake: np.ndarray, margin: float, start: int,
+                    stop: int) -> np.ndarray:
+    """A new path for the target whose box at ``stop`` (the cut's end) lies far from where it
+    was before the cut: the first of a few draws whose centre is a quarter of the frame's
+    diagonal away, else the farthest."""
+    before = boxes[start - 1, :2] + boxes[start - 1, 2:] / 2
+    far = _CUT_JUMP_SHARE * math.hypot(spec.width, spec.height)
+    best, best_distance = boxes, -1.0
+    for _ in range(20):
+        path = _boxes(_object_path(rng, spec, sizes, margin) + shake, sizes)
+        distance = float(np.linalg.norm(path[stop, :2] + path[stop, 2:] / 2 - before))
+        if distance > best_distance:
+            best, best_distance = path, distance
+        if distance >= far:
+            break
+    return best
+
+
+def plan_absences(spec: ClipSpec, rng: np.random.Generator, sizes: np.ndarray,
+                  boxes: np.ndarray, shake: np.ndarray, margin: float) -> AbsencePlan:
+    """The geometry of ``spec.absences`` over the target's drawn ``boxes`` (its path and
+    ``sizes``, the camera's ``shake`` and the path's ``margin``), in time order: a cut draws
+    the target's path anew from its first frame on, an exit shifts the boxes of its frames, a
+    cover follows them. Generated and real clips share it."""
+    boxes = boxes.copy()
+    camera = np.zeros((spec.frames, 2))
+    excursion = np.zeros(spec.frames, dtype=bool)
+    plan = AbsencePlan(boxes, camera, [], [], excursion)
+    for absence in spec.absences:
+        start, stop = absence.start, absence.start + absence.frames
+        if absence.kind == CUT_AWAY:
+            path = _path_elsewhere(rng, spec, sizes, boxes, shake, margin, start, stop)
+            boxes[start:] = path[start:]
+            angle = rng.uniform(0.0, 2.0 * np.pi)
+            camera[stop:] += rng.uniform(*_CUT_SHIFT) * np.array([np.cos(angle), np.sin(angle)])
+            plan.cuts.append((start, stop))
+            excursion[start:stop] = True
+        elif absence.kind == LEAVES_VIEW:
+            boxes[:, :2] += _exit_plan(spec, boxes, start, stop)
+            excursion[start - EXIT_RAMP:stop + EXIT_RAMP] = True
+        else:
+            side = 1.0 if rng.uniform() < 0.5 else -1.0
+            plan.covers.append(_cover_plan(spec, boxes, start, stop, side))
+    return plan
+
+
+def absence_runs(truth: np.ndarray, cut: np.ndarray, hidden: np.ndarray
+                 ) -> tuple[tuple[str, int, int], ...]:
+    """(kind, first frame, frames) of each run of NaN rows in ``truth``: a camera cut where a
+    frame of the run shows other ground, a full occlusion where the cover hides the target,
+    else out of view."""
+    missing = np.isnan(truth).any(axis=1)
+    runs = []
+    t = 0
+    while t < len(missing):
+        if not missing[t]:
+            t += 1
+            continue
+        first = t
+        while t < len(missing) and missing[t]:
+            t += 1
+        kind = CUT_AWAY if cut[first:t].any() else HIDDEN if hidden[first:t].any() else LEAVES_VIEW
+        runs.append((kind, first, t - first))
+    return tuple(runs)
+
+
 def paste_layers(frame: np.ndarray, layers: list[Layer], t: int) -> None:
     """Paste frame ``t`` of every layer that is in it, bottom to top."""
     for layer in layers:
@@ -676,8 +906,11 @@ def paste_layers(frame: np.ndarray, layers: list[Layer], t: int) -> None:
 
 
 def _render_frames(spec: ClipSpec, rng: np.random.Generator, camera: np.ndarray,
-                   layers: list[Layer], blur_directions: np.ndarray | None) -> list[np.ndarray]:
-    """Each frame: a translated view of one background canvas, the layers pasted bottom to
+                   layers: list[Layer], blur_directions: np.ndarray | None,
+                   cuts: Sequence[tuple[int, int]] = (),
+                   elsewhere: np.random.Generator | None = None) -> list[np.ndarray]:
+    """Each frame: a translated view of one background canvas (during each of the ``cuts``,
+    [start, stop) frames, of another one drawn from ``elsewhere``), the layers pasted bottom to
     top, then blur, low resolution and the illumination ramp."""
     frames_n, width, height = spec.frames, spec.width, spec.height
     # Background canvas covering every camera position, so each frame is a translated view.
@@ -685,11 +918,16 @@ def _render_frames(spec: ClipSpec, rng: np.random.Generator, camera: np.ndarray,
     top = math.floor(camera[:, 1].min()) - 1
     canvas_w = math.ceil(camera[:, 0].max()) - left + width + 2
     canvas_h = math.ceil(camera[:, 1].max()) - top + height + 2
-    canvas = _background(rng, canvas_w, canvas_h)
+    first_ground = _background(rng, canvas_w, canvas_h)
+    grounds = [first_ground] * frames_n
+    for start, stop in cuts:
+        assert elsewhere is not None
+        grounds[start:stop] = [_background(elsewhere, canvas_w, canvas_h)] * (stop - start)
     gains = 1.0 - spec.illumination_change * _ramp(frames_n)
 
     frames: list[np.ndarray] = []
     for t in range(frames_n):
+        canvas = grounds[t]
         dx, dy = camera[t, 0] - left, camera[t, 1] - top
         if dx.is_integer() and dy.is_integer():
             # Whole-pixel offset (e.g. a still camera): a crop, no resampling blur.
@@ -721,10 +959,15 @@ def generate_clip(spec: ClipSpec) -> Clip:
     }
     width, height = spec.width, spec.height
     sizes, boxes, pan, shake, margin, excursion = _target_path(spec, rngs)
+    plan = None
+    if spec.absences:
+        plan = plan_absences(spec, rngs["absence"], sizes, boxes, shake, margin)
+        boxes, excursion = plan.boxes, excursion | plan.excursion
     target_hue = float(rngs["target"].uniform(0, 180))
     target = Layer(_object_texture(rngs["target"], math.ceil(sizes[:, 0].max()),
                                     math.ceil(sizes[:, 1].max()), target_hue,
-                                    spec.target_color), boxes)
+                                    spec.target_color),
+                   boxes if plan is None else plan.target_frames())
     distractor = (_distractor_layer(spec, rngs["distractor"], sizes, boxes, shake, margin,
                                     target_hue) if spec.distractor else None)
     occluder = _occluder_layer(spec, rngs["occluder"], boxes) if spec.occlusion else None
@@ -735,6 +978,13 @@ def generate_clip(spec: ClipSpec) -> Clip:
         cover = Layer(_cover_texture(rngs["cover"], c_w, c_h), cover_boxes)
     hidden = np.array([t in cover_boxes and _hidden_by(boxes[t], cover_boxes[t])
                        for t in range(spec.frames)], dtype=bool)
+    cut = np.zeros(spec.frames, dtype=bool)
+    covers: list[Layer] = []
+    camera = pan + shake
+    if plan is not None:
+        covers = [Layer(_cover_texture(rngs["elsewhere"], w, h), boxes_)
+                  for boxes_, (w, h) in plan.covers]
+        hidden, cut, camera = plan.hidden(), plan.cut_frames(), camera + plan.camera
     outside = (
         (boxes[:, 0] < 0)
         | (boxes[:, 1] < 0)
@@ -743,20 +993,23 @@ def generate_clip(spec: ClipSpec) -> Clip:
     )
     blur_directions = _motion_directions(boxes) if spec.motion_blur > 0 else None
     # The target goes on top of the distractor: its rectangle is always fully visible.
-    layers = [layer for layer in (distractor, target, occluder, cover) if layer is not None]
-    frames = _render_frames(spec, rngs["background"], pan + shake, layers, blur_directions)
+    layers = [layer for layer in (distractor, target, occluder, cover, *covers)
+              if layer is not None]
+    frames = _render_frames(spec, rngs["background"], camera, layers, blur_directions,
+                            [] if plan is None else plan.cuts, rngs["elsewhere"])
 
     truth = boxes
-    if hidden.any() or outside.any():
+    if hidden.any() or outside.any() or cut.any():
         truth = _visible_part(boxes, width, height)
-        truth[hidden] = np.nan
+        truth[hidden | cut] = np.nan
     return Clip(
         frames=frames,
         boxes=truth,
-        attributes=_attributes(spec, boxes, hidden, outside, excursion),
+        attributes=_attributes(spec, boxes, hidden, outside & ~cut, excursion, cut),
         spec=spec,
         distractor_boxes=None if distractor is None else distractor.boxes,
         drawn_boxes=boxes,
+        absences=() if plan is None else absence_runs(truth, cut, hidden),
     )
 
 
