@@ -10,8 +10,11 @@ The geometry is :mod:`mtt_runtime.synthetic.clips`'s: the same ClipSpec fields, 
 target path, camera offsets, sub-pixel paste, blur kernel and attribute tags, so a real clip and a
 generated one with the same spec move alike. Ground truth is the pasted texture's rectangle
 (the cutout is cropped to its outline first), exact by construction: pixels fully inside the
-box are target, pixels fully outside are what lies under it. The target never leaves the view
-and is never fully hidden here, so no ground-truth row is NaN.
+box are target, pixels fully outside are what lies under it. The target leaves the view or is
+hidden only in a spec's planned ``absences`` (ClipSpec's :class:`Absence`, with the same
+geometry: ``plan_absences``): it moves out across a frame edge, an opaque cover cut from
+another photograph slides over it, or the view cuts to another photograph and back, shifted,
+the target coming back at another place; ground truth is NaN on those frames only.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ from mtt_runtime.errors import InputError
 from mtt_runtime.synthetic.clips import (
     CAMERA_MOTION,
     MOTIONS,
+    Absence,
+    AbsencePlan,
     Clip,
     ClipSpec,
     Layer,
@@ -38,8 +43,11 @@ from mtt_runtime.synthetic.clips import (
     _object_path,
     _overlap,
     _ramp,
+    _visible_part,
+    absence_runs,
     crossing_boxes,
     paste_layers,
+    plan_absences,
 )
 
 from .library import SourceLibrary
@@ -62,9 +70,13 @@ VIEW_SHARE = (0.25, 1.0)
 # Candidate places for a crop target; the most textured wins (a flat patch of sky is no object).
 CROP_CANDIDATES = 8
 
-# "tone" is last: streams are spawned by index, so the others draw as they did before it.
+# "tone" and the absences' streams are last: streams are spawned by index, so the others draw as
+# they did before them.
 _STREAMS = ("background", "target", "path", "camera", "distractor", "occluder", "sensor",
-            "tone")
+            "tone", "absence", "elsewhere")
+# The share of a photograph's short side a cover is cut from (at most: it is also kept inside
+# the photograph).
+COVER_SHARE = (0.15, 0.4)
 
 
 @dataclass(frozen=True)
@@ -80,6 +92,8 @@ class RealClipSpec:
         the target's scale change, with ``scale_change`` the target's own (it comes closer).
     darkness: the scene is this much darker throughout (0.7: 30 % of the light) with the
         sensor noise of a dark scene; ``illumination_change`` is a ramp, as in ClipSpec.
+    absences: as ClipSpec's; a camera cut shows another photograph of the split, a cover is an
+        opaque crop of one.
     The other fields are ClipSpec's.
     """
 
@@ -103,6 +117,7 @@ class RealClipSpec:
     recolour: float = 0.0
     camouflage: float = 0.0
     seed: int = 0
+    absences: tuple[Absence, ...] = ()
 
     def __post_init__(self) -> None:
         def bad(message: str) -> InputError:
@@ -326,7 +341,7 @@ def _clip_spec(spec: RealClipSpec, aspect: float) -> ClipSpec:
         scale_change=total_scale, distractor=spec.distractor, camera_jitter=spec.camera_jitter,
         camera_pan=spec.camera_pan, illumination_change=spec.illumination_change,
         occlusion=spec.occlusion, seed=spec.seed, aspect_change=spec.aspect_change,
-        motion_blur=spec.motion_blur,
+        motion_blur=spec.motion_blur, absences=spec.absences,
     )
 
 
@@ -444,6 +459,44 @@ def _draw_tones(spec: RealClipSpec, rng: np.random.Generator
     return target_gains, ground_gains if spec.recolour > 0 else None
 
 
+def _other_photo(rng: np.random.Generator, library: SourceLibrary,
+                 sources: dict[str, str]) -> tuple[DataFile, np.ndarray]:
+    """A photograph of the split, another than the background's where there is one."""
+    pool = [e for e in library.images if e.file != sources.get("background")] or library.images
+    entry = pool[int(rng.integers(len(pool)))]
+    return entry, library.photo(entry)
+
+
+def _covers(rng: np.random.Generator, library: SourceLibrary, plan: AbsencePlan,
+            sources: dict[str, str]) -> list[Layer]:
+    """An opaque crop of a photograph (a roof, a slab of ground) for each planned cover."""
+    layers = []
+    for index, (boxes, (c_w, c_h)) in enumerate(plan.covers, start=1):
+        entry, photo = _other_photo(rng, library, sources)
+        box = textured_box(rng, photo, c_w / c_h, share=COVER_SHARE)
+        layers.append(Layer(_cut(photo, box, c_w, c_h), boxes))
+        sources[f"cover {index}"] = entry.file
+    return layers
+
+
+def _cut_views(spec: RealClipSpec, rng: np.random.Generator, library: SourceLibrary,
+               plan: AbsencePlan, drift: np.ndarray, sources: dict[str, str]
+               ) -> dict[int, tuple[np.ndarray, float, np.ndarray]]:
+    """For each frame of a planned cut: another photograph (reduced), its magnification and
+    the source point at the frame's centre; the view drifts as the main one does."""
+    views: dict[int, tuple[np.ndarray, float, np.ndarray]] = {}
+    size = (spec.width, spec.height)
+    for index, (start, stop) in enumerate(plan.cuts, start=1):
+        entry, photo = _other_photo(rng, library, sources)
+        scales, centres = _view_scales(spec, size, (photo.shape[1], photo.shape[0]), drift, rng)
+        reduced, view_scales = _reduced(photo, scales)
+        ratio = view_scales / scales
+        for t in range(start, stop):
+            views[t] = (reduced, float(view_scales[t]), centres[t] / ratio[t])
+        sources[f"cut {index}"] = entry.file
+    return views
+
+
 def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
     """Compose the clip ``spec`` describes from ``library``'s files (deterministic for a given
     spec and split; see the module docstring)."""
@@ -465,6 +518,11 @@ def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
     pan, shake = _camera_offsets(rngs["camera"], clip_spec)
     margin = 3.0 * spec.camera_jitter + 1.0
     boxes = _boxes(_object_path(rngs["path"], clip_spec, sizes, margin) + shake, sizes)
+    plan: AbsencePlan | None = None
+    drift = pan - shake
+    if spec.absences:
+        plan = plan_absences(clip_spec, rngs["absence"], sizes, boxes, shake, margin)
+        boxes, drift = plan.boxes, drift + plan.camera
     distractor = (_distractor(spec, clip_spec, rngs["distractor"], library, look, sizes, boxes,
                               shake, margin, sources) if spec.distractor else None)
     occluder = (_occluder(spec, rngs["occluder"], library, look, sizes, boxes, sources)
@@ -476,7 +534,7 @@ def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
     brng = rngs["background"]
     backgrounds = _backgrounds(spec, brng, library, sources)
     source_size = (backgrounds[0].shape[1], backgrounds[0].shape[0])
-    scales, centres = _view_scales(spec, (width, height), source_size, pan - shake, brng)
+    scales, centres = _view_scales(spec, (width, height), source_size, drift, brng)
     # One reduction serves every frame of a photograph; a video's frames are reduced alike.
     reduced, view_scales = _reduced(backgrounds[0], scales)
     ratio = view_scales / scales
@@ -500,14 +558,23 @@ def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
                                distractor.boxes)
         if ground_gains is not None:
             ground_tint = np.diag(ground_gains)
-    layers = [layer for layer in (distractor, Layer(target_texture, boxes), occluder)
-              if layer is not None]
+    covers: list[Layer] = []
+    elsewhere: dict[int, tuple[np.ndarray, float, np.ndarray]] = {}
+    if plan is not None:
+        covers = _covers(rngs["elsewhere"], library, plan, sources)
+        elsewhere = _cut_views(spec, rngs["elsewhere"], library, plan, drift, sources)
+    target = Layer(target_texture, boxes if plan is None else plan.target_frames())
+    layers = [layer for layer in (distractor, target, occluder, *covers) if layer is not None]
 
     frames: list[np.ndarray] = []
     for t in range(frames_n):
         if len(backgrounds) > 1 and t > 0:
             reduced = _reduced(backgrounds[t], scales)[0]
-        frame = _render_view(reduced, view_scales[t], centres[t] / ratio[t], (width, height))
+        if t in elsewhere:
+            view, scale, centre = elsewhere[t]
+            frame = _render_view(view, scale, centre, (width, height))
+        else:
+            frame = _render_view(reduced, view_scales[t], centres[t] / ratio[t], (width, height))
         if ground_tint is not None:
             frame = cv2.transform(frame, ground_tint)
         paste_layers(frame, layers, t)
@@ -516,13 +583,23 @@ def compose(spec: RealClipSpec, library: SourceLibrary) -> Composition:
             frame = cv2.filter2D(frame, -1, kernel, borderType=cv2.BORDER_REFLECT)
         frames.append(_sensor(spec, rngs["sensor"], frame, gains[t]))
 
-    nowhere = np.zeros(frames_n, dtype=bool)
-    tags = _attributes(clip_spec, boxes, nowhere, nowhere, nowhere)
+    truth, absences = boxes.copy(), ()
+    if plan is None:
+        nowhere = np.zeros(frames_n, dtype=bool)
+        tags = _attributes(clip_spec, boxes, nowhere, nowhere, nowhere)
+    else:
+        hidden, cut = plan.hidden(), plan.cut_frames()
+        outside = ((boxes[:, 0] < 0) | (boxes[:, 1] < 0) | (boxes[:, 0] + boxes[:, 2] > width)
+                   | (boxes[:, 1] + boxes[:, 3] > height))
+        truth = _visible_part(boxes, width, height)
+        truth[hidden | cut] = np.nan
+        tags = _attributes(clip_spec, boxes, hidden, outside & ~cut, plan.excursion, cut)
+        absences = absence_runs(truth, cut, hidden)
     if spec.camera_zoom and CAMERA_MOTION not in tags:
         tags.append(CAMERA_MOTION)
     if spec.darkness > 0:
         tags.append(LOW_ILLUMINATION)
-    clip = Clip(frames=frames, boxes=boxes.copy(), attributes=tags, spec=clip_spec,
+    clip = Clip(frames=frames, boxes=truth, attributes=tags, spec=clip_spec,
                 distractor_boxes=None if distractor is None else distractor.boxes,
-                drawn_boxes=boxes)
+                drawn_boxes=boxes, absences=absences)
     return Composition(clip, sources)
