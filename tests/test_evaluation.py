@@ -365,7 +365,11 @@ def test_mtt_eval_skips_what_it_cannot_read_and_scores_the_rest(small_model_dir:
     assert set(summary["sequences"]) == {"good", "cut"}
     assert set(summary["skipped"]) == {"nogt", "text"}
     assert summary["bad_frames"] == {"cut": 3} and summary["protocol"] == "got10k"
-    assert sorted(p.name for p in (out / "results").iterdir()) == ["cut.txt", "good.txt"]
+    assert sorted(p.name for p in (out / "results").iterdir()) == ["cut.txt", "good.txt",
+                                                                    "presence"]
+    # MT-Track's decision and presence score per frame, beside the boxes.
+    assert sorted(p.name for p in (out / "results" / "presence").iterdir()) == ["cut.txt",
+                                                                                 "good.txt"]
     cut = read_boxes(out / "results" / "cut.txt")
     assert len(cut) == 6 and (cut[3:] == cut[2]).all()
 

@@ -190,17 +190,25 @@ def evaluate(
     )
 
 
+def results_root(folder: str | os.PathLike[str], dataset: Dataset) -> Path:
+    """The folder that holds ``dataset``'s result files: ``folder`` itself, or its ``results/``
+    subfolder (an ``mtt-eval`` output folder) when ``folder`` has no result of the first
+    sequence. A folder that is not there is a one-line InputError."""
+    root = Path(folder)
+    if (root / "results").is_dir() and not (root / f"{dataset.sequences[0].name}.txt").exists():
+        root = root / "results"
+    if not root.is_dir():
+        raise InputError(f"{root}: no such result folder")
+    return root
+
+
 def load_results(folder: str | os.PathLike[str], dataset: Dataset) -> dict[str, np.ndarray]:
     """A pysot-style result folder (``<sequence>.txt`` per sequence) for ``dataset``.
 
     Also accepts the output folder of ``mtt-eval`` (its ``results/`` subfolder is read).
     A missing file is a one-line InputError naming it.
     """
-    root = Path(folder)
-    if (root / "results").is_dir() and not (root / f"{dataset.sequences[0].name}.txt").exists():
-        root = root / "results"
-    if not root.is_dir():
-        raise InputError(f"{root}: no such result folder")
+    root = results_root(folder, dataset)
     out = {}
     for seq in dataset.sequences:
         path = root / f"{seq.name}.txt"

@@ -5,8 +5,11 @@
 keeps every worker busy across settings. Where the tasks run is the backend's business
 (:mod:`.backend`: this machine's processes by default, or a Ray cluster); results go to
 ``<results>/<sequence>.txt`` as each sequence finishes, written here, atomically, whichever
-backend tracked them. A progress bar on stderr counts sequences and frames. A sequence that
-failed on every attempt is left out of the results and listed in :attr:`DatasetRun.skipped`.
+backend tracked them, with the tracker's presence per frame in
+``<results>/presence/<sequence>.txt`` where it reports presence (:mod:`.presence_files`; an
+older file there is removed where it does not). A progress bar on stderr counts sequences and
+frames. A sequence that failed on every attempt is left out of the results and listed in
+:attr:`DatasetRun.skipped`.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from mtt_runtime.errors import InputError
 from .backend import Backend, Task, default_workers
 from .datasets import Dataset
 from .local_backend import LocalBackend
+from .presence_files import presence_file, run_presence, write_presence
 
 # Re-exported: the names callers have always imported from here.
 from .tracking import (  # noqa: F401
@@ -187,7 +191,13 @@ class _RunEvents:
             self.bar.add_frames(delta)
 
     def done(self, task: Task, run: SequenceRun) -> None:
-        write_result(self.folders[task.factory] / f"{run.name}.txt", run.boxes)
+        folder = self.folders[task.factory]
+        write_result(folder / f"{run.name}.txt", run.boxes)
+        presence = run_presence(run)
+        if presence is not None:
+            write_presence(presence_file(folder, run.name), presence)
+        else:  # an earlier tracker's file would be read as this one's
+            presence_file(folder, run.name).unlink(missing_ok=True)
         self.runs[task.factory][run.name] = run
         self._end(task, task.sequence.frames)
 

@@ -8,6 +8,11 @@ A tracker is given as a *factory*: a picklable object whose call returns somethi
 ``init(frame, box)`` and ``update(frame) -> box`` (:class:`SequenceTracker`); the rival OpenCV
 trackers in ``benchmarks/rivals.py`` run through the same code as MT-Track. Factories are built
 where the sequences run (a worker process, a cluster node), so they carry paths, not trackers.
+
+A tracker may also say whether the target is in view: after each ``update`` its ``presence``
+attribute is that frame's (decision, score) (:class:`PresenceReporting`). The run records both
+per frame (frame 0, the init: present, no score); a tracker without the attribute reports
+nothing, and its run's ``present`` and ``presence`` are None.
 """
 
 from __future__ import annotations
@@ -38,6 +43,13 @@ class SequenceTracker(Protocol):
     def update(self, frame: np.ndarray) -> Box: ...
 
 
+class PresenceReporting(SequenceTracker, Protocol):
+    """A tracker that says, after each ``update``, whether the target is in view on that frame
+    and the score that says it (higher: more likely present; NaN: it gives none)."""
+
+    presence: tuple[bool, float]
+
+
 class TrackerFactory(Protocol):
     """Picklable; ``name`` labels results; calling it builds one tracker (once per process)."""
 
@@ -54,14 +66,17 @@ class _MttSequenceTracker:
                                 memory_update=factory.memory_update,
                                 precision=factory.precision, constants=dict(factory.constants))
         self.memory_updates = 0  # of the current sequence: how often the tau rule fired
+        self.presence: tuple[bool, float] = (True, float("nan"))  # of the last update
 
     def init(self, frame: np.ndarray, box: Box) -> None:
         self._tracker.init(frame, box)
         self.memory_updates = 0
+        self.presence = (True, float("nan"))
 
     def update(self, frame: np.ndarray) -> Box:
         result = self._tracker.update(frame)
         self.memory_updates += result.memory_updated
+        self.presence = (bool(result.present), float(result.presence))
         return result.box
 
 
@@ -98,7 +113,9 @@ class SequenceRun:
     """One sequence's result: ``boxes`` (F, 4), ``seconds`` spent in ``update`` calls,
     ``tracked`` frames updated (all but the first), ``bad_frames`` that could not be decoded
     (the previous box is repeated for them), ``memory_updates`` the frames on which MT-Track's
-    tau rule updated its template memory (None for trackers without one)."""
+    tau rule updated its template memory (None for trackers without one), and, from a tracker
+    that reports presence (:class:`PresenceReporting`), ``present`` (F,) its decision per frame
+    and ``presence`` (F,) its score (None from one that does not)."""
 
     name: str
     boxes: np.ndarray
@@ -106,6 +123,8 @@ class SequenceRun:
     tracked: int
     bad_frames: int = 0
     memory_updates: int | None = None
+    present: np.ndarray | None = None
+    presence: np.ndarray | None = None
 
     @property
     def fps(self) -> float | None:
@@ -121,6 +140,9 @@ def track_sequence(
     gt = seq.ground_truth()
     n = len(gt)
     boxes = np.empty((n, 4), dtype=np.float64)
+    present = np.ones(n, dtype=bool)
+    scores = np.full(n, np.nan)
+    reports = False  # whether the tracker said anything of the target's presence
     bad: set[int] = set()
 
     def skipped(index: int, reason: str) -> None:
@@ -145,11 +167,17 @@ def track_sequence(
                 boxes[: frame.index + 1] = init
             else:
                 boxes[last + 1 : frame.index] = boxes[last]  # undecodable frames in between
+                present[last + 1 : frame.index] = present[last]
+                scores[last + 1 : frame.index] = scores[last]
                 start = time.perf_counter()
                 box = tracker.update(frame.image)
                 seconds += time.perf_counter() - start
                 tracked += 1
                 boxes[frame.index] = box
+                said = getattr(tracker, "presence", None)
+                if said is not None:
+                    reports = True
+                    present[frame.index], scores[frame.index] = bool(said[0]), float(said[1])
             last = frame.index
             unreported += 1
             if report is not None and unreported >= REPORT_EVERY:
@@ -157,8 +185,10 @@ def track_sequence(
                 unreported = 0
     if last < n - 1:  # the source ended early (truncated video): hold the last box
         boxes[last + 1 :] = boxes[last]
+        present[last + 1 :], scores[last + 1 :] = present[last], scores[last]
         bad.update(range(last + 1, n))
     if report is not None:
         report((seq.name, unreported + max(n - 1 - last, 0)))
     return SequenceRun(seq.name, boxes, seconds, tracked, len({i for i in bad if i < n}),
-                       getattr(tracker, "memory_updates", None))
+                       getattr(tracker, "memory_updates", None),
+                       present if reports else None, scores if reports else None)
