@@ -11,7 +11,10 @@ only. Both wheels install the same ``cv2`` package, so they must not share an en
 contrib trackers run in a separate venv (``make bench-env`` -> ``.venv-bench``, which holds the
 runtime with contrib instead of the plain wheel). A tracker whose OpenCV lacks it is listed as not
 run, with the reason. When an OpenCV tracker reports a lost target, its previous box is kept
-(what an application using it would draw); OPE has no re-initialisation.
+(what an application using it would draw); OPE has no re-initialisation. Its ``ok`` is its
+presence decision, with a score of 1 (found) or 0 (lost), so on a dataset that marks absent
+frames the long-term figures (:mod:`mtt_runtime.evaluation.longterm`) compare it with
+MT-Track's decision and presence score.
 
     python -m benchmarks.rivals --suite uav --model MODEL_DIR [--out benchmarks/results]
     python -m benchmarks.rivals DATASET_DIR --model MODEL_DIR --trackers MT-Track,CSRT
@@ -21,9 +24,10 @@ run, with the reason. When an OpenCV tracker reports a lost target, its previous
 pysot result folder): its results are scored here by the same code and its FPS is read from the
 folder's summary.json, so ``make eval`` tracks with MT-Track once, in ``mtt-eval``.
 
-Writes OUT/rivals.md (the table), OUT/rivals.json, OUT/rivals_success.png and
-OUT/rivals_precision.png; the per-sequence result files go to --work (default
-``eval_out/rivals/<tracker>/``), not to the repository.
+Writes OUT/rivals.md (the table; on a dataset with absent frames, the long-term tables after
+it), OUT/rivals.json (with each tracker's ``"longterm"`` there), OUT/rivals_success.png and
+OUT/rivals_precision.png; the per-sequence result files (and presence files) go to --work
+(default ``eval_out/rivals/<tracker>/``), not to the repository.
 """
 
 from __future__ import annotations
@@ -42,6 +46,13 @@ import numpy as np
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.errors import MttError
 from mtt_runtime.evaluation.cli import parse_compare
+from mtt_runtime.evaluation.longterm import (
+    LongTermEvaluation,
+    evaluate_longterm,
+    has_absences,
+    longterm_markdown,
+    longterm_title,
+)
 from mtt_runtime.evaluation.ope import (
     TrackerEvaluation,
     evaluate,
@@ -50,6 +61,7 @@ from mtt_runtime.evaluation.ope import (
     markdown_table,
     results_fps,
 )
+from mtt_runtime.evaluation.presence_files import ReportedPresence, load_presence, presences_of
 from mtt_runtime.evaluation.runner import MttFactory, default_workers, run_dataset
 
 from .harness_cli import (
@@ -95,6 +107,8 @@ class _OpenCvSequenceTracker:
         self._create = create
         self._tracker: Any = None
         self._last = (0.0, 0.0, 1.0, 1.0)
+        # The last update's (decision, score): OpenCV's ok, as 1 or 0.
+        self.presence: tuple[bool, float] = (True, float("nan"))
 
     def init(self, frame: np.ndarray, box: tuple[float, float, float, float]) -> None:
         # A fresh instance per sequence: OpenCV trackers cannot be re-initialised reliably.
@@ -109,6 +123,7 @@ class _OpenCvSequenceTracker:
         ok, rect = self._tracker.update(frame)
         if ok:
             self._last = tuple(float(v) for v in rect)  # type: ignore[assignment]
+        self.presence = (bool(ok), 1.0 if ok else 0.0)
         return self._last
 
 
@@ -142,13 +157,16 @@ def _opencv_build() -> str:
 
 
 def rivals_markdown(
-    evaluations: list[TrackerEvaluation], not_run: dict[str, str], title: str, notes: list[str]
+    evaluations: list[TrackerEvaluation], not_run: dict[str, str], title: str, notes: list[str],
+    longterm: list[LongTermEvaluation] | None = None, longterm_title: str = "",
 ) -> str:
     table = markdown_table(evaluations, title)
     lines = [table.rstrip("\n"), ""]
     for name, reason in not_run.items():
         lines.append(f"- {name}: not run: {reason}")
     lines += [f"- {note}" for note in notes]
+    if longterm:
+        lines += ["", longterm_markdown(longterm, longterm_title).rstrip("\n")]
     return "\n".join(lines) + "\n"
 
 
@@ -166,7 +184,8 @@ def _run(args: argparse.Namespace) -> int:
     dataset = dataset_from_args(args)
     ran = [parse_compare(text) for text in args.ran]
     # Read before tracking, so a wrong folder costs no tracking time.
-    done = [(name, load_results(folder, dataset), results_fps(folder)) for name, folder in ran]
+    done = [(name, load_results(folder, dataset), results_fps(folder),
+             load_presence(folder, dataset)) for name, folder in ran]
     names = [n.strip() for n in args.trackers.split(",") if n.strip()]
     names = [n for n in names if n not in {name for name, _ in ran}]
     not_run = {n: why for n in names if (why := availability(n))}
@@ -175,8 +194,11 @@ def _run(args: argparse.Namespace) -> int:
     workers = min(args.workers or default_workers(), len(dataset))  # until a run says
 
     evaluations: list[TrackerEvaluation] = [
-        evaluate(name, dataset, predictions, fps=fps) for name, predictions, fps in done
+        evaluate(name, dataset, predictions, fps=fps) for name, predictions, fps, _ in done
     ]
+    # Each tracker's boxes and presence, for the long-term figures.
+    tracks: dict[str, tuple[dict[str, np.ndarray], dict[str, ReportedPresence]]] = {
+        name: (predictions, presences) for name, predictions, _, presences in done}
     for name in names:
         if name in not_run:
             print(f"{PROG}: {name} not run: {not_run[name]}", file=sys.stderr)
@@ -190,7 +212,9 @@ def _run(args: argparse.Namespace) -> int:
         workers = runs.workers
         seconds = sum(r.seconds for r in runs.values())
         fps = sum(r.tracked for r in runs.values()) / seconds if seconds > 0 else None
-        evaluation = evaluate(name, dataset, {n: r.boxes for n, r in runs.items()}, fps=fps)
+        boxes = {n: r.boxes for n, r in runs.items()}
+        evaluation = evaluate(name, dataset, boxes, fps=fps)
+        tracks[name] = (boxes, presences_of(runs))
         evaluations.append(evaluation)
         (args.work / name / "summary.json").write_text(
             json.dumps(evaluation.to_json(), indent=1, allow_nan=False) + "\n", "utf-8"
@@ -199,6 +223,8 @@ def _run(args: argparse.Namespace) -> int:
         raise MttError("no tracker could run here")
     # MT-Track first: the plots draw the first tracker as "ours" (red, thick).
     evaluations.sort(key=lambda e: e.tracker != MTT)
+    longterm = ([evaluate_longterm(e.tracker, dataset, *tracks[e.tracker]) for e in evaluations]
+                if has_absences(dataset) else [])
 
     frames = sum(s.frames for s in dataset.sequences)
     cpu = platform.processor() or platform.machine()
@@ -212,8 +238,9 @@ def _run(args: argparse.Namespace) -> int:
                      "weights, weights/demo.pt; see weights/README.md).")
     args.out.mkdir(parents=True, exist_ok=True)
     title = f"MT-Track and its rivals on {dataset.name}"
-    (args.out / "rivals.md").write_text(rivals_markdown(evaluations, not_run, title, notes),
-                                        "utf-8")
+    lt_title = longterm_title(dataset.name, len(dataset), longterm[0]) if longterm else ""
+    (args.out / "rivals.md").write_text(
+        rivals_markdown(evaluations, not_run, title, notes, longterm, lt_title), "utf-8")
     document = {
         "dataset": dataset.name,
         "sequences": len(dataset),
@@ -228,6 +255,8 @@ def _run(args: argparse.Namespace) -> int:
     for entry in document["trackers"].values():
         for key, value in entry.items():
             entry[key] = json_number(value) if isinstance(value, float) or value is None else value
+    for figures in longterm:
+        document["trackers"][figures.tracker]["longterm"] = figures.to_json()
     (args.out / "rivals.json").write_text(json.dumps(document, indent=1, allow_nan=False) + "\n",
                                           "utf-8")
     from mtt_runtime.evaluation.plots import missing_hint, save_ope_plots

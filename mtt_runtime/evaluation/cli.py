@@ -5,12 +5,18 @@
     mtt-eval --suite uav-val --sweep --constant lr=0.05,0.08 [--model A --model B]
 
 Writes into OUT: ``results/<sequence>.txt`` (pysot layout, one x,y,w,h line a frame),
-``summary.json`` (``{"overall": {"precision", "norm_precision", "success_auc", ...},
-"sequences": {NAME: {...}}, "attributes": {...}, "compared": {...}, "protocol": ...,
-"skipped": {NAME: reason}, ...}``), ``table.md`` (the trackers side by side, overall and per
-attribute) and, with matplotlib, ``success.png``, ``precision.png`` and ``norm_precision.png``;
-the last four as one set, all or none. Everything the user controls is checked before the first
-frame is tracked; a sequence that cannot be read is skipped (with its reason), not fatal.
+``results/presence/<sequence>.txt`` (MT-Track's decision and presence score per frame,
+:mod:`.presence_files`), ``summary.json`` (``{"overall": {"precision", "norm_precision",
+"success_auc", ...}, "sequences": {NAME: {...}}, "attributes": {...}, "compared": {...},
+"protocol": ..., "skipped": {NAME: reason}, ...}``), ``table.md`` (the trackers side by side,
+overall and per attribute) and, with matplotlib, ``success.png``, ``precision.png`` and
+``norm_precision.png``; the last four as one set, all or none. On a dataset whose ground truth
+marks absent frames (NaN rows: the long-term suites, UAV123's), table.md adds the long-term
+figures (:mod:`.longterm`: F-score, tracking precision and recall, absence detection,
+re-acquisition after each return) and each tracker's summary entry their ``"longterm"``; a
+--compare folder's presence files are read where it has them (none: always present).
+Everything the user controls is checked before the first frame is tracked; a sequence that
+cannot be read is skipped (with its reason), not fatal.
 With ``--sweep``: ``OUT/<setting>/results/`` per setting and one table, ``sweep.md`` and
 ``sweep.json`` (:mod:`.sweep`).
 """
@@ -40,7 +46,15 @@ from mtt_runtime.manifest import MANIFEST_NAME
 from .backend import Backend
 from .backend_factory import BACKENDS, make_backend
 from .datasets import LAYOUT_ALIASES, LAYOUTS, Dataset, load_dataset
+from .longterm import (
+    LongTermEvaluation,
+    evaluate_longterm,
+    has_absences,
+    longterm_markdown,
+    longterm_title,
+)
 from .ope import TrackerEvaluation, evaluate, load_results, markdown_table, results_fps
+from .presence_files import ReportedPresence, load_presence
 from .runner import DatasetRun, MttFactory, memory_update_rate, run_dataset, run_fps
 from .scoring import PROTOCOLS
 from .suite import ensure_suite, suite_names
@@ -83,9 +97,12 @@ def write_outputs(
     extra: dict[str, Any],
     plots: bool,
     prefix: str = "",
+    longterm: Sequence[LongTermEvaluation] = (),
 ) -> list[Path]:
     """summary.json, table.md and the plots for ``evaluations`` (the first is the primary),
-    written together: a failure (a full disk) leaves the previous set whole."""
+    written together: a failure (a full disk) leaves the previous set whole. ``longterm``: the
+    trackers' long-term figures, which table.md adds (their JSON is each evaluation's
+    ``extra["longterm"]``)."""
     primary, others = evaluations[0], evaluations[1:]
     document = {
         **primary.to_json(),
@@ -101,6 +118,9 @@ def write_outputs(
     shown = "" if protocol == PROTOCOLS[0] else f", {protocol} protocol"
     table = markdown_table(evaluations,
                            f"OPE on {dataset.name} ({len(dataset)} sequences{shown})")
+    if longterm:
+        table += "\n" + longterm_markdown(
+            longterm, longterm_title(dataset.name, len(dataset), longterm[0]))
     files: list[tuple[Path, str | bytes]] = [(out / f"{prefix}summary.json", json_text(document)),
                                              (out / f"{prefix}table.md", table)]
     if plots:
@@ -229,6 +249,7 @@ def eval_main(
         return
 
     evaluations: list[TrackerEvaluation] = []
+    scored: list[tuple[dict[str, np.ndarray], dict[str, ReportedPresence]]] = []
     extra: dict[str, Any] = {"protocol": protocol}
     if model_dirs:
         factory = MttFactory(str(model_dirs[0]), name=tracker_name,
@@ -238,11 +259,21 @@ def eval_main(
                                                 protocol)
         extra.update(tracked)
         evaluations.append(ours)
-        extra.update(tracked)
-    for name, predictions, fps in others:
+        # From the files as written, as the OPE scores are.
+        scored.append((load_results(out / "results", dataset),
+                       load_presence(out / "results", dataset)))
+    for name, predictions, fps, presences in others:
         evaluations.append(evaluate(name, dataset, predictions, fps=fps, protocol=protocol))
+        scored.append((predictions, presences))
+    longterm = []
+    if has_absences(dataset):
+        for evaluation, (predictions, presences) in zip(evaluations, scored, strict=True):
+            figures = evaluate_longterm(evaluation.tracker, dataset, predictions, presences)
+            evaluation.extra["longterm"] = figures.to_json()
+            longterm.append(figures)
 
-    written = write_outputs(out, dataset, evaluations, extra, plots=not no_plots)
+    written = write_outputs(out, dataset, evaluations, extra, plots=not no_plots,
+                            longterm=longterm)
     click.echo((out / "table.md").read_text(encoding="utf-8"), nl=False)
     for path in written:
         click.echo(f"{PROG}: wrote {path}", err=True)
@@ -272,16 +303,18 @@ def _open_dataset(dataset_dir: Path | None, suite: str | None, cache: Path | Non
     return dataset
 
 
-def _read_compared(compare: tuple[str, ...], dataset: Dataset,
-                   names_seen: set[str]) -> list[tuple[str, dict[str, np.ndarray], float | None]]:
-    """Every --compare folder's results, read and checked against the dataset."""
+def _read_compared(compare: tuple[str, ...], dataset: Dataset, names_seen: set[str]
+                   ) -> list[tuple[str, dict[str, np.ndarray], float | None,
+                                   dict[str, ReportedPresence]]]:
+    """Every --compare folder's results and presence, read and checked against the dataset."""
     others = []
     for text in compare:
         name, folder = parse_compare(text)
         if name in names_seen:
             raise InputError(f"--compare {text}: tracker name {name!r} used twice (use NAME=DIR)")
         names_seen.add(name)
-        others.append((name, load_results(folder, dataset), results_fps(folder)))
+        others.append((name, load_results(folder, dataset), results_fps(folder),
+                       load_presence(folder, dataset)))
     return others
 
 
