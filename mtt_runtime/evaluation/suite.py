@@ -23,10 +23,22 @@ Suites:
     the size of ``uav``, where one sequence kept or lost moves the AUC by about 0.017 instead
     of 0.05. ``make eval`` runs both benchmarks. Seeds 300101-320112 are not used: a
     benchmark's seeds must never have informed a choice of the tracker's.
+``uav-lt``
+    Long-term tracking, the target going away and coming back: 16 sequences of 300 to 540
+    frames at 640x360 (6510 frames), each with one to three absences of 12 to 290 frames: the
+    target leaves the view, is hidden whole under a cover, or the camera cuts to other ground
+    and back, the target coming back at another place (:class:`~mtt_runtime.synthetic.clips.
+    Absence`). In 10 of them a look-alike stays in view while the target is away, so a
+    re-detection can take the wrong object. Seeds 700101-700116: neither training's nor any
+    other suite's. The absences are listed in each sequence's ``absences.txt`` and scored by
+    :mod:`.longterm` beside OPE.
+``uav-lt-val``
+    The same 16 conditions on seeds 710101-710116, for choosing a presence rule or
+    re-detection and their thresholds without looking at ``uav-lt``.
 ``tiny``
     Two sequences of 5 frames at 160x120, for tests and smoke runs (one leaves the view, so its
     ground truth has NaN rows).
-``real-val``, ``real``
+``real-val``, ``real``, ``real-lt-val``, ``real-lt``
     Real imagery (photographs, real video, photographed cutouts) from the files ``make data``
     fetches, each suite drawing only from its own held-out split of source files:
     :mod:`mtt_runtime.realdata.suites`.
@@ -44,9 +56,18 @@ from pathlib import Path
 from mtt_runtime.errors import InputError
 from mtt_runtime.realdata.suites import REAL_SUITES, ensure_real_suite
 from mtt_runtime.synthetic import clips as synthetic
-from mtt_runtime.synthetic.clips import ClipSpec, generate_clip, write_otb_sequence
+from mtt_runtime.synthetic.clips import (
+    CUT_AWAY,
+    HIDDEN,
+    LEAVES_VIEW,
+    Absence,
+    ClipSpec,
+    generate_clip,
+    write_otb_sequence,
+)
 
 from .datasets import ATTRIBUTES_FILE
+from .longterm import write_absences
 from .suite_cache import default_cache_dir, render_cached
 
 
@@ -114,6 +135,55 @@ TEST_SEED_OFFSETS = {"t1": 400_000, "t2": 410_000, "t3": 420_000}
 SUITES["uav-test"] = _reseeded(TEST_SEED_OFFSETS)
 
 
+def _away(*plan: tuple[str, int, int]) -> tuple[Absence, ...]:
+    return tuple(Absence(kind, start, frames) for kind, start, frames in plan)
+
+
+# The long-term conditions: name, frames, what differs from uav's 40x24 car on a smooth path,
+# and the absences (kind, first frame away, frames away). Each absence lasts 12 to 290 frames,
+# ends at least 50 frames before the next begins and 30 before the clip ends, so that every
+# return has 30 frames in which to be re-acquired.
+LONG_TERM_CONDITIONS: tuple[tuple[str, int, dict[str, object], tuple[Absence, ...]], ...] = (
+    ("exit_short", 300, {}, _away((LEAVES_VIEW, 60, 14), (LEAVES_VIEW, 180, 40))),
+    ("exit_long", 450, {}, _away((LEAVES_VIEW, 80, 260))),
+    ("exit_lookalike", 360, {"distractor": True},
+     _away((LEAVES_VIEW, 100, 90), (LEAVES_VIEW, 260, 25))),
+    ("cover_short", 300, {}, _away((HIDDEN, 50, 12), (HIDDEN, 170, 35))),
+    ("cover_long", 420, {}, _away((HIDDEN, 90, 220))),
+    ("cover_lookalike", 360, {"distractor": True}, _away((HIDDEN, 120, 70), (HIDDEN, 260, 20))),
+    ("cut_short", 300, {}, _away((CUT_AWAY, 90, 15), (CUT_AWAY, 200, 30))),
+    ("cut_long", 480, {}, _away((CUT_AWAY, 100, 290))),
+    ("cut_lookalike", 360, {"distractor": True}, _away((CUT_AWAY, 110, 120))),
+    ("cuts_lookalike", 420, {"distractor": True},
+     _away((CUT_AWAY, 80, 40), (CUT_AWAY, 250, 100))),
+    ("mixed", 540, {}, _away((LEAVES_VIEW, 60, 30), (HIDDEN, 190, 50), (CUT_AWAY, 330, 120))),
+    ("mixed_lookalike", 540, {"distractor": True},
+     _away((CUT_AWAY, 70, 60), (LEAVES_VIEW, 210, 45), (HIDDEN, 360, 80))),
+    ("small_lookalike", 420, {"target_size": (16, 12), "distractor": True, "camera_jitter": 1.0},
+     _away((LEAVES_VIEW, 90, 50), (CUT_AWAY, 250, 70))),
+    ("pan_lookalike", 420, {"camera_pan": 200.0, "camera_jitter": 1.5, "distractor": True},
+     _away((HIDDEN, 80, 45), (CUT_AWAY, 230, 110))),
+    ("fast_lookalike", 360, {"motion": "fast", "distractor": True},
+     _away((LEAVES_VIEW, 100, 35), (CUT_AWAY, 220, 60))),
+    ("dusk_lookalike", 480, {"illumination_change": 0.5, "distractor": True},
+     _away((CUT_AWAY, 60, 170), (LEAVES_VIEW, 300, 100))),
+)
+
+
+def _long_term(tag: str, offset: int) -> tuple[SuiteSequence, ...]:
+    """The long-term conditions once, condition i on seed offset + 101 + i."""
+    return tuple(
+        _uav(f"{name}_{tag}", offset + 101 + index, frames=frames, absences=absences, **changes)
+        for index, (name, frames, changes, absences) in enumerate(LONG_TERM_CONDITIONS)
+    )
+
+
+# Seeds 700101-700116 (the benchmark) and 710101-710116 (its validation): outside training's,
+# every other suite's and each other's.
+SUITES["uav-lt"] = _long_term("t1", 700_000)
+SUITES["uav-lt-val"] = _long_term("a", 710_000)
+
+
 def suite_names() -> list[str]:
     """The generated suites and the real-imagery ones (``real-val``, ``real``)."""
     return sorted([*SUITES, *REAL_SUITES])
@@ -135,10 +205,13 @@ def suite_digest(entries: tuple[SuiteSequence, ...]) -> str:
 
 
 def write_sequence(entry: SuiteSequence, folder: Path) -> Path:
-    """Render one suite sequence into ``folder`` (OTB layout plus attributes.txt)."""
+    """Render one suite sequence into ``folder`` (OTB layout plus attributes.txt, and
+    absences.txt where the spec plans absences)."""
     clip = generate_clip(entry.spec)
     root = write_otb_sequence(clip, folder, overwrite=True)
     (root / ATTRIBUTES_FILE).write_text("".join(f"{a}\n" for a in clip.attributes), "utf-8")
+    if clip.absences:
+        write_absences(root, clip.absences)
     return root
 
 

@@ -1,5 +1,5 @@
 """The real-imagery suites: ``real-val`` and ``real-val-96`` (for choosing), ``real`` (the
-benchmark) and ``real-96``.
+benchmark) and ``real-96``; for long-term tracking ``real-lt-val`` and ``real-lt``.
 
 ``real`` and ``real-val`` are 16 conditions twice over (32 sequences, 80 to 150 frames),
 ``real-val-96`` and ``real-96`` the same conditions six times over (``real-val``'s and
@@ -11,6 +11,14 @@ from a panning UAV camera, crop targets, zoom in and out, scale and aspect chang
 with blur, pan and shake, look-alike stamps and look-alike crops, a cutout passing in front,
 night, real video as the ground, large targets filling a third of a 176x144 frame, and several
 at once.
+
+``real-lt`` (from the test split) and ``real-lt-val`` (from the val split) are 16 long-term
+conditions once each (300 to 540 frames, 6390 frames in all, seeds 800101-800116 and
+810101-810116): the target goes away and comes back one to three times, for 12 to 290 frames,
+by leaving the view, by an opaque cover cut from another photograph passing over it, or by a
+camera cut to another photograph and back, the target coming back at another place; in 10 of
+them a look-alike (a stamp of the same kind, or another crop of the target's photograph) stays
+in view while it is away. Each sequence's ``absences.txt`` names its absences.
 
 Rendered on demand into ``$MTT_HOME/suites/<name>-<digest>`` in the OTB layout (plus
 ``attributes.txt`` and ``sources.txt``, the data files each sequence shows). The digest covers
@@ -29,9 +37,10 @@ from pathlib import Path
 
 from mtt_runtime.errors import InputError
 from mtt_runtime.evaluation.datasets import ATTRIBUTES_FILE
+from mtt_runtime.evaluation.longterm import write_absences
 from mtt_runtime.evaluation.suite_cache import default_cache_dir, render_cached
 from mtt_runtime.synthetic import clips as synthetic
-from mtt_runtime.synthetic.clips import write_otb_sequence
+from mtt_runtime.synthetic.clips import CUT_AWAY, HIDDEN, LEAVES_VIEW, Absence, write_otb_sequence
 
 from . import compose as compose_module
 from . import library as library_module
@@ -91,6 +100,53 @@ def _suite(offsets: dict[str, int]) -> tuple[RealSuiteSequence, ...]:
     )
 
 
+def _away(*plan: tuple[str, int, int]) -> tuple[Absence, ...]:
+    return tuple(Absence(kind, start, frames) for kind, start, frames in plan)
+
+
+# The long-term conditions: name, frames, what differs from the base view, and the absences
+# (kind, first frame away, frames away): 12 to 290 frames each, at least 50 frames apart and
+# 30 before the clip's end, so that every return has 30 frames in which to be re-acquired.
+LONG_TERM_CONDITIONS: tuple[tuple[str, int, dict[str, object], tuple[Absence, ...]], ...] = (
+    ("stamp_exit", 300, {}, _away((LEAVES_VIEW, 60, 14), (LEAVES_VIEW, 180, 40))),
+    ("crop_exit_long", 450, {"target": "crop", "target_side": 36.0},
+     _away((LEAVES_VIEW, 80, 260))),
+    ("lookalike_stamp_exit", 360, {"distractor": True},
+     _away((LEAVES_VIEW, 100, 90), (LEAVES_VIEW, 260, 25))),
+    ("stamp_cover", 300, {}, _away((HIDDEN, 50, 12), (HIDDEN, 170, 35))),
+    ("crop_cover_long", 420, {"target": "crop", "target_side": 36.0}, _away((HIDDEN, 90, 220))),
+    ("lookalike_crop_cover", 360, {"target": "crop", "target_side": 30.0, "distractor": True},
+     _away((HIDDEN, 120, 70), (HIDDEN, 260, 20))),
+    ("stamp_cut", 300, {}, _away((CUT_AWAY, 90, 15), (CUT_AWAY, 200, 30))),
+    ("stamp_cut_long", 480, {}, _away((CUT_AWAY, 100, 290))),
+    ("lookalike_stamp_cut", 360, {"distractor": True}, _away((CUT_AWAY, 110, 120))),
+    ("lookalike_crop_cuts", 420, {"target": "crop", "target_side": 30.0, "distractor": True},
+     _away((CUT_AWAY, 80, 40), (CUT_AWAY, 250, 100))),
+    ("video_mixed", 420, {"background": "video", "target_side": 24.0},
+     _away((LEAVES_VIEW, 60, 30), (HIDDEN, 170, 50), (CUT_AWAY, 290, 80))),
+    ("lookalike_mixed", 540, {"distractor": True},
+     _away((CUT_AWAY, 70, 60), (LEAVES_VIEW, 210, 45), (HIDDEN, 360, 80))),
+    ("small_lookalike", 420, {"target_side": 14.0, "distractor": True, "camera_pan": 180.0,
+                              "camera_jitter": 1.0},
+     _away((LEAVES_VIEW, 90, 50), (CUT_AWAY, 250, 70))),
+    ("pan_lookalike", 420, {"camera_pan": 200.0, "camera_jitter": 1.5, "distractor": True},
+     _away((HIDDEN, 80, 45), (CUT_AWAY, 230, 110))),
+    ("fast_lookalike", 360, {"motion": "fast", "motion_blur": 3.0, "distractor": True},
+     _away((LEAVES_VIEW, 100, 35), (CUT_AWAY, 220, 60))),
+    ("night_lookalike", 480, {"darkness": 0.6, "distractor": True},
+     _away((CUT_AWAY, 60, 170), (LEAVES_VIEW, 300, 100))),
+)
+
+
+def _long_term(tag: str, offset: int) -> tuple[RealSuiteSequence, ...]:
+    """The long-term conditions once, condition i on seed offset + 101 + i."""
+    return tuple(
+        RealSuiteSequence(f"{name}_{tag}", _base(offset + 101 + index, frames,
+                                                 absences=absences, **changes))
+        for index, (name, frames, changes, absences) in enumerate(LONG_TERM_CONDITIONS)
+    )
+
+
 # suite name -> (the split it draws from, its sequences)
 REAL_SUITES: dict[str, tuple[str, tuple[RealSuiteSequence, ...]]] = {
     "real-val": (VAL, _suite({"a": 500_000, "b": 510_000})),
@@ -102,6 +158,9 @@ REAL_SUITES: dict[str, tuple[str, tuple[RealSuiteSequence, ...]]] = {
     # real's 32 plus four more draws of each condition, from the test split.
     "real-96": (TEST, _suite({"t1": 600_000, "t2": 610_000, "t3": 620_000, "t4": 630_000,
                               "t5": 640_000, "t6": 650_000})),
+    # Long-term: the benchmark from the test split, its validation from the val split.
+    "real-lt": (TEST, _long_term("t1", 800_000)),
+    "real-lt-val": (VAL, _long_term("a", 810_000)),
 }
 
 
@@ -119,9 +178,12 @@ def real_suite_digest(name: str, library: SourceLibrary) -> str:
 
 
 def write_real_sequence(entry: RealSuiteSequence, library: SourceLibrary, folder: Path) -> Path:
-    """Compose one sequence into ``folder``: OTB layout, attributes.txt and sources.txt."""
+    """Compose one sequence into ``folder``: OTB layout, attributes.txt and sources.txt (and
+    absences.txt where the spec plans absences)."""
     composition = compose(entry.spec, library)
     root = write_otb_sequence(composition.clip, folder, overwrite=True)
+    if composition.clip.absences:
+        write_absences(root, composition.clip.absences)
     tags = composition.clip.attributes
     (root / ATTRIBUTES_FILE).write_text("".join(f"{a}\n" for a in tags), "utf-8")
     (root / SOURCES_FILE).write_text(
