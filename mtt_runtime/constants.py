@@ -134,13 +134,14 @@ class TrackingConstants:
     presence: int = _const(0, "1: each target is declared lost after weak frames, and searched "
                               "for over the frame until a strong candidate holds", low=0,
                            high=1, tunable=True, optional=True)
-    lost_below: float = _const(0.9, "a frame is weak where the running confidence is below "
-                                    "this (under presence)", low=0, tunable=True,
-                               optional=True)
+    lost_below: float = _const(0.85, "a frame is weak where the running confidence is below "
+                                     "this share of the target's usual one (under presence)",
+                               low=0, tunable=True, optional=True)
     lost_frames: int = _const(3, "this many weak frames in a row lose the target (under "
                                  "presence)", tunable=True, optional=True, **_POSITIVE)
-    found_above: float = _const(1.1, "a search candidate at least this confident counts "
-                                     "(under presence)", low=0, tunable=True, optional=True)
+    found_above: float = _const(0.9, "a search candidate at least this share of the target's "
+                                     "usual confidence counts (under presence)", low=0,
+                                tunable=True, optional=True)
     found_frames: int = _const(2, "this many frames in a row with a counted candidate find the "
                                   "target again (under presence)", tunable=True, optional=True,
                                **_POSITIVE)

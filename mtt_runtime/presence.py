@@ -1,12 +1,15 @@
 """Whether the target is in view: the presence rule, with hysteresis both ways.
 
-Under ``presence: 1`` each target carries a :class:`Presence`. While it is held, its presence
-score is a running mean of the network's confidence (``SCORE_RATE`` of each frame); after
-``lost_frames`` frames in a row with the score below ``lost_below`` the target is lost, so
-one weak frame (a blur, a partial occlusion) never drops it. While lost the tracker searches
-for it (``redetect``); a candidate whose confidence is at least ``found_above`` on
-``found_frames`` frames in a row, each near the last one, is the target found again. The
-score reported while lost is the best candidate's confidence.
+Under ``presence: 1`` each target carries a :class:`Presence`. The network's confidence has a
+level of its own for each target (a textured car scores higher than a grey blob), so the rule
+reads it against the target's usual confidence: ``reference``, a slow running mean over the
+frames it was held well. While held, the presence score is a fast running mean of the
+confidence (``SCORE_RATE`` of each frame) over that reference; after ``lost_frames`` frames in a
+row with the score below ``lost_below`` the target is lost, so one weak frame (a blur, a
+partial occlusion) never drops it. While lost the tracker searches for it (``redetect``); a
+candidate whose confidence is at least ``found_above`` of the reference on ``found_frames``
+frames in a row, each near the last one, is the target found again. The score reported while
+lost is the best candidate's confidence over the reference.
 
 The rule's constants are tracking constants (``constants.py``), so a model's manifest carries
 them and ``mtt-export --constant`` sets them.
@@ -27,6 +30,9 @@ __all__ = ["SCORE_RATE", "Presence", "held", "lost_update", "held_update"]
 
 # Each frame's confidence weighs this much in the running score: two or three frames decide.
 SCORE_RATE = 0.5
+# ... and this much in the reference, on frames held well: it follows a target's slow changes
+# (light, scale) but not a few frames' trouble.
+REFERENCE_RATE = 0.05
 # A candidate counts as the same one as last frame's within this many of the target's sizes
 # (the square root of its area): a target moves less than that in a frame.
 CANDIDATE_REACH = 1.0
@@ -37,7 +43,10 @@ class Presence:
     """One target's presence: what the rule decided and what it counts."""
 
     present: bool
-    score: float  # the running score while held; the best candidate's confidence while lost
+    # The running score while held, the best candidate's confidence while lost, each over the
+    # reference (1 is the target's usual confidence).
+    score: float
+    reference: float  # the target's usual confidence (0: none measured yet)
     weak: int = 0  # frames in a row with the score below lost_below (while held)
     found: int = 0  # frames in a row with a candidate above found_above (while lost)
     # Where the target was last held (centre, size, frame pixels): the box reported while it
@@ -52,6 +61,7 @@ class Presence:
     def arrays(self) -> dict[str, np.ndarray]:
         """Its snapshot form: named arrays, those not measured left out."""
         out = {"present": np.array(self.present), "score": np.array(self.score),
+               "reference": np.array(self.reference),
                "weak": np.array(self.weak), "found": np.array(self.found),
                "lost_for": np.array(self.lost_for), "sweep": np.array(self.sweep)}
         for name in ("last_center", "last_size", "candidate"):
@@ -65,15 +75,19 @@ class Presence:
         """The presence whose ``arrays`` these are; ValueError for any that it cannot be."""
         counts, pairs = ("weak", "found", "lost_for", "sweep"), ("last_center", "last_size",
                                                                  "candidate")
-        unknown = sorted(set(arrays) - {"present", "score", *counts, *pairs})
-        missing = [k for k in ("present", "score", *counts) if k not in arrays]
+        unknown = sorted(set(arrays) - {"present", "score", "reference", *counts, *pairs})
+        missing = [k for k in ("present", "score", "reference", *counts) if k not in arrays]
         if unknown or missing:
             raise ValueError(f"missing {missing or 'nothing'}, unexpected {unknown or 'nothing'}")
         present, score = arrays["present"], arrays["score"]
         if present.shape != () or present.dtype != np.bool_:
             raise ValueError(f"present {present!r} is not a flag")
-        if score.shape != () or score.dtype.kind != "f" or not np.isfinite(score):
-            raise ValueError(f"score {score!r} is not a finite number")
+        for name in ("score", "reference"):
+            value = arrays[name]
+            if value.shape != () or value.dtype.kind != "f" or not np.isfinite(value):
+                raise ValueError(f"{name} {value!r} is not a finite number")
+        if float(arrays["reference"]) < 0.0:
+            raise ValueError(f"reference {arrays['reference']!r} is negative")
         for name in counts:
             value = arrays[name]
             if value.shape != () or value.dtype.kind not in "iu" or int(value) < 0:
@@ -83,32 +97,37 @@ class Presence:
                 check_pixel_pair(name, arrays[name])
         if not bool(present) and ("last_center" not in arrays or "last_size" not in arrays):
             raise ValueError("a lost target without the box it was last held at")
-        return cls(bool(present), float(score), *(int(arrays[k]) for k in ("weak", "found")),
+        return cls(bool(present), float(score), float(arrays["reference"]),
+                   *(int(arrays[k]) for k in ("weak", "found")),
                    *(arrays.get(k) for k in pairs), int(arrays["lost_for"]),
                    int(arrays["sweep"]))
 
 
-def held(score: float) -> Presence:
-    """A target just started: present, its score its first confidence."""
-    return Presence(True, float(score))
+def held() -> Presence:
+    """A target just started: present, its reference set by its first frames."""
+    return Presence(True, 1.0, 0.0)
 
 
 def held_update(state: Presence, confidence: float, center: np.ndarray, size: np.ndarray,
                 c: TrackingConstants) -> Presence:
     """The presence after a frame the target was tracked on with ``confidence``: still held,
     or lost on the ``lost_frames``-th weak frame in a row (the box it keeps is the last one
-    seen above ``lost_below``)."""
+    seen before the weak frames)."""
     confidence = confidence if math.isfinite(confidence) else 0.0
-    score = (1.0 - SCORE_RATE) * state.score + SCORE_RATE * confidence
+    reference = state.reference if state.reference > 0.0 else max(confidence, 1e-6)
+    score = (1.0 - SCORE_RATE) * state.score + SCORE_RATE * confidence / reference
     if score >= c.lost_below:
-        return Presence(True, score, last_center=np.asarray(center, np.float64).copy(),
+        return Presence(True, score, (1.0 - REFERENCE_RATE) * reference
+                        + REFERENCE_RATE * confidence,
+                        last_center=np.asarray(center, np.float64).copy(),
                         last_size=np.asarray(size, np.float64).copy())
     weak = state.weak + 1
     if weak < c.lost_frames:
-        return replace(state, score=score, weak=weak)
+        return replace(state, score=score, reference=reference, weak=weak)
     last_center = state.last_center if state.last_center is not None else center
     last_size = state.last_size if state.last_size is not None else size
-    return Presence(False, score, last_center=np.asarray(last_center, np.float64).copy(),
+    return Presence(False, score, reference,
+                    last_center=np.asarray(last_center, np.float64).copy(),
                     last_size=np.asarray(last_size, np.float64).copy())
 
 
@@ -119,8 +138,9 @@ def lost_update(state: Presence, confidence: float, center: np.ndarray, size: np
     ``found_frames``-th frame in a row with a strong candidate near the last one, else still
     lost."""
     confidence = confidence if math.isfinite(confidence) else 0.0
-    base = replace(state, score=confidence, lost_for=state.lost_for + 1, sweep=next_sweep)
-    if confidence < c.found_above:
+    relative = confidence / state.reference if state.reference > 0.0 else 0.0
+    base = replace(state, score=relative, lost_for=state.lost_for + 1, sweep=next_sweep)
+    if relative < c.found_above:
         return replace(base, found=0, candidate=None)
     assert state.last_size is not None
     reach = CANDIDATE_REACH * math.sqrt(max(float(state.last_size[0] * state.last_size[1]),
@@ -129,6 +149,7 @@ def lost_update(state: Presence, confidence: float, center: np.ndarray, size: np
                  and math.dist(state.candidate, center) <= reach)
     found = state.found + 1 if continues else 1
     if found >= c.found_frames:
-        return Presence(True, confidence, last_center=np.asarray(center, np.float64).copy(),
+        return Presence(True, relative, state.reference,
+                        last_center=np.asarray(center, np.float64).copy(),
                         last_size=np.asarray(size, np.float64).copy())
     return replace(base, found=found, candidate=np.asarray(center, np.float64).copy())

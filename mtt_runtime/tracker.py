@@ -262,7 +262,7 @@ class Tracker:
         return [
             TargetState(center, size, _row(batch, i), context=s_z, fill=fill.copy(),
                         background=background, aids=aid_states[i],
-                        presence=held(c.found_above) if c.presence else None)
+                        presence=held() if c.presence else None)
             for i, (center, size, s_z) in enumerate(targets)
         ]
 
@@ -398,7 +398,7 @@ class Tracker:
         (its box then stays where it was last held, its network state as it is)."""
         presence = None
         if self.constants.presence:
-            start = s.presence if s.presence is not None else held(self.constants.found_above)
+            start = s.presence if s.presence is not None else held()
             presence = held_update(start, confidence, center, size, self.constants)
             if not presence.present:
                 assert presence.last_center is not None and presence.last_size is not None

@@ -79,6 +79,19 @@ def small_model_dir(small_model, tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def demo_dir(tmp_path_factory) -> Path:
+    """The committed demo weights exported (fp32 only, the spec's tracking constants)."""
+    pytest.importorskip("torch")
+    from mtt_export.checkpoint import load_checkpoint
+    from mtt_export.export import export_model
+
+    out = tmp_path_factory.mktemp("demo") / "demo"
+    export_model(load_checkpoint(Path(__file__).resolve().parents[1] / "weights" / "demo.pt"),
+                 out)
+    return out
+
+
+@pytest.fixture(scope="session")
 def parity_clip():
     """300 frames with motion, scale change and a distractor (for sequence parity)."""
     from mtt_runtime.synthetic.clips import ClipSpec, generate_clip

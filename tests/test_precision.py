@@ -37,7 +37,6 @@ from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 from mtt_runtime.tracker import Tracker
 
 ROOT = Path(__file__).resolve().parents[1]
-DEMO_WEIGHTS = ROOT / "weights" / "demo.pt"
 BF16_TOLERANCE = 3e-2  # of each output's scale, per graph call
 INT8_TOLERANCE = 0.1
 # Box centre drift from the fp32 track over the clip, pixels (mean, max); measured here with the
@@ -63,18 +62,6 @@ def calib_clip():
 @pytest.fixture(scope="module")
 def drift_clip():
     return generate_clip(ClipSpec(frames=60, scale_change=0.2, distractor=True, seed=900002))
-
-
-@pytest.fixture(scope="module")
-def demo_dir(tmp_path_factory) -> Path:
-    """The demo weights exported (fp32 only)."""
-    pytest.importorskip("torch")
-    from mtt_export.checkpoint import load_checkpoint
-    from mtt_export.export import export_model
-
-    out = tmp_path_factory.mktemp("precision") / "demo"
-    export_model(load_checkpoint(DEMO_WEIGHTS), out)
-    return out
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,204 @@
+"""The presence rule and the search for a lost target: hysteresis both ways, nothing learnt
+while lost, a target found again far from where it was lost, a look-alike left alone,
+snapshots of a searching state, and batches where one target is lost and one is not."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from textured_scenes import box_around, paste, texture
+
+from mtt_export.presets import PRESETS
+from mtt_runtime.constants import TrackingConstants
+from mtt_runtime.presence import Presence, held, held_update, lost_update
+from mtt_runtime.redetect import search_centres, tile_grid
+from mtt_runtime.tracker import TargetState, Tracker
+
+# The demo weights' own settings (mtt-export --preset demo) with the rule on.
+DEMO = {**PRESETS["demo"].constants, "presence": 1}
+RULE = TrackingConstants().replace(presence=1, lost_below=0.8, lost_frames=3, found_above=0.9,
+                                   found_frames=2)
+ZERO, ONE = np.zeros(2), np.ones(2)
+
+# A scene the demo weights hold: a textured target over a dim blurred ground, 640x360.
+WH = (640, 360)
+SIZE = np.array([48.0, 36.0])
+START, RETURN, ELSEWHERE = (150.0, 180.0), (520.0, 110.0), (480.0, 260.0)
+
+
+def _ground() -> np.ndarray:
+    return (texture(1, WH, blur=31).astype(np.float32) * 0.5 + 64).astype(np.uint8)
+
+
+def _frame(target=None, look_alike=None) -> np.ndarray:
+    """The ground with the target at ``target``, and at ``look_alike`` the same texture with
+    its colours reversed (BGR -> RGB): the same shape and pattern, another object."""
+    ground = _ground()
+    frame = ground.copy()
+    if look_alike is not None:
+        other = ground.copy()
+        paste(other, 7, look_alike, SIZE)
+        changed = np.any(other != ground, axis=2)
+        frame[changed] = other[changed][:, ::-1]
+    if target is not None:
+        paste(frame, 7, target, SIZE)
+    return frame
+
+
+def _away_and_back(away: int = 20, back: int = 12, look_alike=None) -> list[np.ndarray]:
+    """12 frames moving right from START, ``away`` frames without it, then ``back`` at
+    RETURN, 390 px from where it went."""
+    return ([_frame((START[0] + 2 * t, START[1])) for t in range(12)]
+            + [_frame(None, look_alike) for _ in range(away)]
+            + [_frame(RETURN) for _ in range(back)])
+
+
+def _track(tracker: Tracker, frames: list[np.ndarray]):
+    tracker.init(frames[0], box_around(START, SIZE))
+    return [tracker.update(f) for f in frames[1:]]
+
+
+# ---- the rule alone -------------------------------------------------------------------------
+
+def test_the_reference_starts_at_the_first_confidence_and_follows_held_frames() -> None:
+    p = held_update(held(), 2.0, ZERO, ONE, RULE)
+    assert p.present and p.reference == 2.0 and p.score == pytest.approx(0.5 * 1 + 0.5 * 1)
+    p = held_update(p, 3.0, ZERO, ONE, RULE)
+    assert p.reference == pytest.approx(0.95 * 2.0 + 0.05 * 3.0)
+    assert p.score == pytest.approx(0.5 * 1.0 + 0.5 * 3.0 / 2.0)
+
+
+def test_one_weak_frame_never_drops_the_target() -> None:
+    p = Presence(True, 1.0, 1.0, last_center=ZERO, last_size=ONE)
+    p = held_update(p, 0.0, ONE, ONE, RULE)  # score 0.5: weak
+    assert p.present and p.weak == 1
+    p = held_update(p, 1.2, ONE, ONE, RULE)  # score 0.85: held again, the count restarts
+    assert p.present and p.weak == 0
+
+
+def test_lost_frames_weak_frames_in_a_row_lose_it_at_its_last_held_box() -> None:
+    p = Presence(True, 1.0, 1.0, last_center=np.array([5.0, 6.0]), last_size=ONE)
+    for expected_weak in (1, 2):
+        p = held_update(p, 0.0, np.array([50.0, 60.0]), ONE, RULE)
+        assert p.present and p.weak == expected_weak
+    p = held_update(p, 0.0, np.array([50.0, 60.0]), ONE, RULE)
+    assert not p.present
+    np.testing.assert_array_equal(p.last_center, [5.0, 6.0])
+
+
+def test_a_candidate_must_hold_found_frames_in_a_row_near_the_last() -> None:
+    lost = Presence(False, 0.1, 2.0, last_center=ZERO, last_size=np.array([10.0, 10.0]))
+    first = lost_update(lost, 1.9, np.array([100.0, 100.0]), ONE, RULE, 3)
+    assert not first.present and first.found == 1 and first.score == pytest.approx(0.95)
+    assert first.sweep == 3 and first.lost_for == 1
+    # The next frame's candidate 30 px away (3 of the target's sizes): another object.
+    jumped = lost_update(first, 1.9, np.array([130.0, 100.0]), ONE, RULE, 4)
+    assert not jumped.present and jumped.found == 1
+    found = lost_update(first, 1.9, np.array([104.0, 103.0]), np.array([9.0, 8.0]), RULE, 4)
+    assert found.present and found.reference == 2.0
+    np.testing.assert_array_equal(found.last_center, [104.0, 103.0])
+    np.testing.assert_array_equal(found.last_size, [9.0, 8.0])
+    weak = lost_update(first, 1.7, np.array([104.0, 103.0]), ONE, RULE, 4)  # 0.85 < 0.9
+    assert not weak.present and weak.found == 0 and weak.candidate is None
+
+
+def test_the_search_covers_the_frame_nearest_first_and_wraps_round() -> None:
+    c = TrackingConstants()
+    grid = tile_grid((640, 360), 143.0, c, np.array([600.0, 20.0]))
+    reach = (c.score_size - 1) * c.head_stride * 143.0 / c.search_size
+    # Every pixel lies within the head's reach of some crop centre.
+    ys, xs = np.mgrid[0:360:7, 0:640:7]
+    points = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    nearest = np.abs(points[:, None] - grid[None]).max(axis=2).min(axis=1)
+    assert nearest.max() <= reach / 2
+    distances = np.hypot(*(grid - [600.0, 20.0]).T)
+    assert (np.diff(distances) >= 0).all()
+    centres, sweep = search_centres(grid, np.array([1.0, 2.0]), 4, len(grid) - 1)
+    np.testing.assert_array_equal(centres[0], [1.0, 2.0])
+    np.testing.assert_array_equal(centres[1:], grid[[len(grid) - 1, 0, 1]])
+    assert sweep == 2
+
+
+# ---- in the tracker -------------------------------------------------------------------------
+
+def test_nothing_is_learnt_while_lost(small_model_dir) -> None:
+    # A bar no confidence reaches: the target is lost after lost_frames and never found.
+    constants = {"presence": 1, "lost_below": 1e6, "found_above": 1e6, "lost_frames": 2,
+                 "correlation_filter": 1, "target_flow": 1, "tau": 0.0}
+    frames = _away_and_back(away=4, back=2)
+    tracker = Tracker(small_model_dir, constants=constants)
+    results = _track(tracker, frames[:4])
+    assert [r.present for r in results] == [True, False, False]
+    before = tracker.states[0]
+    for frame in frames[4:8]:
+        result = tracker.update(frame)
+        state = tracker.states[0]
+        assert not result.present and not result.memory_updated
+        for name in ("memory", "previous", "history", "backbone_state1"):
+            np.testing.assert_array_equal(state.tensors[name], before.tensors[name])
+        assert state.aids["correlation_filter"] is before.aids["correlation_filter"]
+        assert state.aids["target_flow"] is before.aids["target_flow"]
+        np.testing.assert_array_equal(state.center, before.center)
+        assert result.box == results[-1].box  # the box where it was last held
+    assert tracker.states[0].presence.lost_for == 5
+
+
+def test_a_lost_target_is_found_again_far_away(demo_dir) -> None:
+    frames = _away_and_back()
+    results = _track(Tracker(demo_dir, constants=DEMO), frames)
+    flags = [r.present for r in results]
+    assert all(flags[:10])
+    # Absent from frame 12 to 31 (results 11 to 30): flagged within four frames, never held
+    # while away.
+    assert not any(flags[15:31])
+    back = flags[31:].index(True)
+    assert back <= 4
+    box = results[-1].box
+    centre = (box[0] + (box[2] - 1) / 2, box[1] + (box[3] - 1) / 2)
+    assert np.hypot(centre[0] - RETURN[0], centre[1] - RETURN[1]) < 8
+    # Without the rule, the same tracker keeps a box where the target left.
+    plain = _track(Tracker(demo_dir, constants={**DEMO, "presence": 0}), frames)
+    assert all(r.present for r in plain)
+    assert plain[-1].box[0] < 300
+
+
+def test_a_look_alike_is_left_alone(demo_dir) -> None:
+    frames = _away_and_back(away=30, back=0, look_alike=ELSEWHERE)
+    results = _track(Tracker(demo_dir, constants=DEMO), frames)
+    assert not any(r.present for r in results[15:])
+    assert results[-1].box[0] < 300  # the last held box, not the look-alike's
+
+
+def test_a_snapshot_of_a_searching_target_searches_on_alike(demo_dir) -> None:
+    frames = _away_and_back()
+    tracker = Tracker(demo_dir, constants=DEMO)
+    _track(tracker, frames[:20])
+    state = tracker.states[0]
+    assert not state.presence.present and state.presence.sweep > 0
+    restored = Tracker(demo_dir, constants=DEMO)
+    restored.states = [TargetState.from_bytes(state.to_bytes())]
+    straight = [(r.box, r.present, r.presence) for r in map(tracker.update, frames[20:])]
+    assert [(r.box, r.present, r.presence) for r in map(restored.update, frames[20:])] == straight
+    assert straight[-1][1]  # found again in both
+
+
+def test_in_a_batch_one_target_is_lost_while_the_other_is_held(demo_dir) -> None:
+    frames = _away_and_back(away=12, back=6)
+    steady = box_around((320.0, 300.0), SIZE)
+    for frame in frames:
+        paste(frame, 9, (320.0, 300.0), SIZE)
+    # The aids leave every target out of the background's motion, so a batch's other target
+    # changes it; without them, the held target tracks in the batch as it does alone.
+    network = {**DEMO, "camera_zoom": 0, "correlation_filter": 0, "target_flow": 0,
+               "box_refine": 0}
+    both = Tracker(demo_dir, constants=network)
+    both.init_many(frames[0], [box_around(START, SIZE), steady])
+    pairs = [both.update_many(f) for f in frames[1:]]
+    alone = Tracker(demo_dir, constants=network)
+    alone.init(frames[0], steady)
+    held_alone = [alone.update(f) for f in frames[1:]]
+    assert all(p[1].present for p in pairs)
+    np.testing.assert_allclose([p[1].box for p in pairs], [r.box for r in held_alone],
+                               atol=1e-3)
+    assert not any(p[0].present for p in pairs[15:23])
+    assert pairs[-1][0].present
