@@ -4,12 +4,17 @@ snapshots of a searching state, and batches where one target is lost and one is 
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
+import cv2
 import numpy as np
 import pytest
 from textured_scenes import box_around, paste, texture
 
 from mtt_export.presets import PRESETS
 from mtt_runtime.constants import TrackingConstants
+from mtt_runtime.frontends.opencv_adapter import create_tracker
 from mtt_runtime.presence import Presence, held, held_update, lost_update
 from mtt_runtime.redetect import search_centres, tile_grid
 from mtt_runtime.tracker import TargetState, Tracker
@@ -202,3 +207,58 @@ def test_in_a_batch_one_target_is_lost_while_the_other_is_held(demo_dir) -> None
                                atol=1e-3)
     assert not any(p[0].present for p in pairs[15:23])
     assert pairs[-1][0].present
+
+
+# ---- what apps and mtt-run see --------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def lt_model_dir(tmp_path_factory):
+    """The demo weights exported with the demo preset and the presence rule."""
+    pytest.importorskip("torch")
+    from click.testing import CliRunner
+
+    from mtt_export.cli import export_main
+
+    out = tmp_path_factory.mktemp("lt") / "model"
+    weights = Path(__file__).resolve().parents[1] / "weights" / "demo.pt"
+    result = CliRunner().invoke(export_main, [str(weights), str(out), "--preset", "demo",
+                                              "--constant", "presence=1", "--no-check"])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_cvtrackers_ok_is_false_while_the_target_is_lost(lt_model_dir) -> None:
+    frames = _away_and_back()
+    tracker = create_tracker(lt_model_dir)
+    tracker.init(frames[0], box_around(START, SIZE))
+    oks = [tracker.update(f)[0] for f in frames[1:]]
+    assert all(oks[:10]) and not any(oks[15:31]) and oks[-1]
+
+
+def test_mtt_run_flags_absent_frames_and_writes_nan_rows(lt_model_dir, tmp_path) -> None:
+    from click.testing import CliRunner
+
+    from mtt_runtime.frontends.run_cli import run_main
+
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for k, frame in enumerate(_away_and_back()):
+        cv2.imwrite(str(folder / f"{k:04d}.png"), frame)
+    x, y, w, h = box_around(START, SIZE)
+    args = [str(folder), "--init", f"{x},{y},{w},{h}", "--model", str(lt_model_dir), "-q",
+            "-o", str(tmp_path / "boxes.txt"), "--json", str(tmp_path / "track.json")]
+    result = CliRunner().invoke(run_main, [*args, "--absent", "nan"])
+    assert result.exit_code == 0, result.output
+    document = json.loads((tmp_path / "track.json").read_text())
+    present = [f["present"] for f in document["frames"]]
+    absent = present.count(False)
+    assert 15 <= absent <= 24 and document["summary"]["absent"] == absent
+    assert f"target lost on {absent} of 44 frames" in result.output
+    rows = (tmp_path / "boxes.txt").read_text().splitlines()
+    assert [row == "nan,nan,nan,nan" for row in rows] == [not p for p in present]
+    # By default the box where the target was last held.
+    result = CliRunner().invoke(run_main, args)
+    assert result.exit_code == 0, result.output
+    rows = (tmp_path / "boxes.txt").read_text().splitlines()
+    lost = present.index(False)
+    assert rows[lost] == rows[lost + 1] and "nan" not in rows[lost]

@@ -40,7 +40,8 @@ from mtt_runtime.synthetic.clips import (
 from mtt_runtime.tracker import STAGES, Tracker
 
 FRAMES = 6
-ENTRY_KEYS = {"frame", "box", "confidence", "memory_updated", "latency_ms", "skipped"}
+ENTRY_KEYS = {"frame", "box", "confidence", "present", "presence", "memory_updated", "latency_ms",
+              "skipped"}
 _SCRIPT = Path(sys.executable).parent / "mtt-run"
 
 

@@ -5,11 +5,11 @@
     ok, (x, y, w, h) = tracker.update(frame)    # integer box, as cv2 trackers return
     tracker.last_result.confidence              # what cv2's interface has no room for
 
-``ok`` rule: True when the tracked box has a finite position and size and lies at least partly
-inside the frame. MT-Track always predicts a box (it has no "lost" state, and its geometry keeps
-the centre within the frame), so ``ok`` is False only for a box that no longer overlaps the
-frame at all; it is not a loss detector. Apps that need one should threshold
-``last_result.confidence`` for their model.
+``ok`` rule: False while the model's presence rule says the target is lost (a model exported
+with ``--constant presence=1``, as ``--preset demo`` is: ``last_result.present``), and for a box
+that does not lie at least partly inside the frame or is not finite; True otherwise. Without
+the presence rule MT-Track always predicts a box, so ``ok`` is then False only for a box that
+no longer overlaps the frame at all, and is not a loss detector.
 """
 
 from __future__ import annotations
@@ -93,13 +93,14 @@ class CvTracker:
         self._initialised = True
 
     def update(self, frame: np.ndarray) -> tuple[bool, IntBox]:
-        """Track one frame: ``(ok, (x, y, w, h))`` with the box rounded to integers."""
+        """Track one frame: ``(ok, (x, y, w, h))`` with the box rounded to integers; ``ok`` is
+        False while the target is lost (the box is then where it was last held)."""
         if not self._initialised:
             raise RuntimeError("call init(frame, bbox) before update(frame)")
         image = _as_bgr(frame)
         result = self.tracker.update(image)
         self.last_result = result
-        return box_ok(result.box, image.shape), to_int_box(result.box)
+        return result.present and box_ok(result.box, image.shape), to_int_box(result.box)
 
 
 def create_tracker(

@@ -53,6 +53,7 @@ LOG_EVERY_S = 10.0
 
 _INIT_COLOUR = (0, 255, 255)  # BGR yellow: the user's box
 _TRACK_COLOUR = (0, 255, 0)  # BGR green: the tracker's box
+_LOST_COLOUR = (0, 0, 255)  # red: the box where a lost target was last held
 
 
 @dataclass
@@ -66,12 +67,18 @@ class _Entry:
     latency_s: float | None = None  # None: a skipped frame
     skipped: bool = False
     timings: dict[str, float] = field(default_factory=dict)
+    # Whether the tracker says the target is in view (the model's presence rule; always
+    # without it), and the score that says it.
+    present: bool = True
+    presence: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {
             "frame": self.frame,
             "box": [_json_number(v) for v in self.box],
             "confidence": _json_number(self.confidence),
+            "present": self.present,
+            "presence": _json_number(self.presence),
             "memory_updated": self.memory_updated,
             "latency_ms": _json_number(None if self.latency_s is None else 1e3 * self.latency_s),
             "skipped": self.skipped,
@@ -177,8 +184,12 @@ class _Outputs:
     """Every output of a run: opened before the first frame; at the end all of them are
     complete on disk before any replaces its target, or none does."""
 
-    def __init__(self, output: Path | None, json_path: Path | None, video: Path | None) -> None:
+    def __init__(self, output: Path | None, json_path: Path | None, video: Path | None,
+                 absent_rows: str = "last") -> None:
         self.boxes = _TextOutput("--output", output) if output else None
+        # What an --output line holds while the target is lost: the last box (readable by
+        # every OTB tool) or NaN (the target's absence, as OTB ground truth marks it).
+        self.absent_rows = absent_rows
         self.json = _TextOutput("--json", json_path) if json_path else None
         self.video_path = video
         self.video_file: StagedFile | None = None
@@ -193,7 +204,8 @@ class _Outputs:
 
     def add(self, entry: _Entry, image: np.ndarray | None) -> None:
         if self.boxes:
-            self.boxes.write(format_box(entry.box) + "\n")
+            absent = not entry.present and self.absent_rows == "nan"
+            self.boxes.write(("nan,nan,nan,nan" if absent else format_box(entry.box)) + "\n")
         if self.video is not None and image is not None:
             self.video.write(_draw(image, entry))
 
@@ -245,6 +257,9 @@ def _draw(image: np.ndarray, entry: _Entry) -> np.ndarray:
     # Pixel i spans [i, i+1), so the last pixel inside the box is x + w - 1.
     cv2.rectangle(out, (round(x), round(y)), (round(x + w) - 1, round(y + h) - 1), colour, 2)
     label = f"#{entry.frame} " + ("init" if init else f"conf {entry.confidence:.2f}")
+    if not entry.present:
+        colour = _LOST_COLOUR
+        label += " lost: searching"
     if entry.memory_updated:
         label += " mem"
     cv2.putText(out, label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
@@ -341,8 +356,11 @@ def _track(
         # Undecodable frames repeat the last box, so line i of --output stays frame i.
         while len(run.entries) < up_to:
             run.skipped += 1
-            box = run.entries[-1].box if run.entries else init_box
-            if not record(_Entry(len(run.entries), box, None, skipped=True), None):
+            last = run.entries[-1] if run.entries else None
+            box = last.box if last is not None else init_box
+            present = last.present if last is not None else True
+            if not record(_Entry(len(run.entries), box, None, skipped=True, present=present),
+                          None):
                 return False
         return True
 
@@ -365,7 +383,8 @@ def _track(
             result = tracker.update(frame.image)
             latency = time.perf_counter() - start
             entry = _Entry(frame.index, result.box, result.confidence, result.memory_updated,
-                           latency, timings=result.timings)
+                           latency, timings=result.timings, present=result.present,
+                           presence=result.presence)
             more = record(entry, frame.image)
             tick(len(run.entries))
             if not more:
@@ -389,6 +408,7 @@ def _stats(run: _Run) -> dict[str, Any]:
     return {
         "frames": len(run.entries),
         "skipped": run.skipped,
+        "absent": sum(not e.present for e in run.entries),
         "updates": len(updates),
         "update_seconds": update_s,
         "fps": len(updates) / update_s if update_s > 0 else None,
@@ -439,6 +459,9 @@ def _print_summary(
     if stats["interrupted"]:
         frames += " (interrupted)"
     click.echo(frames)
+    if stats["absent"]:
+        click.echo(f"target lost on {stats['absent']} of {stats['frames']} frames (flagged "
+                   "absent; --json says which)")
     if stats["fps"] is None:
         click.echo("speed: n/a (no frame after the init frame)")
     else:
@@ -537,12 +560,17 @@ def _on_bad_frame(index: int, reason: str) -> None:
                    "the model's int8 graphs, from mtt-export --precision int8).")
 @click.option("--frames", "max_frames", type=int, default=None, metavar="N",
               help="Stop after N frames (the init frame counts).")
+@click.option("--absent", "absent_rows", type=click.Choice(["last", "nan"]), default="last",
+              show_default=True,
+              help="What an --output line holds while the target is lost (a model exported "
+                   "with --constant presence=1): the box where it was last held, or "
+                   "nan,nan,nan,nan.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress on stderr.")
 @user_errors(PROG)
 def run_main(
     video: str, init_text: str, model: Path | None, output: Path | None,
     json_path: Path | None, save_video: Path | None, gt: Path | None, tau: float | None,
-    threads: int, precision: str, max_frames: int | None, quiet: bool,
+    threads: int, precision: str, max_frames: int | None, absent_rows: str, quiet: bool,
 ) -> None:
     """Track one target through VIDEO, starting from the --init box in its first frame.
 
@@ -559,10 +587,14 @@ def run_main(
     \b
     --json FILE holds one object with keys video, model, precision, tau, init, summary,
     scores and frames; frames has one entry per --output line:
-      {"frame": i, "box": [x, y, w, h], "confidence": c,
-       "memory_updated": bool, "latency_ms": t, "skipped": bool}
+      {"frame": i, "box": [x, y, w, h], "confidence": c, "present": bool,
+       "presence": p, "memory_updated": bool, "latency_ms": t, "skipped": bool}
     confidence is null on the init frame and on skipped frames; latency_ms is
     the tracker's time for the frame (on the init frame: template embedding).
+    present is false while the model's presence rule says the target is lost
+    (--constant presence=1 at export, as the demo preset has); the box is then
+    where it was last held, and presence is the score the rule decides on (1:
+    the target's usual confidence).
 
     --gt scores the run with the OTB protocol: precision at 20 px (centre
     error) and success AUC (IoU); frames whose ground truth is NaN or empty are
@@ -605,7 +637,7 @@ def run_main(
         tracker = Tracker(model_dir, tau=tau, threads=threads, precision=precision)
         for note in engine_notes(tracker.engine):
             click.echo(f"{PROG}: note: {note}", err=True)
-        outputs = _Outputs(output, json_path, save_video)
+        outputs = _Outputs(output, json_path, save_video, absent_rows)
         try:
             run, stats, scores, written = _track_and_write(
                 source, tracker, init_box, outputs, max_frames, quiet, gt_boxes,
