@@ -10,7 +10,9 @@ link stays); a device, FIFO or socket is refused rather than replaced by a regul
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
+import re
 import shutil
 import stat
 import tempfile
@@ -76,8 +78,30 @@ def _mode_of_new_file() -> int:
     return 0o666 & ~_umask()
 
 
+def _staged_name(target: Path, keep_suffix: bool) -> tuple[str, str]:
+    """What a staged file's name for ``target`` starts (after the dot) and ends with."""
+    if keep_suffix:
+        return target.stem, ".tmp" + target.suffix
+    return target.name, ".tmp"
+
+
+def stale_files(target: Path, keep_suffix: bool = False) -> list[Path]:
+    """Staged files for ``target`` whose writer has died (killed before it could remove them);
+    those of a live writer, such as a second run at once, stay."""
+    stem, suffix = _staged_name(target, keep_suffix)
+    named = re.compile(rf"\.{re.escape(stem)}\.(\d+)-[a-z0-9_]+{re.escape(suffix)}")
+    stale = []
+    for path in target.parent.glob(f".{glob.escape(stem)}.*{glob.escape(suffix)}"):
+        found = named.fullmatch(path.name)
+        if found and not _alive(int(found[1])) and path.is_file() and not path.is_symlink():
+            stale.append(path)
+    return sorted(stale)
+
+
 class StagedFile:
-    """One output under a unique temporary name beside its target until :meth:`commit`.
+    """One output under a unique temporary name beside its target until :meth:`commit`; the
+    name carries the writer's process id, so that staged files a killed writer left behind are
+    removed by the next writer of the same target.
 
     ``keep_suffix`` puts the target's extension last on the temporary name, for writers that
     choose a format from it (OpenCV's video writer). A target that exists keeps its permissions.
@@ -88,10 +112,12 @@ class StagedFile:
         self.path = Path(path).expanduser()
         self.what = what
         self.target = check_writable(self.path, what)
-        stem, suffix = ((self.target.stem, ".tmp" + self.target.suffix) if keep_suffix
-                        else (self.target.name, ".tmp"))
+        stem, suffix = _staged_name(self.target, keep_suffix)
+        for stale in stale_files(self.target, keep_suffix):
+            stale.unlink(missing_ok=True)
         try:
-            fd, name = tempfile.mkstemp(dir=self.target.parent, prefix=f".{stem}.", suffix=suffix)
+            fd, name = tempfile.mkstemp(dir=self.target.parent,
+                                        prefix=f".{stem}.{os.getpid()}-", suffix=suffix)
         except OSError as exc:
             raise self.error(exc) from None
         os.close(fd)

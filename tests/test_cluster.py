@@ -329,6 +329,140 @@ def test_a_ray_head_passes_the_address_check(ray_session) -> None:
 
     check_address(ray_session.get_runtime_context().gcs_address, timeout=5.0)
 
+
+_STOPPED_RUN = textwrap.dedent("""
+    import sys, time
+    from dataclasses import dataclass
+    from pathlib import Path
+
+    import numpy as np
+
+    from mtt_runtime.evaluation.datasets import load_dataset
+    from mtt_runtime.evaluation.ray_backend import RayBackend
+    from mtt_runtime.evaluation.runner import run_dataset
+    from mtt_runtime.frontends.cli_support import user_errors
+
+    class Tracker:  # quick on the first sequence, then as slow as a stuck one
+        def __init__(self, slow_box):
+            self.slow_box = slow_box
+
+        def init(self, frame, box):
+            self.box, self.slow = box, bool(np.allclose(box, self.slow_box))
+
+        def update(self, frame):
+            if self.slow:
+                time.sleep(10)
+            return self.box
+
+    @dataclass(frozen=True)
+    class Factory:
+        slow_box: tuple
+        name: str = "Stopped"
+
+        def __call__(self):
+            return Tracker(self.slow_box)
+
+    @user_errors("stopped")
+    def main(root, out):
+        dataset = load_dataset(root)
+        slow = tuple(float(v) for v in dataset.by_name()["tiny_b"].ground_truth()[0])
+        run_dataset(dataset, Factory(slow), Path(out), backend=RayBackend(workers=1),
+                    progress=False)
+
+    if sys.argv[3:] == ["during-init"]:  # Ctrl-C once Ray's processes run, before it connects
+        import os, signal
+        from ray._private.node import Node
+
+        started = Node.start_ray_processes
+
+        def start_then_stop(self):
+            started(self)
+            os.kill(os.getpid(), signal.SIGINT)
+
+        Node.start_ray_processes = start_then_stop
+    main(sys.argv[1], sys.argv[2])
+""")
+
+
+def _session_processes(sid: int) -> list[str]:
+    """The command names of the live processes of session ``sid``."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        fields = text[text.rindex(")") + 2:].split()
+        if fields[0] != "Z" and int(fields[3]) == sid:
+            found.append(text[text.index("(") + 1:text.rindex(")")])
+    return found
+
+
+@pytest.mark.ray
+@requires_ray
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs /proc")
+@pytest.mark.parametrize("stop, code, line", [
+    ("SIGINT", 130, "stopped: interrupted"),  # Ctrl-C: to the whole process group
+    ("SIGTERM", 143, "stopped: terminated"),
+])
+def test_a_stopped_ray_run_ends_its_ray_and_keeps_the_results_written(
+    tiny: Dataset, tmp_path: Path, stop: str, code: int, line: str
+) -> None:
+    import signal
+    import time
+
+    script = tmp_path / "stopped.py"
+    script.write_text(_STOPPED_RUN)
+    out = tmp_path / "out"
+    child = subprocess.Popen([sys.executable, str(script), str(tiny.root), str(out)],
+                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "tiny_a.txt").exists():  # the first sequence done, the second stuck
+            assert child.poll() is None and time.monotonic() < deadline, "run did not start"
+            time.sleep(0.2)
+        time.sleep(1.0)
+        if stop == "SIGINT":
+            os.killpg(child.pid, signal.SIGINT)
+        else:
+            child.send_signal(signal.SIGTERM)
+        _, stderr = child.communicate(timeout=60)
+    finally:
+        if child.poll() is None:
+            os.killpg(child.pid, signal.SIGKILL)
+    assert child.returncode == code, stderr
+    assert stderr.splitlines()[-1] == line, stderr
+    for noise in ("Traceback", "SIGTERM received", "logging.cc"):
+        assert noise not in stderr, stderr
+    assert sorted(p.name for p in out.iterdir()) == ["tiny_a.txt"]
+    deadline = time.monotonic() + 15
+    while _session_processes(child.pid) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert _session_processes(child.pid) == []
+
+
+@pytest.mark.ray
+@requires_ray
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs /proc")
+def test_ctrl_c_while_ray_starts_ends_the_ray_it_started(tiny: Dataset, tmp_path: Path) -> None:
+    import time
+
+    script = tmp_path / "stopped.py"
+    script.write_text(_STOPPED_RUN)
+    out = tmp_path / "out"
+    child = subprocess.Popen([sys.executable, str(script), str(tiny.root), str(out),
+                              "during-init"], stderr=subprocess.PIPE, text=True,
+                             start_new_session=True)
+    _, stderr = child.communicate(timeout=120)
+    assert child.returncode == 130, stderr
+    assert stderr.splitlines()[-1] == "stopped: interrupted", stderr
+    assert "Traceback" not in stderr, stderr
+    assert not list(out.glob("*.txt"))
+    deadline = time.monotonic() + 15
+    while _session_processes(child.pid) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert _session_processes(child.pid) == []
+
 # -- the model folder on its way to the workers -----------------------------------------------
 
 

@@ -581,6 +581,62 @@ def test_sigint_keeps_results(model_dir: Path, tmp_path: Path) -> None:
     assert not list(tmp_path.glob(".*.tmp*"))
 
 
+@pytest.mark.skipif(os.name != "posix", reason="needs POSIX signals")
+def test_sigterm_keeps_the_old_outputs_and_removes_its_staged_files(model_dir: Path,
+                                                                    tmp_path: Path) -> None:
+    long_clip = generate_clip(ClipSpec(frames=40, width=320, height=240, target_size=(40, 30)))
+    video = write_video(long_clip, tmp_path / "long.mp4")
+    out, doc, saved = tmp_path / "b.txt", tmp_path / "r.json", tmp_path / "v.mp4"
+    old = {out: b"old boxes\n", doc: b"old json\n", saved: video.read_bytes()}
+    for path, data in old.items():
+        path.write_bytes(data)
+    command = [str(_SCRIPT)] if _SCRIPT.exists() else [
+        sys.executable, "-c", "from mtt_runtime.frontends.run_cli import run_main; run_main()"
+    ]
+    command += [str(video), "--init", format_box(tuple(long_clip.boxes[0])), "--model",
+                str(model_dir), "-o", str(out), "--json", str(doc), "--save-video", str(saved)]
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and proc.poll() is None:
+        staged = list(tmp_path.glob(f".{out.name}.*.tmp"))
+        if staged and staged[0].read_text().count("\n") >= 3:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "finished before it could be stopped"
+    assert list(tmp_path.glob(".v.*.tmp.mp4"))
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 143, stderr
+    assert stderr.splitlines()[-1] == "mtt-run: terminated", stderr
+    assert "Traceback" not in stderr
+    assert {path: path.read_bytes() for path in old} == old
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.txt", "long.mp4", "r.json", "v.mp4"]
+
+
+@pytest.mark.parametrize("keep_suffix", [False, True])
+def test_the_next_writer_removes_what_a_killed_one_staged(tmp_path: Path,
+                                                          keep_suffix: bool) -> None:
+    from mtt_runtime.atomic_output import StagedFile
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    target = tmp_path / "v.mp4"
+    name = (lambda pid, rand: f".v.{pid}-{rand}.tmp.mp4") if keep_suffix else (
+        lambda pid, rand: f".v.mp4.{pid}-{rand}.tmp")
+    stale = [tmp_path / name(dead.pid, "k1ll3d_a"), tmp_path / name(dead.pid, "x9y8z7w6")]
+    live = tmp_path / name(os.getpid(), "runn1ng0")  # a writer at work: stays
+    # Files of the user's (or another target's) that look alike: stay.
+    others = [tmp_path / n for n in (".v.mp4.tmp", ".v.mp4.1234.tmp", "v.mp4.99-abc.tmp",
+                                     f".w.mp4.{dead.pid}-abcdefgh.tmp",
+                                     f".v.{dead.pid}-abcdefgh.tmp.avi")]
+    for path in [*stale, live, *others]:
+        path.write_text("staged")
+    staged = StagedFile(target, keep_suffix=keep_suffix)
+    assert str(os.getpid()) in staged.tmp.name
+    staged.discard()
+    assert sorted(tmp_path.iterdir()) == sorted([live, *others])
+
+
 def test_interrupt_after_k_frames_in_process(
     model_dir: Path, clip: Clip, data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

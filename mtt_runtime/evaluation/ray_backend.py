@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import signal
 import socket
+import threading
 import time
 import uuid
 from collections.abc import Iterator, Sequence
@@ -167,6 +169,77 @@ def _http2_settings(connection: socket.socket, deadline: float, timeout: float) 
     return None if header[3] == _H2_SETTINGS else "it does not speak gRPC"
 
 
+_STOPS = (signal.SIGINT, signal.SIGTERM)
+# Ray's switch (read when this process connects) for the native failure-signal handler.
+_NATIVE_HANDLER = "RAY_DISABLE_FAILURE_SIGNAL_HANDLER"
+
+
+class _HeldSignals:
+    """Signals recorded instead of acted on inside the block, then handed to the handlers
+    there were before: by :meth:`deliver` at a point of the caller's choosing, or when the
+    block ends without an exception (one that ends it wins; what was held is dropped).
+
+    Ray's calls must not be interrupted: Ray stopped half-way through ``ray.init`` or
+    ``ray.shutdown`` leaves its processes running or crashes the interpreter on its way out,
+    and an exception other than KeyboardInterrupt raised by a handler inside Ray's own code
+    (``ray.wait``) comes out as a SystemError. ``ray.init`` would also install handlers of its
+    own for SIGTERM (``sys.exit``, and a native one that prints a backtrace on stderr): the
+    block keeps the ones there were, and this process (not Ray's workers) goes without Ray's
+    native crash backtraces."""
+
+    def __init__(self, ray: Any, signals: Sequence[int]) -> None:
+        self.ray = ray
+        self.signals = tuple(signals)
+        self.held: list[int] = []
+        self.before: dict[int, Any] = {}
+        self._ray_sets: Any = None
+        self._ray_native: Any = None
+
+    def __enter__(self) -> _HeldSignals:
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        for signum in self.signals:
+            self.before[signum] = signal.signal(signum, self._record)
+        private = getattr(self.ray, "_private", None)
+        utils = getattr(private, "utils", None)
+        self._ray_sets = getattr(utils, "set_sigterm_handler", None)
+        if self._ray_sets is not None:
+            utils.set_sigterm_handler = lambda handler: None  # type: ignore[union-attr]
+        constants = getattr(private, "ray_constants", None)
+        self._ray_native = getattr(constants, _NATIVE_HANDLER, None)
+        if self._ray_native is not None:
+            setattr(constants, _NATIVE_HANDLER, True)
+        return self
+
+    def _record(self, signum: int, frame: object) -> None:
+        self.held.append(signum)
+
+    def deliver(self) -> None:
+        """Each signal held so far, once, to its earlier handler (KeyboardInterrupt for
+        SIGINT, the command's exception for SIGTERM; the default action where there was
+        none)."""
+        held, self.held = list(dict.fromkeys(self.held)), []
+        for signum in held:
+            handler = self.before.get(signum)
+            if callable(handler):
+                handler(signum, None)
+            elif handler != signal.SIG_IGN:
+                signal.signal(signum, signal.SIG_DFL)
+                signal.raise_signal(signum)
+
+    def __exit__(self, kind: type[BaseException] | None, *rest: object) -> None:
+        if not self.before:
+            return
+        if self._ray_sets is not None:
+            self.ray._private.utils.set_sigterm_handler = self._ray_sets
+        if self._ray_native is not None:
+            setattr(self.ray._private.ray_constants, _NATIVE_HANDLER, self._ray_native)
+        for signum, handler in self.before.items():
+            signal.signal(signum, signal.SIG_DFL if handler is None else handler)
+        if kind is None:
+            self.deliver()
+
+
 def _shipped(factory: TrackerFactory) -> str | None:
     folder = getattr(factory, "shipped_folder", None)
     return folder() if callable(folder) else None
@@ -193,27 +266,30 @@ class RayBackend:
     @contextlib.contextmanager
     def _session(self) -> Iterator[None]:
         """Ray for the run: one already initialised in this process is used and left running;
-        one this run starts or joins is shut down (left, for a cluster) after it."""
+        one this run starts or joins is shut down (left, for a cluster) after it, also when
+        the run is stopped (Ctrl-C, SIGTERM)."""
         ray = self.ray
         if ray.is_initialized():
             yield
             return
         options: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.WARNING}
-        if self.address:
-            try:
-                ray.init(address=self.address, **options)
-            except (ConnectionError, ValueError, RuntimeError) as exc:
-                first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-                raise ClusterError(f"--address {self.address}: cannot join a Ray cluster there "
-                                   f"({first})") from None
-        else:
-            # "local": a fresh instance even where another one runs on this machine.
-            ray.init(address="local", num_cpus=self.workers or default_workers(),
-                     include_dashboard=False, **options)
         try:
+            with _HeldSignals(ray, _STOPS):
+                if self.address:
+                    try:
+                        ray.init(address=self.address, **options)
+                    except (ConnectionError, ValueError, RuntimeError) as exc:
+                        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                        raise ClusterError(f"--address {self.address}: cannot join a Ray "
+                                           f"cluster there ({first})") from None
+                else:
+                    # "local": a fresh instance even where another one runs on this machine.
+                    ray.init(address="local", num_cpus=self.workers or default_workers(),
+                             include_dashboard=False, **options)
             yield
         finally:
-            ray.shutdown()
+            with _HeldSignals(ray, _STOPS):
+                ray.shutdown()  # also what a failed ray.init had started
 
     def run(self, factories: Sequence[TrackerFactory], tasks: Sequence[Task],
             events: TaskEvents) -> int:
@@ -223,6 +299,12 @@ class RayBackend:
 
     def _run(self, factories: Sequence[TrackerFactory], tasks: Sequence[Task],
              events: TaskEvents) -> int:
+        # SIGTERM is acted on between Ray's calls (it would not come out of one whole).
+        with _HeldSignals(self.ray, (signal.SIGTERM,)) as stops:
+            return self._dispatch(factories, tasks, events, stops)
+
+    def _dispatch(self, factories: Sequence[TrackerFactory], tasks: Sequence[Task],
+                  events: TaskEvents, stops: _HeldSignals) -> int:
         ray = self.ray
         bundles: dict[str, tuple[str, list[Any]]] = {}
         shipped: list[tuple[str, list[Any]] | None] = []
@@ -246,6 +328,7 @@ class RayBackend:
             limit=max(1, min(self.workers or cpus, cpus, len(tasks))),
             waiting=list(reversed(tasks)),
             by_key={t.key: t for t in tasks},
+            stops=stops,
         )
         try:
             dispatch.run()
@@ -269,6 +352,7 @@ class _Dispatch:
     limit: int
     waiting: list[Task]  # next task last
     by_key: dict[int, Task]
+    stops: _HeldSignals | None = None  # delivered between Ray's calls
     pending: dict[Any, Task] = field(default_factory=dict)
     # Tracker keys of this run, unique in workers that outlive it (a cluster's).
     run_id: str = field(default_factory=lambda: uuid.uuid4().hex[:8])
@@ -276,6 +360,8 @@ class _Dispatch:
     def run(self) -> None:
         last_poll = 0.0
         while self.waiting or self.pending:
+            if self.stops is not None:
+                self.stops.deliver()
             while self.waiting and len(self.pending) < self.limit:
                 task = self.waiting.pop()
                 ref = self.remote.remote(self.factories[task.factory],

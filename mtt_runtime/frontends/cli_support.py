@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
+import os
+import signal
 import sys
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 import click
@@ -21,19 +25,56 @@ def fail(prog: str, message: str, code: int = 2) -> None:
     sys.exit(code)
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread as Ctrl-C raises KeyboardInterrupt: what a command
+    staged is discarded on the way out (no ``except Exception`` stops it), and it exits 143."""
+
+
+@contextlib.contextmanager
+def sigterm_raises() -> Iterator[None]:
+    """Inside the block, SIGTERM raises :class:`Terminated` in the main thread (once: a second
+    one while the first unwinds is ignored, so the clean-up runs to its end). A process forked
+    inside keeps the default action. The handler before is restored afterwards."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    owner = os.getpid()
+    fired: list[int] = []
+
+    def handler(signum: int, frame: object) -> None:
+        if os.getpid() != owner:  # a forked child: die as it would have
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        if not fired:
+            fired.append(signum)
+            raise Terminated
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
 def user_errors(prog: str) -> Callable[[F], F]:
-    """Turn an ``MttError`` into ``PROG: error: MESSAGE`` on stderr and exit code 2."""
+    """Turn an ``MttError`` into ``PROG: error: MESSAGE`` on stderr and exit code 2; Ctrl-C
+    (SIGINT) and SIGTERM into one line and exit codes 130 and 143."""
 
     def wrap(fn: F) -> F:
         @functools.wraps(fn)
         def inner(*args: Any, **kwargs: Any) -> Any:
             try:
-                return fn(*args, **kwargs)
+                with sigterm_raises():
+                    return fn(*args, **kwargs)
             except MttError as exc:
                 fail(prog, str(exc))
             except KeyboardInterrupt:
                 click.echo(f"{prog}: interrupted", err=True)
                 sys.exit(130)
+            except Terminated:
+                click.echo(f"{prog}: terminated", err=True)
+                sys.exit(143)
 
         return inner  # type: ignore[return-value]
 

@@ -606,7 +606,9 @@ def run_main(
     FIFO is refused, and no output may name VIDEO, --gt, a frame of the folder or its
     ground truth. Ctrl-C stops the run
     but keeps the frames tracked so far: outputs and summary are written, and the exit
-    code is 130. Errors exit with code 2.
+    code is 130. SIGTERM stops it and writes nothing (earlier files stay as they were, the
+    temporary ones are removed; those of a killed run go the next time): exit code 143.
+    Errors exit with code 2.
 
     \b
     Example:
