@@ -110,7 +110,8 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
 @click.command("mtt-export", cls=MttCommand)
 @click.argument("ckpt", type=click.Path(path_type=Path))
 @click.argument("out", type=click.Path(file_okay=False, path_type=Path))
-@click.option("--force", is_flag=True, help="Replace OUT if it exists and is not empty.")
+@click.option("--force", is_flag=True,
+              help="Replace OUT if it holds an earlier export (and nothing else).")
 @click.option("--no-check", is_flag=True,
               help="Skip the comparison of the graphs against PyTorch (not recommended).")
 @click.option("--allow-partial", is_flag=True,
@@ -258,10 +259,12 @@ def _calibration(precision: str, data: Path | None, limit: int):
 
 
 def _print_int8(report) -> None:
+    from .quantize import KEPT_FP32
+
     click.echo("int8 graphs (max |int8 - fp32| / max |fp32| on held-out calibration feeds):")
     for name, file in report.files.items():
         if name not in report.parity:
-            click.echo(f"  {name:<22}fp32 ({file}: runs once per track)")
+            click.echo(f"  {name:<22}fp32 ({file}: {KEPT_FP32.get(name, 'kept fp32')})")
             continue
         worst = max(report.parity[name].items(), key=lambda kv: kv[1])
         kept = ", ".join(report.fp32_nodes[name]) or "none"
@@ -378,7 +381,7 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
     """
     from mtt_runtime.manifest import load_manifest
 
-    from .verify import TOLERANCE, compare_tracks
+    from .verify import TOLERANCE, NotFiniteError, compare_tracks
 
     box = parse_box_option(init_box)
     if max_frames is not None and max_frames < 1:
@@ -386,7 +389,8 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
     if allow_partial and arch == "tctrack":
         raise InputError("--allow-partial fills MT-Track's own parts; it does not apply to "
                          "--arch tctrack")
-    exported = load_manifest(model_dir).extra.get("architecture", "mtt")
+    manifest = load_manifest(model_dir)
+    exported = manifest.extra.get("architecture", "mtt")
     loaded = load_model(ckpt, arch, allow_partial)
     _print_architecture(loaded, arch, allow_partial)
     if allow_partial:
@@ -395,7 +399,11 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
         raise InputError(f"{ckpt} holds {loaded.architecture}, but {model_dir} is an export of "
                          f"{exported}")
     model = loaded.model
-    report = compare_tracks(model, model_dir, video, box, max_frames=max_frames, tau=tau)
+    _check_same_network(ckpt, model, model_dir, manifest.model_config)
+    try:
+        report = compare_tracks(model, model_dir, video, box, max_frames=max_frames, tau=tau)
+    except NotFiniteError as exc:
+        raise InputError(str(exc)) from None
     click.echo(json.dumps(report))
     bad = report["max_box_diff_px"] > tolerance_px or any(
         g["max_rel_diff"] > TOLERANCE for g in report["graphs"].values()
@@ -404,6 +412,28 @@ def verify_main(ckpt: Path, model_dir: Path, video: str, init_box: str, max_fram
 
 
 
+
+
+def _check_same_network(ckpt: Path, model: Any, model_dir: Path, exported: dict) -> None:
+    """One-line InputError unless the checkpoint's network has the shapes the export was made
+    with (its model config against the manifest's): another width would only fail deep inside
+    onnxruntime, and exit code 1 means boxes that differ."""
+    from .tctrack.model import TCTrack
+
+    if isinstance(model, TCTrack):
+        from .tctrack.export import model_config
+
+        config = model_config()
+    else:
+        config = model.config.to_dict()
+    ours = json.loads(json.dumps(config))
+    differ = [f"{key} {json.dumps(ours.get(key))} in the checkpoint, "
+              f"{json.dumps(exported.get(key))} in the export"
+              for key in sorted(set(ours) | set(exported)) if ours.get(key) != exported.get(key)]
+    if differ:
+        more = f" (and {len(differ) - 2} more)" if len(differ) > 2 else ""
+        raise InputError(f"{ckpt} is not the network {model_dir} was exported from: "
+                         f"{'; '.join(differ[:2])}{more}")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -71,6 +71,9 @@ QUANTIZED_OPS: tuple[str, ...] | None = ("Conv",)
 # of the frame's graph time, and quantized it moved the demo's uav-test AUC 0.013 off fp32
 # (0.004 with it at fp32).
 QUANTIZED_GRAPHS = ("temporal_correlation",)
+# Why each of the others stays fp32, as mtt-export reports it.
+KEPT_FP32 = {"template_embed": "runs once per track",
+             "mutual_transformer": "runs every frame; kept fp32 for accuracy"}
 # Calibration tracks restart every this many frames, so template_embed is calibrated on more
 # than one frame and every track is short enough to stay on what it started on.
 SEGMENT = 4

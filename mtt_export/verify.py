@@ -7,7 +7,8 @@ when any output of any graph is above ``TOLERANCE`` on random inputs or along a 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import contextlib
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +25,35 @@ from .model import MTTrack
 from .reference import TorchEngine
 
 TOLERANCE = 1e-4
+
+
+class NotFiniteError(ValueError):
+    """PyTorch's own output holds NaN or infinity: there is nothing to compare the graphs
+    against, and the weights, not the export, are the cause."""
+
+
+def _largest_weight(model: nn.Module) -> str:
+    """Where the weights are extreme: the first tensor holding NaN or infinity, else the one
+    of the largest magnitude."""
+    worst_name, worst = "", 0.0
+    for name, tensor in model.state_dict().items():
+        if not tensor.is_floating_point() or not tensor.numel():
+            continue
+        if not bool(torch.isfinite(tensor).all()):
+            return f"{name} holds NaN or infinity"
+        value = float(tensor.abs().max())
+        if value > worst:
+            worst_name, worst = name, value
+    return f"its largest weight is {worst_name}, {worst:.1e}"
+
+
+@contextlib.contextmanager
+def weights_named(model: nn.Module) -> Iterator[None]:
+    """A :class:`NotFiniteError` inside says where ``model``'s weights are extreme."""
+    try:
+        yield
+    except NotFiniteError as exc:
+        raise NotFiniteError(f"{exc} ({_largest_weight(model)})") from None
 
 
 def relative_difference(actual: np.ndarray, expected: np.ndarray) -> float:
@@ -86,6 +116,12 @@ class ComparingEngine:
 
     def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         ref = self.reference.run(graph, feeds)
+        for name, expected in ref.items():
+            if not np.isfinite(expected).all():
+                raise NotFiniteError(
+                    f"PyTorch's own {graph} output {name} is not finite (NaN or infinity), so "
+                    "the graphs cannot be checked against it: the checkpoint's weights make "
+                    "the network overflow")
         got = self.candidate.run(graph, feeds)
         for name, expected in ref.items():
             self.diffs.record(graph, name, got[name], expected)
@@ -144,8 +180,9 @@ def verify_export(
     model: MTTrack, model_dir: Path, frames: Sequence[np.ndarray], box: Box,
     tau: float | None = None,
 ) -> GraphDiffs:
-    """Random inputs (N = 1 and 2) and a clip; raises ValueError naming the worst output."""
-    with torch.no_grad():
+    """Random inputs (N = 1 and 2) and a clip; raises ValueError naming the worst output
+    (:class:`NotFiniteError` where PyTorch's own output is not finite)."""
+    with torch.no_grad(), weights_named(model):
         engine = OnnxEngine(model_dir)
         c = engine.constants if tau is None else engine.constants.replace(tau=tau)
         reference = TorchEngine(model, c)
@@ -191,7 +228,7 @@ def compare_tracks(
         start, step = reference.init, reference.update
     worst_box = 0.0
     frames = 0
-    with torch.no_grad(), open_source(video) as source:
+    with torch.no_grad(), weights_named(model), open_source(video) as source:
         first = source.first_frame()
         check_box_in_frame(box, first.image.shape)
         for frame in source:

@@ -170,6 +170,31 @@ def test_a_failed_export_leaves_nothing_behind(random_model, tmp_path: Path) -> 
     assert list(tmp_path.iterdir()) == []
 
 
+def test_pytorch_outputs_that_overflow_are_blamed_on_the_weights(small_model,
+                                                                 tmp_path: Path) -> None:
+    import copy
+
+    from mtt_export.cli import _check_clip
+    from mtt_export.verify import NotFiniteError, verify_export
+
+    model = copy.deepcopy(small_model)
+    with torch.no_grad():  # what an uninitialised bias can hold
+        model.backbone.temporalconv1.bias.fill_(1e33)
+
+    def verify(model, folder):
+        frames, box = _check_clip(3)
+        verify_export(model, folder, frames, box)
+
+    out = tmp_path / "out"
+    with pytest.raises(NotFiniteError) as caught:
+        export_model(model, out, verify=verify)
+    assert str(caught.value) == (
+        "PyTorch's own template_embed output template is not finite (NaN or infinity), so the "
+        "graphs cannot be checked against it: the checkpoint's weights make the network "
+        "overflow (its largest weight is backbone.temporalconv1.bias, 1.0e+33)")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_force_replaces_an_existing_export(small_model, small_model_dir: Path,
                                            tmp_path: Path) -> None:
     out = tmp_path / "out"
@@ -356,6 +381,44 @@ def test_cli_reports_a_missing_parent(small_checkpoint, tmp_path: Path) -> None:
     assert result.returncode == 2
     assert "parent folder does not exist" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_verify_refuses_a_checkpoint_of_another_width_before_running(
+    small_model_dir: Path, tmp_path: Path
+) -> None:
+    from mtt_runtime.synthetic.clips import ClipSpec, generate_clip, write_video
+
+    clip = generate_clip(ClipSpec(frames=3, width=160, height=120, target_size=(20, 14)))
+    video = write_video(clip, tmp_path / "clip.mp4")
+    other = tmp_path / "narrow.pt"
+    made = _cli("mtt-checkpoint", "random", str(other), "--width", "0.05")
+    assert made.returncode == 0, made.stderr
+    x, y, w, h = clip.boxes[0]
+    result = _cli("mtt-verify", str(other), str(small_model_dir), str(video),
+                  "--init", f"{x},{y},{w},{h}")
+    assert result.returncode == 2, result.stderr  # 1 would say: the boxes differ
+    assert "Traceback" not in result.stderr
+    assert result.stderr.splitlines()[-1] == (
+        f"mtt-verify: error: {other} is not the network {small_model_dir} was exported from: "
+        "backbone_channels [8, 13, 19, 19, 13] in the checkpoint, [24, 64, 96, 96, 64] in the "
+        "export; corr_channels 12 in the checkpoint, 48 in the export")
+
+
+def test_the_int8_summary_says_why_each_graph_stays_fp32(capsys) -> None:
+    from mtt_export.cli import _print_int8
+    from mtt_export.quantize import QuantizeReport
+
+    report = QuantizeReport(
+        files={"template_embed": "template_embed.onnx",
+               "temporal_correlation": "temporal_correlation.int8.onnx",
+               "mutual_transformer": "mutual_transformer.onnx"},
+        fp32_nodes={"temporal_correlation": []},
+        parity={"temporal_correlation": {"correlation_map": 0.01}})
+    _print_int8(report)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1] == "  template_embed        fp32 (template_embed.onnx: runs once per track)"
+    assert lines[3] == ("  mutual_transformer    fp32 (mutual_transformer.onnx: runs every frame; "
+                        "kept fp32 for accuracy)")
 
 
 # Every message of the --constant parser: test_cli_support.py; here, that mtt-export reports

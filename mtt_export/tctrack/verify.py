@@ -24,6 +24,7 @@ from ..verify import (
     check_diffs,
     compare_along_clip,
     compare_random,
+    weights_named,
 )
 from .model import TCTrack
 from .reference import Box, ReferenceTCTrack, torch_engine
@@ -31,8 +32,9 @@ from .reference import Box, ReferenceTCTrack, torch_engine
 
 def verify_tctrack_export(model: TCTrack, model_dir: Path, frames: Sequence[np.ndarray],
                           box: Box) -> GraphDiffs:
-    """Random inputs (N = 1 and 2) and a clip; raises ValueError naming the worst output."""
-    with torch.no_grad():
+    """Random inputs (N = 1 and 2) and a clip; raises ValueError naming the worst output
+    (``NotFiniteError`` where PyTorch's own output is not finite)."""
+    with torch.no_grad(), weights_named(model):
         engine = OnnxEngine(model_dir)
         reference = torch_engine(model, engine.constants)
         diffs = compare_random(reference, engine, n=1)
