@@ -111,6 +111,24 @@ def test_uav123_10fps_layout(tmp_path: Path) -> None:
     assert load_dataset(tmp_path, layout="uav123_10fps").name == "UAV123_10fps"
 
 
+@pytest.mark.parametrize("made, message", [
+    ((), "no anno/ folder (the UAV123 layout has anno/<subset>/*.txt and "
+         "data_seq/<subset>/<sequence>/)"),
+    (("anno/UAV123",), "no data_seq/ folder (the UAV123 layout has anno/<subset>/*.txt and "
+                       "data_seq/<subset>/<sequence>/)"),
+    (("anno", "data_seq"), "anno/ holds no subset (a folder of <sequence>.txt annotations, "
+                           "such as anno/UAV123)"),
+])
+def test_a_folder_without_the_uav123_layout_says_what_is_missing(
+    tmp_path: Path, made: tuple[str, ...], message: str
+) -> None:
+    for folder in made:
+        (tmp_path / folder).mkdir(parents=True)
+    with pytest.raises(InputError) as caught:
+        load_dataset(tmp_path, layout="uav123")
+    assert str(caught.value) == f"{tmp_path}: {message}"
+
+
 def test_uavtrack112_l_layout(tmp_path: Path) -> None:
     for name, frames in (("bike6", 4), ("car11", 3), ("short1", 3)):
         _frames(tmp_path / "data_seq" / name, frames, 4)

@@ -351,3 +351,24 @@ def test_mtt_clip_otb_writes_a_new_or_empty_folder_only(tmp_path: Path) -> None:
     assert result.stderr.splitlines() == [
         f"mtt-clip: error: {out}: folder is not empty; choose a new or empty folder"]
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+@pytest.mark.parametrize("name, shown", [("c1.mkv", "'.mkv'"), ("c1", "'(none)'")])
+def test_mtt_clip_refuses_an_unsupported_video_name_before_generating(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, shown: str
+) -> None:
+    from click.testing import CliRunner
+
+    from mtt_runtime.synthetic import cli
+
+    def never(spec: ClipSpec) -> None:
+        raise AssertionError("generated a clip it cannot write")
+
+    monkeypatch.setattr(cli, "generate_clip", never)
+    out = tmp_path / name
+    result = CliRunner().invoke(cli.clip_main, [str(out), "--frames", "3"])
+    assert result.exit_code == 2, result.output
+    assert result.stderr.splitlines() == [
+        f"mtt-clip: error: {out}: unsupported video extension {shown}; use .mp4 or .avi (or "
+        "--otb for a folder of frames)"]
+    assert list(tmp_path.iterdir()) == []

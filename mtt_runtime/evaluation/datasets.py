@@ -241,7 +241,14 @@ def _read_otb(root: Path) -> tuple[str, list[Sequence], dict[str, str]]:
 
 
 def _read_uav123(root: Path, subset: str | None) -> tuple[str, list[Sequence], dict[str, str]]:
+    for part in ("anno", "data_seq"):
+        if not (root / part).is_dir():
+            raise InputError(f"{root}: no {part}/ folder (the UAV123 layout has "
+                             "anno/<subset>/*.txt and data_seq/<subset>/<sequence>/)")
     subsets = _uav123_subsets(root)
+    if subset is None and not subsets:
+        raise InputError(f"{root}: anno/ holds no subset (a folder of <sequence>.txt "
+                         "annotations, such as anno/UAV123)")
     if subset is None:
         if len(subsets) == 1:
             subset = subsets[0]

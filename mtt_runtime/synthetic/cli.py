@@ -6,9 +6,10 @@ from pathlib import Path
 
 import click
 
-from mtt_runtime.atomic_output import OutputError, staged_folder, write_text
+from mtt_runtime.atomic_output import OutputError, check_writable, staged_folder, write_text
 from mtt_runtime.errors import InputError, MttError
 from mtt_runtime.frontends.cli_support import MttCommand, user_errors
+from mtt_runtime.frontends.video import VIDEO_FOURCC
 from mtt_runtime.synthetic.clips import (
     Clip,
     ClipSpec,
@@ -27,6 +28,18 @@ def _check_otb_destination(out: Path) -> None:
         raise InputError(f"{out}: folder is not empty; choose a new or empty folder")
     if not out.parent.is_dir():
         raise InputError(f"folder does not exist: {out.parent}")
+
+
+def _check_video_destination(out: Path) -> None:
+    """A video file name the writer takes, in a folder that exists, and a ground-truth file
+    beside it that can be written too: refused before the clip is generated."""
+    if out.suffix.lower() not in VIDEO_FOURCC:
+        raise InputError(f"{out}: unsupported video extension {out.suffix or '(none)'!r}; use "
+                         f"{' or '.join(VIDEO_FOURCC)} (or --otb for a folder of frames)")
+    if not out.parent.is_dir():
+        raise InputError(f"folder does not exist: {out.parent}")
+    check_writable(out)
+    check_writable(out.with_name(out.name + ".gt.txt"))
 
 
 def _write_otb(clip: Clip, out: Path) -> None:
@@ -71,13 +84,13 @@ def clip_main(out: Path, frames: int, seed: int, scale_change: float, distractor
         raise InputError("--frames must be at least 2")
     if otb:
         _check_otb_destination(out)
+    else:
+        _check_video_destination(out)
     clip = generate_clip(ClipSpec(frames=frames, seed=seed, scale_change=scale_change,
                                   distractor=distractor))
     if otb:
         _write_otb(clip, out)
     else:
-        if not out.parent.is_dir():
-            raise InputError(f"folder does not exist: {out.parent}")
         write_video(clip, out)
         write_text(out.with_name(out.name + ".gt.txt"),
                    "".join(",".join(f"{v:.3f}" for v in box) + "\n" for box in clip.boxes))
