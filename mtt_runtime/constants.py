@@ -130,16 +130,17 @@ class TrackingConstants:
                                  "unlike the background went, where the box strays from them",
                               low=0, high=1, tunable=True, optional=True)
     # 0 is the spec's tracker, which always answers; under 1 a target can be lost (presence.py)
-    # and is searched for over the whole frame until found (redetect.py).
+    # and is searched for over the whole frame until found (redetect.py). The rule's defaults
+    # were chosen for the demo weights on uav-lt-val and real-lt-val (weights/README.md).
     presence: int = _const(0, "1: each target is declared lost after weak frames, and searched "
                               "for over the frame until a strong candidate holds", low=0,
                            high=1, tunable=True, optional=True)
-    lost_below: float = _const(0.85, "a frame is weak where the running confidence is below "
+    lost_below: float = _const(0.7, "a frame is weak where the running confidence is below "
                                      "this share of the target's usual one (under presence)",
                                low=0, tunable=True, optional=True)
-    lost_frames: int = _const(3, "this many weak frames in a row lose the target (under "
+    lost_frames: int = _const(5, "this many weak frames in a row lose the target (under "
                                  "presence)", tunable=True, optional=True, **_POSITIVE)
-    found_above: float = _const(0.9, "a search candidate at least this share of the target's "
+    found_above: float = _const(0.5, "a search candidate at least this share of the target's "
                                      "usual confidence counts (under presence)", low=0,
                                 tunable=True, optional=True)
     found_frames: int = _const(2, "this many frames in a row with a counted candidate find the "

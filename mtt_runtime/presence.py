@@ -3,13 +3,17 @@
 Under ``presence: 1`` each target carries a :class:`Presence`. The network's confidence has a
 level of its own for each target (a textured car scores higher than a grey blob), so the rule
 reads it against the target's usual confidence: ``reference``, a slow running mean over the
-frames it was held well. While held, the presence score is a fast running mean of the
-confidence (``SCORE_RATE`` of each frame) over that reference; after ``lost_frames`` frames in a
+frames it was held well (at least ``REFERENCE_FLOOR`` of the reference). While held, the
+presence score is a fast running mean of the confidence (``SCORE_RATE`` of each frame) over
+that reference; after ``lost_frames`` frames in a
 row with the score below ``lost_below`` the target is lost, so one weak frame (a blur, a
 partial occlusion) never drops it. While lost the tracker searches for it (``redetect``); a
 candidate whose confidence is at least ``found_above`` of the reference on ``found_frames``
-frames in a row, each near the last one, is the target found again. The score reported while
-lost is the best candidate's confidence over the reference.
+frames in a row, each near the last one, is the target found again. An aid that knows the
+target's appearance has a say both ways (``Aid.confirms``: the correlation filter's peak): a box
+it refuses is a weak frame, and a candidate it refuses never counts, so a look-alike of the
+target's colour that the network scores as high is neither followed nor taken. The score
+reported while lost is the best candidate's confidence over the reference.
 
 The rule's constants are tracking constants (``constants.py``), so a model's manifest carries
 them and ``mtt-export --constant`` sets them.
@@ -33,6 +37,7 @@ SCORE_RATE = 0.5
 # ... and this much in the reference, on frames held well: it follows a target's slow changes
 # (light, scale) but not a few frames' trouble.
 REFERENCE_RATE = 0.05
+REFERENCE_FLOOR = 0.9
 # A candidate counts as the same one as last frame's within this many of the target's sizes
 # (the square root of its area): a target moves less than that in a frame.
 CANDIDATE_REACH = 1.0
@@ -109,16 +114,20 @@ def held() -> Presence:
 
 
 def held_update(state: Presence, confidence: float, center: np.ndarray, size: np.ndarray,
-                c: TrackingConstants) -> Presence:
+                c: TrackingConstants, confirmed: bool = True) -> Presence:
     """The presence after a frame the target was tracked on with ``confidence``: still held,
     or lost on the ``lost_frames``-th weak frame in a row (the box it keeps is the last one
-    seen before the weak frames)."""
+    seen before the weak frames). A frame whose box an aid refuses (``confirmed`` False) is
+    weak whatever its confidence."""
     confidence = confidence if math.isfinite(confidence) else 0.0
     reference = state.reference if state.reference > 0.0 else max(confidence, 1e-6)
     score = (1.0 - SCORE_RATE) * state.score + SCORE_RATE * confidence / reference
-    if score >= c.lost_below:
+    if score >= c.lost_below and confirmed:
+        # Only frames near the usual confidence move it: otherwise a target slowly replaced by
+        # ground the network scores lower would bring the reference down to the ground's.
+        learns = confidence >= REFERENCE_FLOOR * reference
         return Presence(True, score, (1.0 - REFERENCE_RATE) * reference
-                        + REFERENCE_RATE * confidence,
+                        + REFERENCE_RATE * confidence if learns else reference,
                         last_center=np.asarray(center, np.float64).copy(),
                         last_size=np.asarray(size, np.float64).copy())
     weak = state.weak + 1
@@ -132,15 +141,15 @@ def held_update(state: Presence, confidence: float, center: np.ndarray, size: np
 
 
 def lost_update(state: Presence, confidence: float, center: np.ndarray, size: np.ndarray,
-                c: TrackingConstants, next_sweep: int) -> Presence:
+                c: TrackingConstants, next_sweep: int, confirmed: bool = True) -> Presence:
     """The presence after a frame searched while lost, its best candidate the box (center,
     size) with ``confidence``: found again (present, held at the candidate) on the
     ``found_frames``-th frame in a row with a strong candidate near the last one, else still
-    lost."""
+    lost. A candidate an aid refuses (``confirmed`` False) never counts."""
     confidence = confidence if math.isfinite(confidence) else 0.0
     relative = confidence / state.reference if state.reference > 0.0 else 0.0
     base = replace(state, score=relative, lost_for=state.lost_for + 1, sweep=next_sweep)
-    if relative < c.found_above:
+    if relative < c.found_above or not confirmed:
         return replace(base, found=0, candidate=None)
     assert state.last_size is not None
     reach = CANDIDATE_REACH * math.sqrt(max(float(state.last_size[0] * state.last_size[1]),

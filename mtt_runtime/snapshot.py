@@ -2,7 +2,8 @@
 
 Format 4: ``MAGIC``, one version byte, the SHA-256 of the payload, then the payload: NumPy's
 .npz of the state's arrays (no pickle): the geometry, the frame count, what the first frame
-fixed (its context side and channel mean), every state tensor under ``state:<name>`` (the
+fixed (its context side and channel mean), the digest of the model that made it (``model``),
+every state tensor under ``state:<name>`` (the
 names the model's manifest gives them), the background's last frame under ``background:<array>``,
 the presence rule's state under ``presence:<array>`` and each aid's state under
 ``aid:<aid>:<array>``, the arrays its state class names
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import re
 import zipfile
 import zlib
 from collections.abc import Mapping
@@ -169,7 +171,7 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     tensors = [k for k in arrays if k.startswith(STATE_PREFIX)]
     expected = {*_GEOMETRY, "frames", "context", *tensors}
     missing = sorted(expected - set(arrays))
-    extra = sorted(k for k in set(arrays) - expected - {"fill"}
+    extra = sorted(k for k in set(arrays) - expected - {"fill", "model"}
                    if not k.startswith((AID_PREFIX, BACKGROUND_PREFIX, PRESENCE_PREFIX)))
     if missing or extra or not tensors:
         raise SnapshotError(f"not a target-state snapshot (missing {missing or 'nothing'}, "
@@ -191,6 +193,10 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         raise SnapshotError(f"target-state snapshot: context {context!r} is not a side")
     if "fill" in arrays and arrays["fill"].shape != (3,):
         raise SnapshotError(f"target-state snapshot: fill {arrays['fill']!r} is not 3 values")
+    model = arrays.get("model")
+    if model is not None and (model.shape != () or model.dtype.kind != "U"
+                              or not re.fullmatch(r"[0-9a-f]{16}", str(model))):
+        raise SnapshotError(f"target-state snapshot: model {model!r} is not a model digest")
     aid_states(arrays)  # each aid's arrays, and the presence's, checked by its class
     frames = arrays["frames"]
     if frames.shape != () or frames.dtype.kind not in "iu" or int(frames) < 0:

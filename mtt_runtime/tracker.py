@@ -17,6 +17,7 @@ Several targets in one frame run through each graph as one batch. The functional
 
 from __future__ import annotations
 
+import hashlib
 import os
 import threading
 import time
@@ -55,6 +56,13 @@ __all__ = ["STAGES", "Box", "SnapshotError", "TargetState", "TrackResult", "Trac
 
 Box = tuple[float, float, float, float]
 FRAME_GRAPHS = GRAPH_NAMES[1:]
+# A lost target's strong search candidates the aids are asked about, most confident first.
+CANDIDATES_ASKED = 3
+# A candidate within this many of the target's sizes of where it was last held is near it.
+NEAR_LAST_HELD = 2.0
+# A candidate no aid has an opinion on (every aid off, or a filter that does not know the
+# target) counts only at this share of the target's usual confidence, not at found_above.
+UNCONFIRMED_FOUND = 0.9
 STAGES = ("crop", *FRAME_GRAPHS, "decode_update")
 
 
@@ -81,6 +89,9 @@ class TargetState:
     aids: dict[str, AidState] = field(default_factory=dict)
     # Under ``presence``: whether the target is held or lost, and what the rule counts.
     presence: Presence | None = None
+    # The model the state belongs to (a digest of its graphs' hashes; "" where unknown): a
+    # state, and so a snapshot, tracks only with the model that made it.
+    model: str = ""
 
     @property
     def step_length(self) -> float:
@@ -108,6 +119,7 @@ class TargetState:
             "context": np.array(float(self.context)),
             **({} if self.fill is None else {"fill": self.fill}),
             **snapshot.aid_arrays(self.background, self.aids, self.presence),
+            **({"model": np.array(self.model)} if self.model else {}),
         }
         arrays.update({STATE_PREFIX + k: v for k, v in self.tensors.items()})
         return snapshot.encode(arrays)
@@ -131,6 +143,7 @@ class TargetState:
             background=background,  # type: ignore[arg-type]
             aids=aids,
             presence=presence,
+            model=str(z["model"]) if "model" in z else "",
         )
 
 
@@ -202,6 +215,7 @@ class Tracker:
         self._tau_states = _tau_rule_states(self.wiring)
         if self._tau_states is None and "tau" in overrides:
             raise SettingError("this model has no tau rule (no memory): tau does not apply")
+        self.model_id = model_id(model)
         self._shapes = self.wiring.per_target_shapes()
         self._dtypes = {st.name: np.dtype(st.dtype) for st in self.wiring.state}
         self.window = hanning_window(self.constants.score_size)
@@ -218,6 +232,9 @@ class Tracker:
         self.states = self.start(frame, [box])
 
     def update(self, frame: np.ndarray) -> TrackResult:
+        if len(self.states) > 1:
+            raise RuntimeError(f"this tracker holds {len(self.states)} targets (init_many): "
+                               "use update_many(frame)")
         if len(self.states) != 1:
             raise RuntimeError("call init(frame, box) before update(frame)")
         self.states, results = self.advance(frame, self.states)
@@ -262,7 +279,7 @@ class Tracker:
         return [
             TargetState(center, size, _row(batch, i), context=s_z, fill=fill.copy(),
                         background=background, aids=aid_states[i],
-                        presence=held() if c.presence else None)
+                        presence=held() if c.presence else None, model=self.model_id)
             for i, (center, size, s_z) in enumerate(targets)
         ]
 
@@ -316,6 +333,7 @@ class Tracker:
         centers, sizes = [], []
         confidences = np.empty(len(crops))
         crop_centers = np.empty((len(crops), 2))
+        flat = [_is_flat(searches[row]) for row in range(len(crops))]
         for row, crop in enumerate(crops):
             s = states[crop.target]
             # A search crop has no prior on where in it the target lies: no window.
@@ -326,9 +344,14 @@ class Tracker:
             center, size = update_target((crop.center[0], crop.center[1]),
                                          (crop.size[0], crop.size[1]), sel, crop.scale,
                                          frame_wh, consts)
+            confidence = sel.confidence
+            if flat[row]:
+                # A crop with nothing in it (a black, white or grey frame) shows no target: the
+                # box stays where it was, and the frame counts as one without the target.
+                center, size, confidence = (s.center[0], s.center[1]), crop.size, 0.0
             centers.append(np.array(center, np.float64))
             sizes.append(np.array(size, np.float64))
-            confidences[row] = sel.confidence
+            confidences[row] = confidence
             # The region of interest sits at the predicted box centre in search-crop pixels.
             crop_centers[row] = (c.search_center + sel.dx, c.search_center + sel.dy)
         tracked_rows = np.array([not crop.search for crop in crops])
@@ -345,15 +368,16 @@ class Tracker:
                                          [sizes[r] for r in held_rows], c.min_size)
         new_states, results = [], []
         for k, i in enumerate(held_ids):
-            new_states.append(self._tracked(states[i], refined[0][k], refined[1][k],
+            new_states.append(self._tracked(states[i], frame, refined[0][k], refined[1][k],
                                             _row(new_batch, held_rows[k]), refined[2][k],
                                             seen.background, float(confidences[held_rows[k]])))
         for i in (i for i in range(n) if lost[i]):
             rows = [r for r, crop in enumerate(crops) if crop.target == i]
-            best = max(rows, key=lambda r: confidences[r])
+            best, confirmed = self._best_candidate(states[i], frame, rows, confidences,
+                                                   centers, sizes)
             new_states.append(self._searched(states[i], frame, centers[best], sizes[best],
                                              float(confidences[best]), crops[rows[0]].sweep,
-                                             seen.background))
+                                             seen.background, confirmed))
         order = held_ids + [i for i in range(n) if lost[i]]
         new_states = [st for _, st in sorted(zip(order, new_states, strict=True),
                                              key=lambda pair: pair[0])]
@@ -391,15 +415,18 @@ class Tracker:
         return [SearchCrop(target, centre, side, scale, False, p.last_size, True, sweep)
                 for centre in centres]
 
-    def _tracked(self, s: TargetState, center: np.ndarray, size: np.ndarray,
-                 tensors: dict[str, np.ndarray], aids: dict[str, AidState],
+    def _tracked(self, s: TargetState, frame: np.ndarray, center: np.ndarray,
+                 size: np.ndarray, tensors: dict[str, np.ndarray], aids: dict[str, AidState],
                  background: ZoomFrame | None, confidence: float) -> TargetState:
         """A held target's next state; under ``presence``, lost where this frame makes it so
         (its box then stays where it was last held, its network state as it is)."""
         presence = None
         if self.constants.presence:
             start = s.presence if s.presence is not None else held()
-            presence = held_update(start, confidence, center, size, self.constants)
+            # Judged by what the aids knew before this frame taught them.
+            verdict = self.aids.confirms(frame, s.aids, center, size, candidate=False)
+            confirmed = verdict is not False
+            presence = held_update(start, confidence, center, size, self.constants, confirmed)
             if not presence.present:
                 assert presence.last_center is not None and presence.last_size is not None
                 center, size = presence.last_center.copy(), presence.last_size.copy()
@@ -408,13 +435,40 @@ class Tracker:
                                  else np.zeros(2)),
                        background=background, aids=aids, presence=presence)
 
+    def _best_candidate(self, s: TargetState, frame: np.ndarray, rows: list[int],
+                        confidences: np.ndarray, centers: list[np.ndarray],
+                        sizes: list[np.ndarray]) -> tuple[int, bool]:
+        """(row, confirmed) of a lost target's best candidate: the most confident one that
+        is strong enough and an aid confirms (or, where none has an opinion, that is as
+        confident as ``UNCONFIRMED_FOUND``), asked of at most ``CANDIDATES_ASKED`` in order of
+        confidence; else the most confident one, unconfirmed."""
+        ranked = sorted(rows, key=lambda r: -confidences[r])
+        p = s.presence
+        assert p is not None
+        strong = [r for r in ranked if p.reference > 0.0
+                  and confidences[r] / p.reference >= self.constants.found_above]
+        assert p.last_center is not None and p.last_size is not None
+        reach = NEAR_LAST_HELD * float(np.sqrt(max(p.last_size[0] * p.last_size[1], 1.0)))
+        for row in strong[:CANDIDATES_ASKED]:
+            # Near where it was last held, the target is more likely than any look-alike: the
+            # aids judge such a candidate as they judge a held box.
+            near = float(np.hypot(*(centers[row] - p.last_center))) <= reach
+            verdict = self.aids.confirms(frame, s.aids, centers[row], sizes[row],
+                                         candidate=not near)
+            # On the network's word alone, only a candidate as confident as the target held.
+            if verdict or (verdict is None
+                           and confidences[row] / p.reference >= UNCONFIRMED_FOUND):
+                return row, True
+        return ranked[0], not strong
+
     def _searched(self, s: TargetState, frame: np.ndarray, center: np.ndarray,
                   size: np.ndarray, confidence: float, sweep: int,
-                  background: ZoomFrame | None) -> TargetState:
+                  background: ZoomFrame | None, confirmed: bool) -> TargetState:
         """A lost target's next state after its best candidate (center, size, confidence):
         found again, it resumes there with the network state it was lost with; else it stays
         lost, nothing of it learnt."""
-        presence = lost_update(s.presence, confidence, center, size, self.constants, sweep)
+        presence = lost_update(s.presence, confidence, center, size, self.constants, sweep,
+                               confirmed)
         if not presence.present:
             return replace(s, frames=s.frames + 1, background=background, presence=presence)
         return replace(s, center=center.copy(), size=size.copy(), frames=s.frames + 1,
@@ -451,7 +505,12 @@ class Tracker:
         return update
 
     def _check_state(self, state: TargetState) -> None:
-        """ValueError unless the state's tensors are this model's: names, shapes, dtypes."""
+        """ValueError unless the state is this model's: made by it (where both are known),
+        and its tensors' names, shapes, dtypes."""
+        if state.model and self.model_id and state.model != self.model_id:
+            raise ValueError(f"target state belongs to another model (its graphs' digest is "
+                             f"{state.model}, this tracker's model's is {self.model_id}): a "
+                             "state tracks only with the model that made it")
         tensors = state.tensors
         if tensors.keys() != self._shapes.keys():
             raise ValueError(
@@ -463,6 +522,16 @@ class Tracker:
                 raise ValueError(
                     f"target state does not fit this model: {name} is {value.dtype} "
                     f"{value.shape}, the model's is {self._dtypes[name]} {shape}")
+
+
+def model_id(engine: Engine) -> str:
+    """A digest of the engine's graphs, as its manifest hashes them ("" for an engine without
+    a manifest, such as the PyTorch reference's)."""
+    manifest = getattr(engine, "manifest", None)
+    if manifest is None:
+        return ""
+    joined = "|".join(manifest.graphs[name].sha256 for name in GRAPH_NAMES)
+    return hashlib.sha256(joined.encode()).hexdigest()[:16]
 
 
 def _tau_rule_states(wiring: StateWiring) -> tuple[str, str] | None:
@@ -487,9 +556,26 @@ def _frame_fill(frame: np.ndarray) -> np.ndarray:
     if problem:
         raise ValueError(problem)
     fill = channel_mean(frame)
-    if frame.dtype != np.uint8 and not np.isfinite(fill).all():
-        raise ValueError("frame has NaN or infinite pixels")
+    if frame.dtype != np.uint8:
+        if not np.isfinite(fill).all():
+            raise ValueError("frame has NaN or infinite pixels")
+        # A frame scaled to 0..1 (a common convention elsewhere) reads as a black frame here
+        # and tracks garbage; a real 0..255 frame that dark has nothing to track either.
+        brightest = float(frame.max())
+        if 0.0 < brightest <= 1.0:
+            raise ValueError(f"frame is {frame.dtype} with values in 0..{brightest:.3g}: the "
+                             "tracker reads 0..255 (multiply by 255, or pass uint8)")
     return fill
+
+
+# A crop whose pixels vary less than this (standard deviation, 0..255) is featureless.
+FLAT_CROP_STD = 0.5
+
+
+def _is_flat(crop: np.ndarray) -> bool:
+    """Whether a (3, S, S) search crop is featureless; read on every fourth pixel, which any
+    texture the network could follow still shows."""
+    return float(crop[:, ::4, ::4].std()) < FLAT_CROP_STD
 
 
 def _row(batch: State, i: int) -> dict[str, np.ndarray]:

@@ -36,15 +36,11 @@ def _ground() -> np.ndarray:
 
 
 def _frame(target=None, look_alike=None) -> np.ndarray:
-    """The ground with the target at ``target``, and at ``look_alike`` the same texture with
-    its colours reversed (BGR -> RGB): the same shape and pattern, another object."""
-    ground = _ground()
-    frame = ground.copy()
+    """The ground with the target at ``target``, and at ``look_alike`` another object of the
+    same size and make (the same kind of texture, another pattern)."""
+    frame = _ground()
     if look_alike is not None:
-        other = ground.copy()
-        paste(other, 7, look_alike, SIZE)
-        changed = np.any(other != ground, axis=2)
-        frame[changed] = other[changed][:, ::-1]
+        paste(frame, 8, look_alike, SIZE)
     if target is not None:
         paste(frame, 7, target, SIZE)
     return frame
@@ -172,6 +168,10 @@ def test_a_look_alike_is_left_alone(demo_dir) -> None:
     results = _track(Tracker(demo_dir, constants=DEMO), frames)
     assert not any(r.present for r in results[15:])
     assert results[-1].box[0] < 300  # the last held box, not the look-alike's
+    # The network alone finds candidates strong enough while the target is away (the
+    # look-alike, or ground like it): the filter's refusal keeps them out.
+    unverified = _track(Tracker(demo_dir, constants={**DEMO, "correlation_filter": 0}), frames)
+    assert any(r.present for r in unverified[20:])
 
 
 def test_a_snapshot_of_a_searching_target_searches_on_alike(demo_dir) -> None:
@@ -192,10 +192,9 @@ def test_in_a_batch_one_target_is_lost_while_the_other_is_held(demo_dir) -> None
     steady = box_around((320.0, 300.0), SIZE)
     for frame in frames:
         paste(frame, 9, (320.0, 300.0), SIZE)
-    # The aids leave every target out of the background's motion, so a batch's other target
-    # changes it; without them, the held target tracks in the batch as it does alone.
-    network = {**DEMO, "camera_zoom": 0, "correlation_filter": 0, "target_flow": 0,
-               "box_refine": 0}
+    # The aids that read the background's motion leave every target out of it, so a batch's
+    # other target changes it; without them, the held target tracks in the batch as alone.
+    network = {**DEMO, "camera_zoom": 0, "target_flow": 0}
     both = Tracker(demo_dir, constants=network)
     both.init_many(frames[0], [box_around(START, SIZE), steady])
     pairs = [both.update_many(f) for f in frames[1:]]
@@ -262,3 +261,23 @@ def test_mtt_run_flags_absent_frames_and_writes_nan_rows(lt_model_dir, tmp_path)
     rows = (tmp_path / "boxes.txt").read_text().splitlines()
     lost = present.index(False)
     assert rows[lost] == rows[lost + 1] and "nan" not in rows[lost]
+
+
+def test_the_filter_judges_a_box_only_once_it_knows_the_target() -> None:
+    from mtt_runtime.aids.correlation_filter import CorrelationFilter
+
+    aid = CorrelationFilter()
+    frame = _frame(START)
+    other = _frame(None, look_alike=START)  # another pattern where the target was
+    center = np.array(START)
+    state = aid.start(frame, center, SIZE)
+    assert aid.confirms(state, frame, center, SIZE, candidate=True) is None  # no level yet
+    # Learning its own box with a clear peak (the note refine passes) sets the level.
+    for _ in range(3):
+        state = aid.learn(state, frame, center, SIZE, 40.0)
+    assert float(state.level) == pytest.approx(40.0)
+    assert aid.confirms(state, frame, center, SIZE, candidate=True) is True
+    assert aid.confirms(state, other, center, SIZE, candidate=True) is False
+    # A filter whose peaks stay faint (a dark target) has no say.
+    faint = aid.learn(aid.start(frame, center, SIZE), frame, center, SIZE, 6.0)
+    assert aid.confirms(faint, other, center, SIZE, candidate=True) is None

@@ -19,10 +19,12 @@ from mtt_runtime.manifest import MANIFEST_NAME, load_manifest
 BIN = Path(sys.executable).parent
 ROOT = Path(__file__).resolve().parent.parent
 
-# The flags `make demo` passed before the preset named them; the preset must export the same.
+# The flags `make demo` passed before the preset named them, and the presence rule; the
+# preset must export the same.
 DEMO_FLAGS = (
     "window_influence=0.15", "penalty_k=1", "lr=0.01", "motion_lead=0.75", "search_per_step=4",
     "camera_zoom=1", "box_refine=1", "min_size=4", "correlation_filter=1", "target_flow=1",
+    "presence=1",
 )
 
 
@@ -60,7 +62,7 @@ def test_constant_flags_override_the_preset_and_keep_the_rest() -> None:
     assert preset_constants(None, {"lr": 0.05}) == {"lr": 0.05}
 
 
-def test_the_demo_preset_exports_what_the_ten_flags_export(small_checkpoint: Path,
+def test_the_demo_preset_exports_what_its_flags_export(small_checkpoint: Path,
                                                            tmp_path: Path) -> None:
     by_flags = tmp_path / "flags"
     proc = _export(str(small_checkpoint), str(by_flags), "--no-check",

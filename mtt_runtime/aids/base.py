@@ -131,6 +131,17 @@ class Aid(ABC):
         return self.learn(state, frame, center, size, None)
 
 
+    def confirms(self, state: AidState | None, frame: np.ndarray, center: np.ndarray,
+                 size: np.ndarray, candidate: bool) -> bool | None:
+        """Whether the box (center, size) of ``frame`` shows the target as this aid knows it
+        (None: no opinion, by default): a held target's box (``candidate`` False), which the
+        target's own changes of appearance may weaken, or a lost target's search candidate,
+        which must be the target beyond doubt. The presence rule drops a held target whose box
+        an aid refuses and finds a lost one only at a candidate no aid refuses: the network
+        alone takes a look-alike of the same colour for the target."""
+        return None
+
+
 def check_pixel_pair(name: str, value: np.ndarray) -> None:
     """ValueError unless ``value`` is two finite floats within ``MAX_PIXELS``."""
     if value.dtype.kind != "f" or not np.isfinite(value).all():

@@ -52,6 +52,14 @@ def match_box(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: np
               ) -> tuple[np.ndarray, float, float] | None:
     """(centre, scale, peak) of the best match of ``patch`` near the box (center, size) in
     ``frame``; None where every match is weaker than ``MIN_PEAK`` or there is nothing to match."""
+    match = best_match(frame, center, size, patch)
+    return None if match is None or not match[2] >= MIN_PEAK else match
+
+
+def best_match(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: np.ndarray
+               ) -> tuple[np.ndarray, float, float] | None:
+    """(centre, scale, peak) of the best match of ``patch`` near the box (center, size) in
+    ``frame``, however weak; None where there is nothing to match (a flat patch or region)."""
     w, h = float(size[0]), float(size[1])
     k = MATCH_SIDE / max(w, h)
     region = (w * (1.0 + 2.0 * SEARCH_MARGIN), h * (1.0 + 2.0 * SEARCH_MARGIN))
@@ -90,7 +98,7 @@ def match_box(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: np
         my = y0 + (v + 0.5) * sy - 0.5
         if best is None or peak > best[0]:
             best = (float(peak), mx, my, s)
-    if best is None or not best[0] >= MIN_PEAK:
+    if best is None or not np.isfinite(best[0]):
         return None
     return np.array([best[1], best[2]]), best[3], best[0]
 

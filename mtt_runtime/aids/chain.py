@@ -113,6 +113,18 @@ class AidChain:
         return out
 
 
+    def confirms(self, frame: np.ndarray, held: Mapping[str, AidState], center: np.ndarray,
+                 size: np.ndarray, candidate: bool) -> bool | None:
+        """The aids' verdict on the box (center, size) as the target's (``Aid.confirms``):
+        False where one refuses it, True where one confirms it and none refuses, None where
+        none has an opinion."""
+        verdicts = [aid.confirms(held.get(aid.name), frame, center, size, candidate)
+                    for aid in self.aids]
+        if False in verdicts:
+            return False
+        return True if True in verdicts else None
+
+
 def _motions(targets: Sequence[TrackedTarget], current: ZoomFrame) -> list[np.ndarray | None]:
     """Each target's background motion since the frame it last saw (None where it holds none):
     measured once per such frame, with every target that saw it left out of the background."""

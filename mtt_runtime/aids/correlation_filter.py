@@ -27,7 +27,7 @@ channels; each made zero-mean and tapered by a Hann window.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -66,6 +66,19 @@ PREDICTION_MIN_OFFSET = 0.1
 OTHER_PEAK_MIN_OFFSET = 0.25
 OTHER_PEAK_MIN_RATIO = 1.5
 OTHER_PEAK_MIN_PSR = 2 * MIN_PSR
+# Where the presence rule asks (``CorrelationFilter.confirms``), a search candidate whose
+# peak-to-sidelobe ratio is below CONFIRM_PSR, or a held box whose ratio is below HOLD_PSR,
+# does not show the target. On the generated validation clips a look-alike of the target's
+# colour and size scores under 16, the target itself over 24; a held target on real imagery
+# changes its look faster than the filter learns it, and drops to 15 while still in view.
+# Chosen on uav-lt-val and real-lt-val (weights/README.md, "Presence").
+CONFIRM_PSR = 18.0
+HOLD_PSR = 12.0
+# The filter's own level (its peaks' running ratio, each frame this much of it) must reach
+# MIN_LEVEL for it to judge at all: on a dark or plain target its peaks stay near 5 to 9.
+# 15 ahead of 12 and 18 on real-val's OPE and real-lt-val's long-term figures together.
+LEVEL_RATE = 0.1
+MIN_LEVEL = 15.0
 ORIENTATIONS = 6
 CHANNELS = 1 + ORIENTATIONS + 2
 
@@ -92,10 +105,15 @@ class FilterState(AidState):
 
     numerator: np.ndarray  # (CHANNELS, SIDE, SIDE) complex64
     denominator: np.ndarray  # (SIDE, SIDE) float32: the features' summed energy
+    # () float64: the running peak-to-sidelobe ratio of the filter's peaks on the boxes it
+    # learnt (how well it knows the target; None before any, and in older snapshots).
+    level: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.numerator.flags.writeable = False
         self.denominator.flags.writeable = False
+        if self.level is not None:
+            self.level.flags.writeable = False
 
     def check(self) -> None:
         numerator, denominator = self.numerator, self.denominator
@@ -108,6 +126,10 @@ class FilterState(AidState):
                 or not np.isfinite(denominator).all() or (denominator < 0).any()):
             raise ValueError(f"denominator {denominator.dtype} {denominator.shape} is not a "
                              f"non-negative finite spectrum of {shape}")
+        level = self.level
+        if level is not None and (level.shape != () or level.dtype.kind != "f"
+                                  or not np.isfinite(level) or float(level) < 0.0):
+            raise ValueError(f"level {level!r} is not a non-negative number")
 
 
 class CorrelationFilter(Aid):
@@ -125,14 +147,27 @@ class CorrelationFilter(Aid):
         # About the network's box, not the lead: a fast target leaves the lead's region; and
         # about the constant-velocity prediction, where the network lost the target.
         peak, psr = best_filter_peak(state, frame, center, target.center + target.velocity, size)
-        return (peak if psr >= MIN_PSR else center), size, None
+        return (peak if psr >= MIN_PSR else center), size, psr
+
+    def confirms(self, state: AidState | None, frame: np.ndarray, center: np.ndarray,
+                 size: np.ndarray, candidate: bool) -> bool | None:
+        if state is None or state.level is None or float(state.level) < MIN_LEVEL:
+            return None  # a filter whose own peaks are this faint cannot tell the target apart
+        assert isinstance(state, FilterState)
+        psr = filter_peak(state, frame, center, size)[1]
+        return psr >= (CONFIRM_PSR if candidate else HOLD_PSR)
 
     def learn(self, state: AidState | None, frame: np.ndarray, center: np.ndarray,
-              size: np.ndarray, note: None) -> FilterState:
+              size: np.ndarray, note: float | None) -> FilterState:
         if state is None:  # a target from a tracker without the filter starts one here
             return new_filter(frame, center, size)
         assert isinstance(state, FilterState)
-        return learnt_filter(state, frame, center, size)
+        learnt = learnt_filter(state, frame, center, size)
+        if note is None:
+            return replace(learnt, level=state.level)
+        level = note if state.level is None else (
+            (1.0 - LEVEL_RATE) * float(state.level) + LEVEL_RATE * note)
+        return replace(learnt, level=np.array(level, np.float64))
 
 
 def new_filter(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> FilterState:

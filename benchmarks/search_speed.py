@@ -1,0 +1,88 @@
+"""What searching for a lost target costs: frames held and frames searched, side by side.
+
+    python -m benchmarks.search_speed MODEL_DIR [--suite uav-lt] [--threads 2] [--rounds 3]
+
+Runs every sequence of a suite with absences through one tracker with the presence rule on
+(``--constant presence=1`` over the model's manifest), timing each frame, and reports the
+median frames per second over the frames the target was held and over those it was searched
+for (``search_tiles`` crops a frame), with the machine (CPU and the flags that matter).
+Rounds alternate so both kinds of frame share the machine's state.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+from mtt_runtime.engines.cpu_features import speed_flags_text
+from mtt_runtime.errors import InputError, ModelError
+from mtt_runtime.evaluation.datasets import load_dataset
+from mtt_runtime.evaluation.suite import ensure_suite
+from mtt_runtime.frontends.video import open_source
+from mtt_runtime.profiler.bench import machine_info
+from mtt_runtime.tracker import Tracker
+
+
+def _timed(tracker: Tracker, frames: list, box: tuple[float, ...]
+           ) -> tuple[list[float], list[float]]:
+    """(seconds of each held frame, seconds of each searched frame) over one sequence."""
+    held, searched = [], []
+    tracker.init(frames[0], box)
+    for frame in frames[1:]:
+        presence = tracker.states[0].presence
+        was_lost = presence is not None and not presence.present
+        start = time.perf_counter()
+        tracker.update(frame)
+        (searched if was_lost else held).append(time.perf_counter() - start)
+    return held, searched
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.search_speed",
+                                     description=__doc__.split("\n\n")[0])
+    parser.add_argument("model", help="exported model folder")
+    parser.add_argument("--suite", default="uav-lt-val", help="a suite with absences")
+    parser.add_argument("--sequences", type=int, default=4, help="its first N sequences")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=3)
+    args = parser.parse_args(argv)
+    try:
+        tracker = Tracker(args.model, threads=args.threads, constants={"presence": 1})
+        sequences = load_dataset(ensure_suite(args.suite)).sequences[:args.sequences]
+        clips = []
+        for seq in sequences:
+            with open_source(str(seq.source)) as source:
+                clips.append(([f.image for f in source], tuple(seq.ground_truth()[0])))
+    except (InputError, ModelError) as exc:
+        print(f"search_speed: error: {exc}", file=sys.stderr)
+        return 2
+    held_fps, searched_fps = [], []
+    for _ in range(args.rounds):
+        held, searched = [], []
+        for frames, box in clips:
+            h, s = _timed(tracker, frames, box)
+            held += h
+            searched += s
+        held_fps.append(1.0 / statistics.median(held))
+        if searched:
+            searched_fps.append(1.0 / statistics.median(searched))
+    info = machine_info()
+    print(f"machine: {info['cpu']}, {info['usable_cores']} usable cores; {speed_flags_text()}; "
+          f"threads {args.threads}")
+    print(f"model: {args.model}; suite {args.suite}, {len(clips)} sequences, "
+          f"search_tiles {tracker.constants.search_tiles}")
+    print(f"held frames:     {statistics.median(held_fps):6.1f} FPS (median frame, median of "
+          f"{args.rounds} rounds; {len(held)} frames a round)")
+    if searched_fps:
+        ratio = statistics.median(searched_fps) / statistics.median(held_fps)
+        print(f"searched frames: {statistics.median(searched_fps):6.1f} FPS ({len(searched)} "
+              f"frames a round; {ratio:.2f} of the held frames' rate)")
+    else:
+        print("searched frames: none (the target was never lost)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
