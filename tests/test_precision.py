@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from mtt_runtime import cpu_features
+from mtt_runtime.engines import cpu_features
 from mtt_runtime.engines.factory import make_engine, preflight
 from mtt_runtime.engines.onnx_engine import OnnxEngine, SessionConfig
 from mtt_runtime.engines.precision import (
@@ -169,7 +169,7 @@ def test_bf16_fallback_reason():
 
 @needs_openvino
 def test_bf16_without_native_support_runs_f32_with_one_note(small_model_dir, monkeypatch):
-    from mtt_runtime import openvino_engine
+    from mtt_runtime.engines import openvino_engine
 
     monkeypatch.setattr(openvino_engine, "cpu_flags", lambda: frozenset({"avx2", "fma"}))
     engine = make_engine(small_model_dir, precision="bf16", threads=1)
