@@ -48,7 +48,7 @@ BENCH_VENV := .venv-bench
 BENCH_STAMP := $(BENCH_VENV)/.installed
 EVAL_DIR := eval_out
 
-.PHONY: install test lint demo eval eval-marked bench bench-env train-demo tau-ablation data clean
+.PHONY: install test lint demo eval eval-lt eval-marked bench bench-env train-demo tau-ablation data clean
 
 install: $(STAMP)
 
@@ -167,6 +167,20 @@ eval-marked: install data $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 	$(BENCH_VENV)/bin/python -m benchmarks.rivals $(MARKED_DIR)/clips --layout video \
 		--trackers MIL,KCF,CSRT --with MT-Track=$(MARKED_DIR) --work $(MARKED_DIR)/rivals \
 		--out benchmarks/results/marked
+
+# Long-term tracking: the suites where targets leave, are hidden or the camera cuts away and
+# they come back (uav-lt generated, real-lt real imagery; make data), MT-Track with the demo
+# preset (its presence rule on) and with the rule off, beside the OpenCV rivals' ok flags.
+LT_DIR := $(EVAL_DIR)/lt
+eval-lt: install data $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
+	for suite in uav-lt real-lt; do \
+		$(BIN)/mtt-eval --suite $$suite --model $(DEMO_MODEL) --out $(LT_DIR)/$$suite && \
+		$(BIN)/mtt-eval --suite $$suite --model $(DEMO_MODEL) --constant presence=0 \
+			--out $(LT_DIR)/$$suite-off && \
+		$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite $$suite --trackers MIL,KCF,CSRT \
+			--with MT-Track=$(LT_DIR)/$$suite --with "MT-Track presence off=$(LT_DIR)/$$suite-off" \
+			--work $(LT_DIR)/$$suite/rivals --out benchmarks/results/$$suite || exit 1; \
+	done
 
 # The paper's threshold analysis on the uav suite: memory update off, tau 1..5, and taus
 # inside the range of confidences the demo weights give (weights/README.md).
