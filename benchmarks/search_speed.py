@@ -69,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         if searched:
             searched_fps.append(1.0 / statistics.median(searched))
     info = machine_info()
-    print(f"machine: {info['cpu']}, {info['usable_cores']} usable cores; {speed_flags_text()}; "
+    flags = speed_flags_text(info["cpu_flags"])
+    print(f"machine: {info['cpu']}, {info['usable_cores']} usable cores; {flags}; "
           f"threads {args.threads}")
     print(f"model: {args.model}; suite {args.suite}, {len(clips)} sequences, "
           f"search_tiles {tracker.constants.search_tiles}")
