@@ -106,5 +106,5 @@ def test_the_runtime_never_imports_the_exporter() -> None:
 
 def test_relative_imports_resolve_to_their_modules() -> None:
     graph = _graph()
-    assert "mtt_runtime.engines.state_wiring" in graph["mtt_runtime.engines.onnx_engine"]
+    assert "mtt_runtime.engines.protocol" in graph["mtt_runtime.engines.onnx_engine"]
     assert "mtt_runtime.manifest" in graph["mtt_runtime.engines.onnx_engine"]

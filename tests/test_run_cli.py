@@ -560,12 +560,7 @@ def test_sigint_keeps_results(model_dir: Path, tmp_path: Path) -> None:
         command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline and proc.poll() is None:
-        staged = list(tmp_path.glob(f".{out.name}.*.tmp"))
-        if staged and staged[0].read_text().count("\n") >= 3:
-            break
-        time.sleep(0.05)
+    _wait_for_staged_lines(proc, tmp_path, out)
     assert proc.poll() is None, "finished before it could be interrupted"
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
@@ -579,6 +574,16 @@ def test_sigint_keeps_results(model_dir: Path, tmp_path: Path) -> None:
     assert f"frames: {len(kept)} (interrupted)" in stdout
     assert "interrupted after" in stderr
     assert not list(tmp_path.glob(".*.tmp*"))
+
+
+def _wait_for_staged_lines(proc: subprocess.Popen, folder: Path, out: Path) -> None:
+    """Until the run has staged three lines of ``out`` in ``folder`` (or ended, or 90 s)."""
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and proc.poll() is None:
+        staged = list(folder.glob(f".{out.name}.*.tmp"))
+        if staged and staged[0].read_text().count("\n") >= 3:
+            break
+        time.sleep(0.05)
 
 
 @pytest.mark.skipif(os.name != "posix", reason="needs POSIX signals")
@@ -596,12 +601,7 @@ def test_sigterm_keeps_the_old_outputs_and_removes_its_staged_files(model_dir: P
     command += [str(video), "--init", format_box(tuple(long_clip.boxes[0])), "--model",
                 str(model_dir), "-o", str(out), "--json", str(doc), "--save-video", str(saved)]
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline and proc.poll() is None:
-        staged = list(tmp_path.glob(f".{out.name}.*.tmp"))
-        if staged and staged[0].read_text().count("\n") >= 3:
-            break
-        time.sleep(0.05)
+    _wait_for_staged_lines(proc, tmp_path, out)
     assert proc.poll() is None, "finished before it could be stopped"
     assert list(tmp_path.glob(".v.*.tmp.mp4"))
     proc.send_signal(signal.SIGTERM)

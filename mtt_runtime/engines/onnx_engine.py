@@ -13,10 +13,9 @@ import numpy as np
 import onnxruntime as ort
 
 from ..errors import ModelError
-from ..manifest import GRAPH_NAMES, GraphSpec, Manifest, load_manifest
+from ..manifest import GRAPH_NAMES, GraphSpec, Manifest
 from ..memory import roi_windows
-from ..tracking_rules import rules_of
-from .state_wiring import StateWiring
+from .protocol import model_parts
 from .threads import check_threads
 
 
@@ -65,13 +64,9 @@ class OnnxEngine:
         """``graph_files`` runs other graphs with the same tensors (the int8 variant) instead
         of the manifest's fp32 ones."""
         self.model_dir = Path(model_dir)
-        self.manifest = manifest or load_manifest(self.model_dir)
-        self.constants = self.manifest.constants
-        self.wiring = StateWiring.of(self.manifest)
-        try:
-            self.rules = rules_of(self.manifest.extra)
-        except (TypeError, ValueError) as exc:
-            raise ModelError(f"{self.model_dir}: {exc}") from None
+        parts = model_parts(self.model_dir, manifest)
+        self.manifest, self.constants = parts.manifest, parts.constants
+        self.wiring, self.rules = parts.wiring, parts.rules
         self.session_config = session or SessionConfig()
         available = set(ort.get_available_providers())
         unknown = [p for p in self.session_config.providers if p not in available]

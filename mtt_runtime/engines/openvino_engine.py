@@ -20,12 +20,11 @@ from typing import Any
 import numpy as np
 
 from ..errors import ModelError
-from ..manifest import GRAPH_NAMES, Manifest, load_manifest
+from ..manifest import GRAPH_NAMES, Manifest
 from ..memory import roi_windows
-from ..tracking_rules import rules_of
 from .cpu_features import cpu_flags
 from .precision import bf16_fallback_reason, check_precision, import_openvino
-from .state_wiring import StateWiring
+from .protocol import model_parts
 from .threads import check_threads
 from .variants import fp32_graph_files, variant_graph_files
 
@@ -54,13 +53,9 @@ class OpenVinoEngine:
         check_threads(threads)
         ov = import_openvino(precision)
         self.model_dir = Path(model_dir)
-        self.manifest = manifest or load_manifest(self.model_dir)
-        self.constants = self.manifest.constants
-        self.wiring = StateWiring.of(self.manifest)
-        try:
-            self.rules = rules_of(self.manifest.extra)
-        except (TypeError, ValueError) as exc:
-            raise ModelError(f"{self.model_dir}: {exc}") from None
+        parts = model_parts(self.model_dir, manifest)
+        self.manifest, self.constants = parts.manifest, parts.constants
+        self.wiring, self.rules = parts.wiring, parts.rules
         self.precision = precision
         self.notes: list[str] = []
         files = (variant_graph_files(self.model_dir, self.manifest, "int8")

@@ -10,15 +10,19 @@ line of crop, decode and update logic and differs only in the network that compu
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 
 from ..constants import TrackingConstants
-from ..tracking_rules import TrackingRules
+from ..errors import ModelError
+from ..manifest import Manifest, load_manifest
+from ..tracking_rules import TrackingRules, rules_of
 from .state_wiring import StateWiring
 
-__all__ = ["Engine"]
+__all__ = ["Engine", "ModelParts", "model_parts"]
 
 
 class Engine(Protocol):
@@ -35,3 +39,24 @@ class Engine(Protocol):
     def roi(self, feature: np.ndarray, centers: np.ndarray) -> np.ndarray:
         """Region-of-interest windows of the search feature at centres (search-crop pixels)."""
         ...
+
+
+@dataclass(frozen=True)
+class ModelParts:
+    """What every engine of a model folder reads from its manifest."""
+
+    manifest: Manifest
+    constants: TrackingConstants
+    wiring: StateWiring
+    rules: TrackingRules
+
+
+def model_parts(model_dir: Path, manifest: Manifest | None = None) -> ModelParts:
+    """The manifest of ``model_dir`` (or ``manifest``, already loaded) and what follows from it;
+    ModelError for tracking rules it cannot hold."""
+    manifest = manifest or load_manifest(model_dir)
+    try:
+        rules = rules_of(manifest.extra)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{model_dir}: {exc}") from None
+    return ModelParts(manifest, manifest.constants, StateWiring.of(manifest), rules)
