@@ -35,10 +35,10 @@ __all__ = [
     "search_side",
 ]
 
-# A box side below one pixel holds no image of its target; one over ten frame sides is no target
-# in this frame. Between the two, every side and product the crop computes stays finite.
+# A box side below one pixel holds no image of its target; one over twice its frame side is no
+# target in this frame (and would make the aids' windows, cut about it, grow without bound).
 MIN_BOX_SIDE = 1.0
-MAX_BOX_FRAMES = 10.0
+MAX_BOX_FRAMES = 2.0
 # What crop_into reads without converting values (float frames are taken as 0..255, like uint8).
 FRAME_DTYPES = (np.dtype(np.uint8), np.dtype(np.float32), np.dtype(np.float64))
 

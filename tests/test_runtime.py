@@ -405,6 +405,7 @@ def test_init_and_update_refuse_frames_they_cannot_read(small_model_dir) -> None
         ((20.0, 14.0, 16.0, float("nan")), "finite"),
         ((10.0, 10.0, 1e308, 1e308), "times the size"),
         ((10.0, 10.0, 1e154, 1e154), "times the size"),
+        ((0.0, 0.0, 640.0, 30.0), "more than 2 times the size"),  # ten times the frame's width
         ((10.0, 10.0, 1e-300, 1e-300), "at least 1 pixel"),
         ((10.0, 10.0, 5e-324, 5e-324), "at least 1 pixel"),
     ],
