@@ -67,12 +67,9 @@ from mtt_export.reference import reference_tracker  # noqa: E402
 from mtt_runtime.atomic_output import write_text  # noqa: E402
 from mtt_runtime.engines.cpu_features import speed_flags_text  # noqa: E402
 from mtt_runtime.engines.factory import make_engine  # noqa: E402
-from mtt_runtime.engines.onnx_engine import (  # noqa: E402
-    Engine,  # noqa: E402
-    OnnxEngine,
-    SessionConfig,
-)
+from mtt_runtime.engines.onnx_engine import OnnxEngine, SessionConfig  # noqa: E402
 from mtt_runtime.engines.precision import OPENVINO_EXTRA  # noqa: E402
+from mtt_runtime.engines.protocol import Engine  # noqa: E402
 from mtt_runtime.manifest import Manifest, load_manifest  # noqa: E402
 from mtt_runtime.profiler.bench import (  # noqa: E402
     BUSY_SHARE,
