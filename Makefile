@@ -169,14 +169,14 @@ eval-marked: install data $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 		--out benchmarks/results/marked
 
 # Long-term tracking: the suites where targets leave, are hidden or the camera cuts away and
-# they come back (uav-lt generated, real-lt real imagery; make data), MT-Track with the demo
-# preset (its presence rule on) and with the rule off, beside the OpenCV rivals' ok flags.
+# they come back (uav-lt generated, real-lt real imagery; make data), MT-Track with the presence
+# rule (the demo-lt preset's) and without it (the demo preset), beside the OpenCV rivals' ok.
 LT_DIR := $(EVAL_DIR)/lt
 eval-lt: install data $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 	for suite in uav-lt real-lt; do \
-		$(BIN)/mtt-eval --suite $$suite --model $(DEMO_MODEL) --out $(LT_DIR)/$$suite && \
-		$(BIN)/mtt-eval --suite $$suite --model $(DEMO_MODEL) --constant presence=0 \
-			--out $(LT_DIR)/$$suite-off && \
+		$(BIN)/mtt-eval --suite $$suite --model $(DEMO_MODEL) --constant presence=1 \
+			--out $(LT_DIR)/$$suite && \
+		$(BIN)/mtt-eval --suite $$suite --model $(DEMO_MODEL) --out $(LT_DIR)/$$suite-off && \
 		$(BENCH_VENV)/bin/python -m benchmarks.rivals --suite $$suite --trackers MIL,KCF,CSRT \
 			--with MT-Track=$(LT_DIR)/$$suite --with "MT-Track presence off=$(LT_DIR)/$$suite-off" \
 			--work $(LT_DIR)/$$suite/rivals --out benchmarks/results/$$suite || exit 1; \

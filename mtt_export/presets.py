@@ -35,15 +35,13 @@ PRESETS: Mapping[str, Preset] = MappingProxyType({
     # measured on the background, a box refined against the first frame's patch of the target
     # where it matches strongly nearby, a centre placed by a correlation filter learnt online
     # on the target where its peak is clear, a box that moves with the target's own points
-    # where it strays from them (the points of the box that move unlike the background), box
-    # sides down to 4 px (pysot's floor of 10 px is larger than the smallest UAV targets), and
-    # the presence rule with its defaults (chosen on uav-lt-val and real-lt-val).
+    # where it strays from them (the points of the box that move unlike the background), and
+    # box sides down to 4 px (pysot's floor of 10 px is larger than the smallest UAV targets).
     "demo": Preset(
         summary="the settings chosen for the demo weights (weights/demo.pt) on the validation "
                 "suites: a weaker window, a slow size update, a search crop that leads the "
-                "target, box sides down to 4 px, the four aids on (camera_zoom, "
-                "correlation_filter, target_flow, box_refine) and the presence rule (a lost "
-                "target is flagged and searched for over the frame)",
+                "target, box sides down to 4 px, and the four aids on (camera_zoom, "
+                "correlation_filter, target_flow, box_refine)",
         constants={
             "window_influence": 0.15,
             "penalty_k": 1.0,
@@ -55,8 +53,19 @@ PRESETS: Mapping[str, Preset] = MappingProxyType({
             "min_size": 4.0,
             "correlation_filter": 1.0,
             "target_flow": 1.0,
-            "presence": 1.0,
         },
+    ),
+})
+# The same settings with the presence rule, for footage where the target leaves and comes back:
+# it flags a lost target and searches for it, at a cost on footage where the target stays
+# (README, "Lost targets").
+PRESETS = MappingProxyType({
+    **PRESETS,
+    "demo-lt": Preset(
+        summary="the demo settings with the presence rule on (a lost target is flagged and "
+                "searched for over the frame; its constants chosen on uav-lt-val and "
+                "real-lt-val)",
+        constants={**PRESETS["demo"].constants, "presence": 1.0},
     ),
 })
 

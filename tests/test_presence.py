@@ -220,8 +220,8 @@ def lt_model_dir(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("lt") / "model"
     weights = Path(__file__).resolve().parents[1] / "weights" / "demo.pt"
-    result = CliRunner().invoke(export_main, [str(weights), str(out), "--preset", "demo",
-                                              "--constant", "presence=1", "--no-check"])
+    result = CliRunner().invoke(export_main, [str(weights), str(out), "--preset", "demo-lt",
+                                              "--no-check"])
     assert result.exit_code == 0, result.output
     return out
 

@@ -19,12 +19,10 @@ from mtt_runtime.manifest import MANIFEST_NAME, load_manifest
 BIN = Path(sys.executable).parent
 ROOT = Path(__file__).resolve().parent.parent
 
-# The flags `make demo` passed before the preset named them, and the presence rule; the
-# preset must export the same.
+# The flags `make demo` passed before the preset named them; the preset must export the same.
 DEMO_FLAGS = (
     "window_influence=0.15", "penalty_k=1", "lr=0.01", "motion_lead=0.75", "search_per_step=4",
     "camera_zoom=1", "box_refine=1", "min_size=4", "correlation_filter=1", "target_flow=1",
-    "presence=1",
 )
 
 
