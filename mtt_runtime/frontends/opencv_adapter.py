@@ -6,8 +6,8 @@
     tracker.last_result.confidence              # what cv2's interface has no room for
 
 ``ok`` rule: False while the model's presence rule says the target is lost (a model exported
-with ``--constant presence=1``, as ``--preset demo`` is: ``last_result.present``), and for a box
-that does not lie at least partly inside the frame or is not finite; True otherwise. Without
+with ``--constant presence=1``, as ``--preset demo-lt`` is: ``last_result.present``), and for a
+box that does not lie at least partly inside the frame or is not finite; True otherwise. Without
 the presence rule MT-Track always predicts a box, so ``ok`` is then False only for a box that
 no longer overlaps the frame at all, and is not a loss detector.
 """

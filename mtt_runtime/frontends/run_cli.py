@@ -592,7 +592,7 @@ def run_main(
     confidence is null on the init frame and on skipped frames; latency_ms is
     the tracker's time for the frame (on the init frame: template embedding).
     present is false while the model's presence rule says the target is lost
-    (--constant presence=1 at export, as the demo preset has); the box is then
+    (--constant presence=1 at export, as the demo-lt preset has); the box is then
     where it was last held, and presence is the score the rule decides on (1:
     the target's usual confidence).
 
