@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .aids.base import check_pixel_pair
+from .aids.base import check_array_names, check_pixel_pair
 from .constants import TrackingConstants
 
 __all__ = ["SCORE_RATE", "Presence", "held", "lost_update", "held_update"]
@@ -80,10 +80,7 @@ class Presence:
         """The presence whose ``arrays`` these are; ValueError for any that it cannot be."""
         counts, pairs = ("weak", "found", "lost_for", "sweep"), ("last_center", "last_size",
                                                                  "candidate")
-        unknown = sorted(set(arrays) - {"present", "score", "reference", *counts, *pairs})
-        missing = [k for k in ("present", "score", "reference", *counts) if k not in arrays]
-        if unknown or missing:
-            raise ValueError(f"missing {missing or 'nothing'}, unexpected {unknown or 'nothing'}")
+        check_array_names(arrays, ("present", "score", "reference", *counts), pairs)
         present, score = arrays["present"], arrays["score"]
         if present.shape != () or present.dtype != np.bool_:
             raise ValueError(f"present {present!r} is not a flag")

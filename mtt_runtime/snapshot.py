@@ -71,6 +71,14 @@ def encode(arrays: dict[str, np.ndarray]) -> bytes:
 def decode(data: bytes) -> dict[str, np.ndarray]:
     """The checked arrays of a snapshot: center, size, velocity, frames, context, fill and
     ``state:<name>`` per tensor; :class:`SnapshotError` for anything else."""
+    return decode_state(data)[0]
+
+
+def decode_state(data: bytes) -> tuple[dict[str, np.ndarray], AidState | None,
+                                       dict[str, AidState], Presence | None]:
+    """(the checked arrays, the background frame, the aid states, the presence) of a
+    snapshot, each state made once by its class's own check; :class:`SnapshotError` for
+    anything else."""
     data = bytes(data)
     if data.startswith(_ZIP_MAGIC):
         return _check(_upgrade(_read_npz(data, 1)))
@@ -167,7 +175,9 @@ def _restored(name: str, kind: type | None, fields: dict[str, np.ndarray]) -> ob
         raise SnapshotError(f"target-state snapshot: {name}: {exc}") from None
 
 
-def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def _check(arrays: dict[str, np.ndarray]
+           ) -> tuple[dict[str, np.ndarray], AidState | None, dict[str, AidState],
+                      Presence | None]:
     tensors = [k for k in arrays if k.startswith(STATE_PREFIX)]
     expected = {*_GEOMETRY, "frames", "context", *tensors}
     missing = sorted(expected - set(arrays))
@@ -197,7 +207,7 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     if model is not None and (model.shape != () or model.dtype.kind != "U"
                               or not re.fullmatch(r"[0-9a-f]{16}", str(model))):
         raise SnapshotError(f"target-state snapshot: model {model!r} is not a model digest")
-    aid_states(arrays)  # each aid's arrays, and the presence's, checked by its class
+    background, aids, presence = aid_states(arrays)  # each checked by its own class
     frames = arrays["frames"]
     if frames.shape != () or frames.dtype.kind not in "iu" or int(frames) < 0:
         raise SnapshotError(f"target-state snapshot: frames {frames!r} is not a count")
@@ -205,4 +215,4 @@ def _check(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
              if arrays[k].ndim == 0 or 0 in arrays[k].shape]
     if empty:
         raise SnapshotError(f"target-state snapshot: empty tensors ({'; '.join(empty)})")
-    return arrays
+    return arrays, background, aids, presence

@@ -129,8 +129,7 @@ class TargetState:
         """The state ``to_bytes`` wrote; :class:`SnapshotError` (a ValueError) for bytes that
         are damaged, truncated or not a snapshot. Whether it fits a model is checked when a
         tracker advances it."""
-        z = snapshot.decode(data)
-        background, aids, presence = snapshot.aid_states(z)
+        z, background, aids, presence = snapshot.decode_state(data)
         return cls(
             center=z["center"],
             size=z["size"],
@@ -219,8 +218,7 @@ class Tracker:
         self._shapes = self.wiring.per_target_shapes()
         self._dtypes = {st.name: np.dtype(st.dtype) for st in self.wiring.state}
         self.window = hanning_window(self.constants.score_size)
-        # A lost target's search crops are read with no window.
-        self._flat_window = np.zeros_like(self.window)
+        # A lost target's search crops are read with no window (its weight 0).
         self._search_constants = self.constants.replace(window_influence=0.0)
         self._scratch = _Scratch()
         # The aids the constants switch on, in their declared order (mtt_runtime.aids.registry).
@@ -337,10 +335,9 @@ class Tracker:
         for row, crop in enumerate(crops):
             s = states[crop.target]
             # A search crop has no prior on where in it the target lies: no window.
-            window, consts = ((self.window, c) if not crop.search
-                              else (self._flat_window, self._search_constants))
+            consts = self._search_constants if crop.search else c
             sel = select_box(score[row], boxes[row], (crop.size[0], crop.size[1]), crop.scale,
-                             window, consts, rules)
+                             self.window, consts, rules)
             center, size = update_target((crop.center[0], crop.center[1]),
                                          (crop.size[0], crop.size[1]), sel, crop.scale,
                                          frame_wh, consts)
@@ -366,21 +363,19 @@ class Tracker:
         refined = self.aids.after_decode(frame, [states[i] for i in held_ids], seen,
                                          [centers[r] for r in held_rows],
                                          [sizes[r] for r in held_rows], c.min_size)
-        new_states, results = [], []
+        new_states: list[TargetState] = list(states)
         for k, i in enumerate(held_ids):
-            new_states.append(self._tracked(states[i], frame, refined[0][k], refined[1][k],
-                                            _row(new_batch, held_rows[k]), refined[2][k],
-                                            seen.background, float(confidences[held_rows[k]])))
+            new_states[i] = self._tracked(states[i], frame, refined[0][k], refined[1][k],
+                                          _row(new_batch, held_rows[k]), refined[2][k],
+                                          seen.background, float(confidences[held_rows[k]]))
         for i in (i for i in range(n) if lost[i]):
             rows = [r for r, crop in enumerate(crops) if crop.target == i]
             best, confirmed = self._best_candidate(states[i], frame, rows, confidences,
                                                    centers, sizes)
-            new_states.append(self._searched(states[i], frame, centers[best], sizes[best],
-                                             float(confidences[best]), crops[rows[0]].sweep,
-                                             seen.background, confirmed))
-        order = held_ids + [i for i in range(n) if lost[i]]
-        new_states = [st for _, st in sorted(zip(order, new_states, strict=True),
-                                             key=lambda pair: pair[0])]
+            new_states[i] = self._searched(states[i], frame, centers[best], sizes[best],
+                                           float(confidences[best]), crops[rows[0]].sweep,
+                                           seen.background, confirmed)
+        results = []
         timings["decode_update"] = time.perf_counter() - t3
         for i, st in enumerate(new_states):
             row = row_of.get(i)

@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import dataclasses
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
-__all__ = ["MAX_PIXELS", "Aid", "AidState", "AidTarget", "TrackedTarget", "check_pixel_pair"]
+__all__ = ["MAX_PIXELS", "Aid", "AidState", "AidTarget", "TrackedTarget", "check_array_names",
+           "check_pixel_pair"]
 
 # Centre, size and step in frame pixels: far beyond any frame, a number is damage, not a state.
 MAX_PIXELS = 1e7
@@ -48,13 +49,10 @@ class AidState:
         """The state whose ``arrays`` these are; ValueError for missing, unknown or impossible
         arrays."""
         fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-        unknown = sorted(set(arrays) - set(fields))
         required = [n for n, f in fields.items()
                     if f.default is dataclasses.MISSING
                     and f.default_factory is dataclasses.MISSING]
-        missing = [n for n in required if n not in arrays]
-        if unknown or missing:
-            raise ValueError(f"missing {missing or 'nothing'}, unexpected {unknown or 'nothing'}")
+        check_array_names(arrays, required, [n for n in fields if n not in required])
         state = cls(**arrays)
         state.check()
         return state
@@ -140,6 +138,16 @@ class Aid(ABC):
         an aid refuses and finds a lost one only at a candidate no aid refuses: the network
         alone takes a look-alike of the same colour for the target."""
         return None
+
+
+def check_array_names(arrays: Mapping[str, np.ndarray], required: Sequence[str],
+                      optional: Sequence[str] = ()) -> None:
+    """ValueError naming what is missing and what is unexpected unless ``arrays`` holds every
+    ``required`` name and nothing beyond them and ``optional``."""
+    unknown = sorted(set(arrays) - set(required) - set(optional))
+    missing = [n for n in required if n not in arrays]
+    if unknown or missing:
+        raise ValueError(f"missing {missing or 'nothing'}, unexpected {unknown or 'nothing'}")
 
 
 def check_pixel_pair(name: str, value: np.ndarray) -> None:

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from .background import grey_uint8
-from .base import MAX_PIXELS, Aid, AidState, AidTarget, check_pixel_pair
+from .base import MAX_PIXELS, Aid, AidState, AidTarget, check_array_names, check_pixel_pair
 
 __all__ = ["FLOW_LEAN", "FLOW_TOLERANCE", "STEP_CHANGE", "STEP_SHARE", "FlowPatch",
            "FlowTrack", "TargetFlow", "consistent_step", "flow_patch", "next_track", "own_step",
@@ -90,10 +90,7 @@ class FlowTrack(AidState):
 
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> FlowTrack:
-        unknown = sorted(set(arrays) - {"gray", "origin", "step", "center"})
-        missing = [k for k in ("gray", "origin") if k not in arrays]
-        if unknown or missing:
-            raise ValueError(f"missing {missing or 'nothing'}, unexpected {unknown or 'nothing'}")
+        check_array_names(arrays, ("gray", "origin"), ("step", "center"))
         gray, origin = arrays["gray"], arrays["origin"]
         if gray.dtype != np.uint8 or gray.ndim != 2 or 0 in gray.shape:
             raise ValueError(f"gray {gray.dtype} {gray.shape} is not a grey image")
