@@ -36,6 +36,16 @@ sequences name the kinds, and the sequences all of whose returns were re-acquire
 with a return. A sequence's ``absences.txt`` (the long-term suites write one: ``kind,first
 frame,frames`` a line) names each absence's kind; a return takes the kind of the absence it
 ends.
+
+**Key frames.** A sequence marked by hand on some frames only (``benchmarks/marked``) lists
+them in ``keyframes.txt`` (one frame number a line); its other rows are NaN because they are
+not marked, not because the target is absent, so every figure here is taken over its key
+frames alone (frame 0 left out): a key frame with a NaN row is one whose target is absent, a
+return is the first key frame marked present after absent ones, ``away`` and ``taken`` count
+frames of the video, and re-acquisition looks at the key frames within ``REACQUIRE_FRAMES``
+frames of the return. An OTB-layout sequence keeps ``absences.txt`` and ``keyframes.txt``
+beside its ``groundtruth_rect.txt``; a video ``<seq>.avi`` keeps ``<seq>.absences.txt`` and
+``<seq>.keyframes.txt`` beside it, as it keeps ``<seq>.attributes.txt``.
 """
 
 from __future__ import annotations
@@ -59,6 +69,7 @@ from .scoring import ious, usable_boxes
 REACQUIRE_IOU = 0.3
 REACQUIRE_FRAMES = 30
 ABSENCES_FILE = "absences.txt"
+KEY_FRAMES_FILE = "keyframes.txt"
 
 
 # -- the kinds of absence a sequence names ---------------------------------------------------
@@ -73,11 +84,21 @@ def write_absences(folder: str | os.PathLike[str],
     return path
 
 
+def sequence_file(seq: DatasetSequence, name: str) -> Path | None:
+    """Where ``seq`` keeps its file ``name`` (``absences.txt``, ``keyframes.txt``): beside an
+    OTB-layout ``groundtruth_rect.txt``, or ``<seq>.<name>`` beside a video; None for a
+    sequence that has no folder of its own (the UAV123 layouts)."""
+    if seq.gt_path.name == GT_FILE:
+        return seq.gt_path.parent / name
+    if seq.source.is_file():
+        return seq.source.with_suffix(f".{name}")
+    return None
+
+
 def read_absences(seq: DatasetSequence) -> list[tuple[str, int, int]]:
-    """The absences ``seq``'s own folder names (an OTB-layout sequence: beside its
-    ``groundtruth_rect.txt``); none without the file."""
-    path = seq.gt_path.parent / ABSENCES_FILE
-    if seq.gt_path.name != GT_FILE or not path.is_file():
+    """The absences ``seq`` names (:func:`sequence_file`); none without the file."""
+    path = sequence_file(seq, ABSENCES_FILE)
+    if path is None or not path.is_file():
         return []
     out = []
     for number, line in enumerate(path.read_text("utf-8").splitlines(), start=1):
@@ -91,6 +112,42 @@ def read_absences(seq: DatasetSequence) -> list[tuple[str, int, int]]:
                              f"{line.strip()!r}") from None
         out.append((kind, first, frames))
     return out
+
+
+def read_key_frames(seq: DatasetSequence) -> np.ndarray | None:
+    """The frames ``seq`` is marked on (:func:`sequence_file`), ascending; None without the
+    file (every frame is marked). A line that is not a frame number of the sequence, a frame
+    listed twice or out of order, a list without frame 0, or a box in the ground truth on a
+    frame the list leaves out is a one-line InputError."""
+    path = sequence_file(seq, KEY_FRAMES_FILE)
+    if path is None or not path.is_file():
+        return None
+    frames = []
+    for number, line in enumerate(path.read_text("utf-8").splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            frame = int(line.strip())
+        except ValueError:
+            raise InputError(f"{path}:{number}: expected a frame number, got "
+                             f"{line.strip()!r}") from None
+        if not 0 <= frame < seq.frames:
+            raise InputError(f"{path}:{number}: frame {frame} is not one of the {seq.frames} "
+                             f"frames of {seq.name}")
+        frames.append(frame)
+    key = np.array(frames, dtype=np.int64)
+    if len(np.unique(key)) != len(key) or (np.diff(key) < 0).any():
+        raise InputError(f"{path}: key frames must be listed once each, in ascending order")
+    if not len(key) or key[0] != 0:
+        raise InputError(f"{path}: frame 0, where the tracker is given the box, must be a key "
+                         "frame")
+    unmarked = np.ones(seq.frames, dtype=bool)
+    unmarked[key] = False
+    boxed = np.flatnonzero(unmarked & ~np.isnan(seq.ground_truth()).all(axis=1))
+    if len(boxed):
+        raise InputError(f"{seq.gt_path}: frame {boxed[0]} has a box but is not a key frame in "
+                         f"{path}")
+    return key
 
 
 # -- one sequence ------------------------------------------------------------------------------
@@ -158,46 +215,56 @@ class SequenceFrames:
 
 
 def sequence_returns(name: str, iou: np.ndarray, visible: np.ndarray, present: np.ndarray,
-                     absences: Sequence[tuple[str, int, int]] = (), offset: int = 0
-                     ) -> tuple[Return, ...]:
+                     absences: Sequence[tuple[str, int, int]] = (),
+                     frames: np.ndarray | None = None) -> tuple[Return, ...]:
     """The returns of one sequence and whether each was re-acquired (see the module
-    docstring); ``offset`` is the frame number of the arrays' first row, ``absences`` the
-    (kind, first frame, frames) the sequence names."""
-    out = []
+    docstring); ``frames`` is the frame number of each row (None: 0, 1, 2, ...), ``absences``
+    the (kind, first frame, frames) the sequence names."""
     n = len(visible)
+    number = np.arange(n) if frames is None else np.asarray(frames, dtype=np.int64)
+    out = []
     for i in range(1, n):
         if not visible[i] or visible[i - 1]:
             continue
         start = i - 1
         while start > 0 and not visible[start - 1]:
             start -= 1
-        frame, away = i + offset, i - start
+        frame, gone = int(number[i]), int(number[start])
         kind = next((k for k, first, length in absences
-                     if first < frame and first + length > start + offset), None)
+                     if first < frame and first + length > gone), None)
         taken = None
-        for j in range(i, min(i + REACQUIRE_FRAMES, n)):
-            if not visible[j]:
+        for j in range(i, n):
+            if not visible[j] or number[j] - frame >= REACQUIRE_FRAMES:
                 break
             if present[j] and iou[j] >= REACQUIRE_IOU:
-                taken = j - i
+                taken = int(number[j]) - frame
                 break
-        out.append(Return(name, frame, away, kind, taken))
+        out.append(Return(name, frame, frame - gone, kind, taken))
     return tuple(out)
 
 
 def sequence_frames(name: str, pred: np.ndarray, gt: np.ndarray, presence: ReportedPresence,
-                    absences: Sequence[tuple[str, int, int]] = ()) -> SequenceFrames:
+                    absences: Sequence[tuple[str, int, int]] = (),
+                    key_frames: np.ndarray | None = None) -> SequenceFrames:
     """One sequence's frames for the figures: ``pred`` and ``gt`` (F, 4), ``presence`` of F
-    frames; frame 0 is left out."""
+    frames, taken on ``key_frames`` alone where given (None: every frame); frame 0 is left
+    out."""
     pred, gt = np.asarray(pred, np.float64), np.asarray(gt, np.float64)
     if not (len(pred) == len(gt) == len(presence)):
         raise InputError(f"{name}: {len(pred)} boxes and {len(presence)} presence lines for "
                          f"{len(gt)} frames")
-    visible = usable_boxes(gt)[1:]
-    iou = np.nan_to_num(ious(pred, gt), nan=0.0)[1:]
-    present, score = presence.present[1:], presence.score[1:]
-    returns = sequence_returns(name, iou, visible, present, absences, offset=1)
+    rows = scored_frames(len(gt), key_frames)
+    visible = usable_boxes(gt)[rows]
+    iou = np.nan_to_num(ious(pred, gt), nan=0.0)[rows]
+    present, score = presence.present[rows], presence.score[rows]
+    returns = sequence_returns(name, iou, visible, present, absences, frames=rows)
     return SequenceFrames(name, iou, visible, present, score, returns)
+
+
+def scored_frames(frames: int, key_frames: np.ndarray | None = None) -> np.ndarray:
+    """The frame numbers the figures read: the key frames, or every frame, less frame 0."""
+    rows = np.arange(frames) if key_frames is None else np.asarray(key_frames, dtype=np.int64)
+    return rows[rows > 0]
 
 
 # -- a suite -----------------------------------------------------------------------------------
@@ -328,9 +395,11 @@ def longterm_figures(tracker: str, frames: Sequence[SequenceFrames]) -> LongTerm
 
 
 def has_absences(dataset: Dataset) -> bool:
-    """Whether a sequence of ``dataset`` has a frame (after the first) whose target is
-    absent: the datasets the long-term figures are for."""
-    return any(not usable_boxes(seq.ground_truth())[1:].all() for seq in dataset.sequences)
+    """Whether a sequence of ``dataset`` has a frame (after the first; of its key frames where
+    it lists them) whose target is absent: the datasets the long-term figures are for."""
+    return any(not usable_boxes(seq.ground_truth())[scored_frames(seq.frames,
+                                                                  read_key_frames(seq))].all()
+               for seq in dataset.sequences)
 
 
 def evaluate_longterm(tracker: str, dataset: Dataset, predictions: Mapping[str, np.ndarray],
@@ -345,7 +414,7 @@ def evaluate_longterm(tracker: str, dataset: Dataset, predictions: Mapping[str, 
         gt = seq.ground_truth()
         presence = presences.get(seq.name) or ReportedPresence.always(len(gt))
         frames.append(sequence_frames(seq.name, predictions[seq.name], gt, presence,
-                                      read_absences(seq)))
+                                      read_absences(seq), read_key_frames(seq)))
     return longterm_figures(tracker, frames)
 
 
