@@ -155,17 +155,25 @@ eval: install data $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 		--out benchmarks/results/uav-test --quiet
 	$(MAKE) --no-print-directory eval-marked
 
-# Two real hand-held clips of make data's opencv-doc with the target marked on every 10th frame
-# (benchmarks/marked/README.md): MT-Track and the OpenCV rivals, scored on the key frames.
+# Real clips of make data's opencv-doc with the target marked by hand on every 10th frame
+# (benchmarks/marked/README.md): two hand-held clips (cup, box) and three people cut out of
+# vtest.avi who walk out of view and come back, their absent key frames marked. MT-Track with
+# the presence rule (the demo-lt preset's) and without it (demo), and the OpenCV rivals, scored
+# on the key frames: OPE, and the long-term figures on the absent ones.
 MARKED_DIR := $(EVAL_DIR)/marked
 MARKED_SOURCE := $(MTT_HOME)/data/opencv-doc/usr/share/doc/opencv-doc/opencv4/html
+MARKED_VIDEOS := $(MTT_HOME)/data/opencv-doc/usr/share/doc/opencv-doc/examples/data
 eval-marked: install data $(BENCH_STAMP) $(DEMO_MODEL)/manifest.json
 	mkdir -p $(MARKED_DIR)/clips
-	cp $(MARKED_SOURCE)/cup.mp4 $(MARKED_SOURCE)/box.mp4 benchmarks/marked/*.gt.txt \
-		$(MARKED_DIR)/clips/
-	$(BIN)/mtt-eval $(MARKED_DIR)/clips --layout video --model $(DEMO_MODEL) --out $(MARKED_DIR)
+	cp $(MARKED_SOURCE)/cup.mp4 $(MARKED_SOURCE)/box.mp4 benchmarks/marked/cup.* \
+		benchmarks/marked/box.* $(MARKED_DIR)/clips/
+	$(BIN)/python -m benchmarks.marked.cut $(MARKED_VIDEOS) $(MARKED_DIR)/clips
+	$(BIN)/mtt-eval $(MARKED_DIR)/clips --layout video --model $(DEMO_MODEL) \
+		--constant presence=1 --out $(MARKED_DIR)/lt
+	$(BIN)/mtt-eval $(MARKED_DIR)/clips --layout video --model $(DEMO_MODEL) --out $(MARKED_DIR)/off
 	$(BENCH_VENV)/bin/python -m benchmarks.rivals $(MARKED_DIR)/clips --layout video \
-		--trackers MIL,KCF,CSRT --with MT-Track=$(MARKED_DIR) --work $(MARKED_DIR)/rivals \
+		--trackers MIL,KCF,CSRT --with MT-Track=$(MARKED_DIR)/lt \
+		--with "MT-Track presence off=$(MARKED_DIR)/off" --work $(MARKED_DIR)/rivals \
 		--out benchmarks/results/marked
 
 # Long-term tracking: the suites where targets leave, are hidden or the camera cuts away and
