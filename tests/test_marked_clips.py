@@ -30,6 +30,7 @@ SHIPPED = {
     "vtest-red-coat": (221, 23, 3, [("out-of-view", 150, 30)]),
     "vtest-navy-jacket": (231, 24, 13, [("out-of-view", 50, 130)]),
     "vtest-blonde-woman": (231, 24, 14, [("out-of-view", 40, 140)]),
+    "vtest-light-blue-hood": (181, 19, 8, [("out-of-view", 110, 71)]),  # away to the end
 }
 VIDEO_OF = {"cup": "cup.mp4", "box": "box.mp4"}
 
@@ -64,9 +65,10 @@ def test_shipped_ground_truth_parses_into_the_marked_sequences(tmp_path: Path) -
         assert int(marked_absent.sum()) == absent, seq.name
         assert read_absences(seq) == absences, seq.name
         # Each absence runs from its first absent key frame to the next key frame marked
-        # present, and the target is back (marked) after it.
+        # present (the target back), or to the sequence's end.
         for _, first, length in absences:
-            assert np.isnan(gt[first]).all() and np.isfinite(gt[first + length]).all()
+            assert np.isnan(gt[first]).all()
+            assert first + length == frames or np.isfinite(gt[first + length]).all()
             assert np.isnan(gt[key[(key >= first) & (key < first + length)]]).all()
         boxes = gt[key[~marked_absent]]
         assert (boxes[:, 2:] > 0).all(), seq.name
