@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from .base import Aid, AidState, AidTarget
+from .halving import halved, halving_factor
 from .peak import parabola_offset
 
 __all__ = ["MIN_PEAK", "STORE_SIDE", "BoxRefine", "FirstPatch", "first_patch", "match_box",
@@ -38,6 +39,11 @@ SCALES = (0.97, 1.0, 1.03)
 MIN_PEAK = 0.8
 # The centre moves this fraction of the way to the match: the network's answer keeps a say.
 CENTER_WEIGHT = 0.5
+# A region whose longer side passes this many frame pixels (a target of over 365 px) is first
+# shrunk by a power of two (halved, 2 x 2 means), so that the resize's time stays
+# bounded. The suites' regions (at most 1.4 x 144 px on real, real-96 and uav-test) and the
+# cup clip's are resized at full resolution.
+REGION_CAP = 512
 # Patches flatter than this (the largest channel's standard deviation) have nothing to match.
 MIN_CONTRAST = 1.0
 
@@ -132,10 +138,16 @@ def _region_patch(frame: np.ndarray, center: np.ndarray, region: tuple[float, fl
                                  cv2.BORDER_REPLICATE)
     if cut.dtype != np.uint8:
         cut = np.clip(cut, 0, 255).astype(np.uint8)
+    span_x, span_y = x1 - x0, y1 - y0
+    blocks = halving_factor(cut.shape[1], cut.shape[0], REGION_CAP)
+    if blocks > 1:
+        # Whole blocks only: the few pixels past the last one are left out of the region.
+        cut = halved(cut, blocks)
+        span_x, span_y = cut.shape[1] * blocks, cut.shape[0] * blocks
     shrink = cut.shape[1] > out_size[0] and cut.shape[0] > out_size[1]
     small = cv2.resize(np.ascontiguousarray(cut), out_size,
                        interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-    return small, x0, y0, (x1 - x0) / out_size[0], (y1 - y0) / out_size[1]
+    return small, x0, y0, span_x / out_size[0], span_y / out_size[1]
 
 
 def _contrast(patch: np.ndarray) -> float:

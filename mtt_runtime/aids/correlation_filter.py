@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from .base import Aid, AidState, AidTarget
+from .halving import halved, halving_factor
 from .peak import parabola_offset
 
 __all__ = ["CHANNELS", "MIN_PSR", "SIDE", "CorrelationFilter", "FilterState", "best_filter_peak",
@@ -40,6 +41,12 @@ __all__ = ["CHANNELS", "MIN_PSR", "SIDE", "CorrelationFilter", "FilterState", "b
 
 # The patch side the filter works at, whatever the target's size (a 64-point FFT is cheap).
 SIDE = 64
+# A region whose side passes this many frame pixels (a target of over 256 px, the square root
+# of its area) is first shrunk by a power of two (halved, 2 x 2 means) to at most this side,
+# then cut and shrunk to SIDE as any other: the cut's time stays bounded. The suites'
+# regions (at most 2 x 105 px on real, real-96 and uav-test) and the cup clip's (334 px) are
+# cut at full resolution.
+REGION_CAP = 512
 # The region's side is sqrt((1 + PADDING) w * (1 + PADDING) h): twice the target's size, so the
 # target fills a quarter of it and the ground does not outweigh it.
 PADDING = 1.0
@@ -235,18 +242,29 @@ def best_filter_peak(state: FilterState, frame: np.ndarray, center: np.ndarray,
 
 
 def _cell(size: np.ndarray) -> float:
-    """Frame pixels per patch cell for a box of ``size``: the region's side over ``SIDE``, the
-    side in whole pixels where the region is cut and shrunk (larger than ``SIDE``)."""
+    """Frame pixels per patch cell for a box of ``size``: the region's side over ``SIDE``."""
+    return _region(size)[0] / SIDE
+
+
+def _region(size: np.ndarray) -> tuple[float, int]:
+    """(the region's side in frame pixels, the power of two the frame is shrunk by before the
+    cut) for a box of ``size``. A region larger than ``SIDE`` is cut and shrunk: its side is
+    whole pixels, and whole blocks where it passes ``REGION_CAP``."""
     w, h = max(float(size[0]), 0.0), max(float(size[1]), 0.0)
     side = max(1.0, math.sqrt((1.0 + PADDING) * w * (1.0 + PADDING) * h))
-    return (round(side) if side > SIDE else side) / SIDE
+    if side <= SIDE:
+        return side, 1
+    whole = round(side)
+    shrink = halving_factor(whole, whole, REGION_CAP)
+    return (whole if shrink == 1 else round(whole / shrink) * shrink), shrink
 
 
 def _feature_spectrum(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> np.ndarray:
     """The features' 2-D spectra (CHANNELS, SIDE, SIDE) of the square region about ``center``.
     The label peaks at cell (0, 0): a response there means no shift, wherever the target lies
     in the patch, as the correlation is circular."""
-    cell = _cell(size)
+    region_side, shrink = _region(size)
+    cell = region_side / SIDE
     if frame.dtype != np.uint8:
         frame, center = _uint8_window(frame, center, cell)
     if cell > 1.0:
@@ -254,6 +272,9 @@ def _feature_spectrum(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -
         # target (it takes INTER_AREA for INTER_LINEAR). Patch cell u then lies at frame
         # x = centre + (u - (SIDE - 1) / 2) * cell, as below.
         side = round(cell * SIDE)
+        if shrink > 1:
+            frame, center, shrink = _shrunk_window(frame, center, side, shrink)
+            side //= shrink
         region = cv2.getRectSubPix(frame, (side, side), (float(center[0]), float(center[1])))
         patch = cv2.resize(region, (SIDE, SIDE), interpolation=cv2.INTER_AREA)
     else:
@@ -310,6 +331,25 @@ def _uint8_window(frame: np.ndarray, center: np.ndarray, cell: float
     y1 = max(min(math.ceil(float(center[1]) + reach) + 1, h), y0 + 1)
     window = np.clip(frame[y0:y1, x0:x1], 0, 255).astype(np.uint8)
     return window, np.array([float(center[0]) - x0, float(center[1]) - y0])
+
+
+def _shrunk_window(frame: np.ndarray, center: np.ndarray, side: int, shrink: int
+                   ) -> tuple[np.ndarray, np.ndarray, int]:
+    """The part of ``frame`` that the region of ``side`` about ``center`` reads (cut at the
+    frame's edges), each pixel the mean of a ``shrink`` x ``shrink`` block (a power of two),
+    the centre in its pixels and the factor (less than ``shrink`` where the window is cut
+    thinner than its blocks: a region all but off the frame)."""
+    h, w = frame.shape[:2]
+    reach = side / 2.0 + 2.0 * shrink  # the region's half side and the interpolation's margin
+    x0 = min(max(math.floor(float(center[0]) - reach), 0), w - 1)
+    y0 = min(max(math.floor(float(center[1]) - reach), 0), h - 1)
+    x1 = max(min(math.ceil(float(center[0]) + reach) + 1, w), x0 + 1)
+    y1 = max(min(math.ceil(float(center[1]) + reach) + 1, h), y0 + 1)
+    shrink = min(shrink, halving_factor(x1 - x0, y1 - y0, 0.0))
+    small = halved(frame[y0:y1, x0:x1], shrink)
+    # Window pixel u covers frame pixels x0 + shrink u .. x0 + shrink u + shrink - 1.
+    offset = np.array([x0, y0], np.float64) + (shrink - 1) / 2.0
+    return small, (np.asarray(center, np.float64) - offset) / shrink, shrink
 
 
 def _energy(spectrum: np.ndarray) -> np.ndarray:
