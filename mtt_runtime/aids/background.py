@@ -72,11 +72,12 @@ class ZoomFrame(AidState):
             raise ValueError(f"factor {self.factor!r} is not in (0, 1]")
 
 
-def zoom_frame(frame: np.ndarray) -> ZoomFrame:
-    """The :class:`ZoomFrame` of an HxWx3 BGR frame (uint8, or float in 0..255)."""
+def zoom_frame(frame: np.ndarray, gray: np.ndarray | None = None) -> ZoomFrame:
+    """The :class:`ZoomFrame` of an HxWx3 BGR frame (uint8, or float in 0..255); ``gray`` is
+    the frame in grey where already converted."""
     h, w = frame.shape[:2]
     factor = min(1.0, ZOOM_SIDE / max(h, w))
-    gray = grey_uint8(frame)
+    gray = grey_uint8(frame) if gray is None else gray
     if factor < 1.0:
         size = (max(1, round(w * factor)), max(1, round(h * factor)))
         gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)

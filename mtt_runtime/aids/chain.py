@@ -11,14 +11,17 @@ no aid (none learns the background); found again, ``resume`` sets its aids on th
 
 from __future__ import annotations
 
+import os
+import threading
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from ..heads import clip_box
-from .background import ZoomFrame, background_motion, zoom_frame
+from .background import ZoomFrame, background_motion, grey_uint8, zoom_frame
 from .base import Aid, AidState, AidTarget, TrackedTarget
 
 __all__ = ["AidChain", "AidFrame"]
@@ -61,15 +64,22 @@ class AidChain:
 
     def before_crop(self, frame: np.ndarray, targets: Sequence[TrackedTarget]) -> AidFrame:
         """The background's motion for each target, and its size after every aid acted."""
-        current = zoom_frame(frame) if self.uses_motion else None
+        gray = grey_uint8(frame) if self.uses_motion else None
+        current = zoom_frame(frame, gray) if gray is not None else None
         motions = _motions(targets, current) if current is not None else [None] * len(targets)
         seen = []
         for target, motion in zip(targets, motions, strict=True):
-            view = AidTarget(target.center, target.size, target.velocity, motion)
+            view = AidTarget(target.center, target.size, target.velocity, motion, gray)
             for aid in self.aids:
                 size = aid.before_crop(target.aids.get(aid.name), view)
                 if size is not view.size:
-                    view = AidTarget(view.center, size, view.velocity, motion)
+                    view = replace(view, size=size)
+            preparing = [aid for aid in self.aids if aid.prepares and aid.name in target.aids]
+            if preparing:
+                pool = _worker()
+                view = replace(view, prepared={
+                    aid.name: pool.submit(aid.prepare, target.aids[aid.name], frame, view)
+                    for aid in preparing})
             seen.append(view)
         return AidFrame(current, tuple(seen))
 
@@ -123,6 +133,20 @@ class AidChain:
         if False in verdicts:
             return False
         return True if True in verdicts else None
+
+
+_POOL: tuple[int, ThreadPoolExecutor] | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _worker() -> ThreadPoolExecutor:
+    """The process's one worker thread for ``Aid.prepare`` (made anew in a forked child, where
+    the parent's thread does not exist)."""
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None or _POOL[0] != os.getpid():
+            _POOL = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="mtt-aids"))
+        return _POOL[1]
 
 
 def _motions(targets: Sequence[TrackedTarget], current: ZoomFrame) -> list[np.ndarray | None]:

@@ -20,6 +20,7 @@ import numpy as np
 
 from .background import grey_uint8
 from .base import MAX_PIXELS, Aid, AidState, AidTarget, check_array_names, check_pixel_pair
+from .halving import halved, halving_factor
 
 __all__ = ["FLOW_LEAN", "FLOW_TOLERANCE", "STEP_CHANGE", "STEP_SHARE", "FlowPatch",
            "FlowTrack", "TargetFlow", "consistent_step", "flow_patch", "next_track", "own_step",
@@ -49,6 +50,12 @@ MIN_SIDE = 16
 # stay inside it, and no whole frame is kept.
 WINDOW_SCALE = 3.0
 WINDOW_MARGIN = 16
+# A window whose longer side (cut at the frame's edges) passes this many pixels is kept shrunk
+# by a power of two (halved, 2 x 2 means) to at most this side, and its points are followed
+# at that resolution: a huge target's state and flow stay bounded. The suites' targets (at most
+# 144 px on real, real-96 and uav-test, windows under 470 px) and any window of a frame up to
+# 640 px wide stay at full resolution.
+WINDOW_CAP = 640
 # A measured step counts only where it lies within STEP_CHANGE pixels plus STEP_SHARE of the
 # last counted step's length of it: an occluder that crosses the box, or a look-alike, moves
 # otherwise, while a target's own motion changes little from frame to frame.
@@ -66,13 +73,16 @@ class FlowPatch:
 
     gray: np.ndarray  # (h, w) uint8
     origin: tuple[int, int]  # its top-left corner in frame pixels (x, y)
+    # Frame pixels per window pixel on either axis, a power of two: the window covers
+    # (shrink w, shrink h) frame pixels, each of its pixels the mean of a shrink x shrink block.
+    shrink: int = 1
 
 
 @dataclass(frozen=True, eq=False)
 class FlowTrack(AidState):
     """What one target's flow on the next frame starts from (read-only, so copies may share
     it). Its arrays: the window's ``gray`` and ``origin``, and ``step`` and ``center`` where
-    measured."""
+    measured; ``shrink`` where the window is shrunk)."""
 
     patch: FlowPatch  # the last frame's grey window about the target
     # The target's own step (beyond the ground's, frame pixels) last measured and counted,
@@ -84,16 +94,23 @@ class FlowTrack(AidState):
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {"gray": self.patch.gray, "origin": np.array(self.patch.origin, dtype=np.int64)}
+        if self.patch.shrink != 1:
+            out["shrink"] = np.array(self.patch.shrink, dtype=np.int64)
         out.update({k: v for k, v in (("step", self.step), ("center", self.center))
                     if v is not None})
         return out
 
     @classmethod
     def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> FlowTrack:
-        check_array_names(arrays, ("gray", "origin"), ("step", "center"))
+        check_array_names(arrays, ("gray", "origin"), ("step", "center", "shrink"))
         gray, origin = arrays["gray"], arrays["origin"]
+        # Any size: a window kept before WINDOW_CAP bounded it still tracks.
         if gray.dtype != np.uint8 or gray.ndim != 2 or 0 in gray.shape:
             raise ValueError(f"gray {gray.dtype} {gray.shape} is not a grey image")
+        shrink = arrays.get("shrink", np.array(1))
+        if (shrink.dtype.kind not in "iu" or shrink.shape != () or not 1 <= shrink <= MAX_PIXELS
+                or int(shrink) & (int(shrink) - 1)):
+            raise ValueError(f"shrink {shrink!r} is not a power of two")
         if (origin.dtype.kind not in "iu" or origin.shape != (2,) or (origin < 0).any()
                 or origin.max() > MAX_PIXELS):
             raise ValueError(f"origin {origin!r} is not a corner in the frame")
@@ -101,8 +118,8 @@ class FlowTrack(AidState):
         for name in ("step", "center"):
             if name in arrays:
                 check_pixel_pair(name, arrays[name])
-        return cls(FlowPatch(gray, (int(origin[0]), int(origin[1]))), arrays.get("step"),
-                   arrays.get("center"))
+        return cls(FlowPatch(gray, (int(origin[0]), int(origin[1])), int(shrink)),
+                   arrays.get("step"), arrays.get("center"))
 
 
 class TargetFlow(Aid):
@@ -111,19 +128,28 @@ class TargetFlow(Aid):
 
     name = "target_flow"
     uses_motion = True
+    # The points' flow reads the last frame's window and track, never the network's box.
+    prepares = True
 
     def start(self, frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> FlowTrack:
         return next_track(frame, center, size, None, None, None)
 
-    def refine(self, state: AidState, frame: np.ndarray, target: AidTarget, center: np.ndarray,
-               size: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray | None, ...]]:
+    def prepare(self, state: AidState, frame: np.ndarray, target: AidTarget
+                ) -> tuple[np.ndarray | None, np.ndarray | None]:
         assert isinstance(state, FlowTrack)
         if target.motion is None:
-            return center, size, (None, None)
-        tracked, step = tracked_step(state, frame, target.center, target.size, target.motion)
+            return None, None
+        return tracked_step(state, frame, target.center, target.size, target.motion,
+                            target.gray)
+
+    def refine(self, state: AidState, frame: np.ndarray, target: AidTarget, center: np.ndarray,
+               size: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray | None, ...]]:
+        pending = target.prepared.get(self.name)
+        tracked, step = (pending.result() if pending is not None
+                         else self.prepare(state, frame, target))
         if tracked is not None:
             center = placed_center(center, tracked, size)
-        return center, size, (tracked, step)
+        return center, size, (tracked, step, target.gray)
 
     def resume(self, state: AidState | None, frame: np.ndarray, center: np.ndarray,
                size: np.ndarray) -> FlowTrack:
@@ -133,18 +159,18 @@ class TargetFlow(Aid):
     def learn(self, state: AidState | None, frame: np.ndarray, center: np.ndarray,
               size: np.ndarray, note: tuple[np.ndarray | None, ...] | None) -> FlowTrack:
         assert state is None or isinstance(state, FlowTrack)
-        tracked, step = note if note is not None else (None, None)
-        return next_track(frame, center, size, state, tracked, step)
+        tracked, step, gray = note if note is not None else (None, None, None)
+        return next_track(frame, center, size, state, tracked, step, gray)
 
 
 def tracked_step(track: FlowTrack, frame: np.ndarray, box_center: np.ndarray,
-                 size: Sequence[float], motion: np.ndarray
+                 size: Sequence[float], motion: np.ndarray, gray: np.ndarray | None = None
                  ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """(where the flow's track of the target lies in ``frame``, the own step counted), or
     (None, None) where no step counts; ``box_center`` is the target's last box centre, used
-    where the track has none."""
+    where the track has none; ``gray``: the frame in grey, where already converted."""
     anchor = box_center if track.center is None else track.center
-    step = own_step(track.patch, frame, anchor, size, motion, track.step)
+    step = own_step(track.patch, frame, anchor, size, motion, track.step, gray)
     if step is None or not consistent_step(step, track.step):
         return None, None
     return motion[:, :2] @ anchor + motion[:, 2] + step, step
@@ -160,45 +186,65 @@ def placed_center(center: np.ndarray, tracked: np.ndarray, size: Sequence[float]
 
 def next_track(frame: np.ndarray, center: np.ndarray, size: Sequence[float],
                last: FlowTrack | None, tracked: np.ndarray | None,
-               step: np.ndarray | None) -> FlowTrack:
+               step: np.ndarray | None, gray: np.ndarray | None = None) -> FlowTrack:
     """The track the next frame starts from, after this frame placed the box at ``center``:
     the counted ``step`` (else ``last``'s), and the ``tracked`` centre leant ``FLOW_LEAN`` of
     the way to the box (so the box's finer placement corrects the track's small errors while
-    a box that drifts off faster leaves it behind); the window is cut about that centre."""
+    a box that drifts off faster leaves it behind); the window is cut about that centre (from
+    ``gray``, the frame in grey, where already converted)."""
     if tracked is not None:
         tracked = tracked + FLOW_LEAN * (np.asarray(center, np.float64) - tracked)
     kept = step if step is not None else (None if last is None else last.step)
-    return FlowTrack(flow_patch(frame, center if tracked is None else tracked, size), kept,
+    return FlowTrack(flow_patch(frame, center if tracked is None else tracked, size, gray), kept,
                      tracked)
 
 
-def flow_patch(frame: np.ndarray, center: Sequence[float], size: Sequence[float]) -> FlowPatch:
+def flow_patch(frame: np.ndarray, center: Sequence[float], size: Sequence[float],
+               gray: np.ndarray | None = None) -> FlowPatch:
     """The :class:`FlowPatch` of an HxWx3 BGR ``frame`` (uint8, or float in 0..255) about a
     target: ``WINDOW_SCALE`` times its size plus ``WINDOW_MARGIN`` either way, cut at the
-    frame's edges."""
+    frame's edges, shrunk where its longer side passes ``WINDOW_CAP``; ``gray`` is the frame in
+    grey where already converted (the same pixels)."""
     h, w = frame.shape[:2]
     reach = WINDOW_SCALE * max(float(size[0]), float(size[1])) / 2.0 + WINDOW_MARGIN
     x0 = min(max(0, math.floor(float(center[0]) - reach)), w - 1)
     y0 = min(max(0, math.floor(float(center[1]) - reach)), h - 1)
     x1 = max(min(w, math.ceil(float(center[0]) + reach) + 1), x0 + 1)
     y1 = max(min(h, math.ceil(float(center[1]) + reach) + 1), y0 + 1)
-    return FlowPatch(grey_uint8(frame[y0:y1, x0:x1]), (x0, y0))
+    shrink = halving_factor(x1 - x0, y1 - y0, WINDOW_CAP)
+    window = _window(frame, gray, (x0, y0), ((x1 - x0) // shrink, (y1 - y0) // shrink), shrink)
+    if window.base is not None:
+        window = window.copy()  # a view would keep the whole frame's grey alive in the state
+    return FlowPatch(window, (x0, y0), shrink)
+
+
+def _window(frame: np.ndarray, gray: np.ndarray | None, origin: tuple[int, int],
+            kept: tuple[int, int], shrink: int) -> np.ndarray:
+    """The grey window (kept w, kept h) at ``origin``, each pixel the mean of a ``shrink``
+    block of ``frame`` (``gray``: the frame in grey where already converted)."""
+    x0, y0 = origin
+    rows, cols = slice(y0, y0 + kept[1] * shrink), slice(x0, x0 + kept[0] * shrink)
+    window = grey_uint8(frame[rows, cols]) if gray is None else gray[rows, cols]
+    return window if shrink == 1 else halved(window, shrink)
 
 
 def own_step(previous: FlowPatch, frame: np.ndarray, center: Sequence[float],
              size: Sequence[float], motion: np.ndarray,
-             expected_step: np.ndarray | None = None) -> np.ndarray | None:
+             expected_step: np.ndarray | None = None, gray: np.ndarray | None = None
+             ) -> np.ndarray | None:
     """The step of the target at ``center`` (box ``size``) of the frame ``previous`` was cut
     from into ``frame`` (BGR), less the step the background's 2x3 ``motion`` gives its centre:
     the step most of the box's points that move unlike the background share; None where too
     few do or the box is too small. The points' search starts at the background's step plus
-    ``expected_step`` (the target's last own step; zero when None)."""
+    ``expected_step`` (the target's last own step; zero when None). ``gray`` is ``frame`` in
+    grey where already converted."""
     bw, bh = float(size[0]), float(size[1])
     ph, pw = previous.gray.shape
     x0, y0 = previous.origin
+    k = previous.shrink
     if min(bw, bh) < MIN_SIDE or min(pw, ph) < 2 * LK_WINDOW:
         return None
-    if x0 + pw > frame.shape[1] or y0 + ph > frame.shape[0]:
+    if x0 + pw * k > frame.shape[1] or y0 + ph * k > frame.shape[0]:
         return None  # a frame of another size than the one the window was cut from
     offsets = (np.arange(GRID) + 0.5) / GRID - 0.5
     grid = np.stack(np.meshgrid(float(center[0]) + offsets * bw, float(center[1]) + offsets * bh),
@@ -206,9 +252,12 @@ def own_step(previous: FlowPatch, frame: np.ndarray, center: Sequence[float],
     with_ground = grid @ motion[:, :2].T + motion[:, 2]
     lead = np.zeros(2) if expected_step is None else np.asarray(expected_step, np.float64)
     origin = np.array([x0, y0], dtype=np.float64)
-    start = (grid - origin).astype(np.float32).reshape(-1, 1, 2)
-    guess = (with_ground + lead - origin).astype(np.float32).reshape(-1, 1, 2)
-    after = grey_uint8(frame[y0:y0 + ph, x0:x0 + pw])
+    # Window pixel u covers frame pixels k u .. k u + k - 1: its centre is k u + (k - 1) / 2.
+    centre_of_first = origin if k == 1 else origin + (k - 1) / 2.0
+    start = _in_window(grid, centre_of_first, k).astype(np.float32).reshape(-1, 1, 2)
+    guess = _in_window(with_ground + lead, centre_of_first, k).astype(np.float32).reshape(
+        -1, 1, 2)
+    after = _window(frame, gray, (x0, y0), (pw, ph), k)
     params = {"winSize": (LK_WINDOW, LK_WINDOW), "maxLevel": LK_LEVELS}
     moved, found, _ = cv2.calcOpticalFlowPyrLK(previous.gray, after, start, guess.copy(),
                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **params)
@@ -218,18 +267,27 @@ def own_step(previous: FlowPatch, frame: np.ndarray, center: Sequence[float],
     inside = ((start >= 0) & (start < [pw, ph])).all(axis=1)
     good = (inside & (found.ravel() == 1) & (found_back.ravel() == 1)
             & (np.linalg.norm(back - start, axis=1) < MAX_ROUND_TRIP))
-    # Each point's step beyond the one the background gives it.
-    beyond = moved + origin - with_ground
-    own = good & (np.linalg.norm(beyond, axis=1) > FOREGROUND_SHIFT)
+    # Each point's step beyond the one the background gives it (frame pixels); the shift and
+    # the agreement are judged in window pixels, the flow's own precision.
+    placed = moved + origin if k == 1 else moved.astype(np.float64) * k + centre_of_first
+    beyond = placed - with_ground
+    own = good & (np.linalg.norm(beyond, axis=1) > FOREGROUND_SHIFT * k)
     if own.sum() < MIN_POINTS:
         return None
     steps = beyond[own]
-    near = np.linalg.norm(steps[:, None] - steps[None], axis=2) <= MODE_RADIUS
+    near = np.linalg.norm(steps[:, None] - steps[None], axis=2) <= MODE_RADIUS * k
     support = near.sum(axis=1)
     best = int(np.argmax(support))
     if support[best] < MIN_POINTS:
         return None
     return steps[near[best]].mean(axis=0).astype(np.float64)
+
+
+def _in_window(points: np.ndarray, centre_of_first: np.ndarray, shrink: int) -> np.ndarray:
+    """Frame points in the pixels of a window whose first pixel's centre is at
+    ``centre_of_first`` and whose pixels are ``shrink`` frame pixels apart."""
+    moved = points - centre_of_first
+    return moved if shrink == 1 else moved / float(shrink)
 
 
 def consistent_step(measured: np.ndarray, last: np.ndarray | None) -> bool:
