@@ -17,8 +17,7 @@ from __future__ import annotations
 import dataclasses
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
@@ -66,16 +65,14 @@ class AidState:
 class AidTarget:
     """One target as the aids see it on a frame: where it was on its last frame (its size
     already scaled by any aid that acted before the crop), the background's motion since
-    then (a 2x3 similarity, frame pixels; None where unmeasured), the frame in grey (uint8,
-    full resolution; converted once for every aid that reads the motion, else None) and, by
-    aid name, what each aid's ``prepare`` is computing beside the network."""
+    then (a 2x3 similarity, frame pixels; None where unmeasured) and the frame in grey (uint8,
+    full resolution; converted once for every aid that reads the motion, else None)."""
 
     center: np.ndarray
     size: np.ndarray
     velocity: np.ndarray
     motion: np.ndarray | None
     gray: np.ndarray | None = None
-    prepared: Mapping[str, Future] = field(default_factory=dict)
 
 
 class TrackedTarget(Protocol):
@@ -91,15 +88,13 @@ class TrackedTarget(Protocol):
 class Aid(ABC):
     """One aid. ``name`` is its tracking constant; the class flags tell the chain what it does:
     ``uses_motion`` (it reads the background's motion), ``moves_box`` (its ``refine`` may move
-    the box, which is then clipped to the frame), ``joins_late`` (a target without its state,
-    from a tracker that ran without it, gets one from the next final box) and ``prepares``
-    (its ``prepare`` has work that needs no network box)."""
+    the box, which is then clipped to the frame) and ``joins_late`` (a target without its state,
+    from a tracker that ran without it, gets one from the next final box)."""
 
     name: ClassVar[str]
     uses_motion: ClassVar[bool] = False
     moves_box: ClassVar[bool] = True
     joins_late: ClassVar[bool] = True
-    prepares: ClassVar[bool] = False
 
     def enabled(self, constants: Any) -> bool:
         """Whether a tracker with these tracking constants runs the aid."""
@@ -112,13 +107,6 @@ class Aid(ABC):
     def before_crop(self, state: AidState | None, target: AidTarget) -> np.ndarray:
         """The target's size for this frame's crop (by default the size it had)."""
         return target.size
-
-    def prepare(self, state: AidState, frame: np.ndarray, target: AidTarget) -> Any:
-        """The part of ``refine``'s work that needs only the frame and the target's last state,
-        which the chain runs on a worker thread while the network runs (the core the network
-        leaves idle); ``refine`` reads it from ``target.prepared[self.name]``. Called only
-        where ``prepares`` is set and the target holds the aid's state."""
-        return None
 
     def refine(self, state: AidState, frame: np.ndarray, target: AidTarget, center: np.ndarray,
                size: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any]:

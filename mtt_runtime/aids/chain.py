@@ -11,10 +11,7 @@ no aid (none learns the background); found again, ``resume`` sets its aids on th
 
 from __future__ import annotations
 
-import os
-import threading
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -74,12 +71,6 @@ class AidChain:
                 size = aid.before_crop(target.aids.get(aid.name), view)
                 if size is not view.size:
                     view = replace(view, size=size)
-            preparing = [aid for aid in self.aids if aid.prepares and aid.name in target.aids]
-            if preparing:
-                pool = _worker()
-                view = replace(view, prepared={
-                    aid.name: pool.submit(aid.prepare, target.aids[aid.name], frame, view)
-                    for aid in preparing})
             seen.append(view)
         return AidFrame(current, tuple(seen))
 
@@ -133,20 +124,6 @@ class AidChain:
         if False in verdicts:
             return False
         return True if True in verdicts else None
-
-
-_POOL: tuple[int, ThreadPoolExecutor] | None = None
-_POOL_LOCK = threading.Lock()
-
-
-def _worker() -> ThreadPoolExecutor:
-    """The process's one worker thread for ``Aid.prepare`` (made anew in a forked child, where
-    the parent's thread does not exist)."""
-    global _POOL
-    with _POOL_LOCK:
-        if _POOL is None or _POOL[0] != os.getpid():
-            _POOL = (os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="mtt-aids"))
-        return _POOL[1]
 
 
 def _motions(targets: Sequence[TrackedTarget], current: ZoomFrame) -> list[np.ndarray | None]:

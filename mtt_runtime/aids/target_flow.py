@@ -128,25 +128,17 @@ class TargetFlow(Aid):
 
     name = "target_flow"
     uses_motion = True
-    # The points' flow reads the last frame's window and track, never the network's box.
-    prepares = True
 
     def start(self, frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> FlowTrack:
         return next_track(frame, center, size, None, None, None)
 
-    def prepare(self, state: AidState, frame: np.ndarray, target: AidTarget
-                ) -> tuple[np.ndarray | None, np.ndarray | None]:
-        assert isinstance(state, FlowTrack)
-        if target.motion is None:
-            return None, None
-        return tracked_step(state, frame, target.center, target.size, target.motion,
-                            target.gray)
-
     def refine(self, state: AidState, frame: np.ndarray, target: AidTarget, center: np.ndarray,
                size: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray | None, ...]]:
-        pending = target.prepared.get(self.name)
-        tracked, step = (pending.result() if pending is not None
-                         else self.prepare(state, frame, target))
+        assert isinstance(state, FlowTrack)
+        if target.motion is None:
+            return center, size, (None, None, target.gray)
+        tracked, step = tracked_step(state, frame, target.center, target.size, target.motion,
+                                     target.gray)
         if tracked is not None:
             center = placed_center(center, tracked, size)
         return center, size, (tracked, step, target.gray)
