@@ -6,7 +6,9 @@
 Setting A takes every constant's first value, setting B its second; the other constants stay as
 the model's manifest sets them. Both settings run on the same
 decoded frames in alternating rounds; the median FPS of each and their ratio are printed with
-the machine (CPU and the flags that matter).
+the machine (CPU and the flags that matter), and beside them the process's CPU milliseconds a
+frame (all its threads), which other processes on a shared machine disturb far less than the
+wall clock.
 """
 
 from __future__ import annotations
@@ -28,13 +30,15 @@ from mtt_runtime.tracker import Tracker
 
 
 def _fps(model: str, frames: list[np.ndarray], init: tuple[float, ...],
-         setting: dict[str, float], threads: int) -> float:
+         setting: dict[str, float], threads: int) -> tuple[float, float]:
+    """(frames per second, CPU milliseconds per frame) over the clip after its first frame."""
     tracker = Tracker(model, threads=threads, constants=setting)
     tracker.init(frames[0], init)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for frame in frames[1:]:
         tracker.update(frame)
-    return (len(frames) - 1) / (time.perf_counter() - start)
+    n = len(frames) - 1
+    return n / (time.perf_counter() - start), 1e3 * (time.process_time() - cpu) / n
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,19 +62,21 @@ def main(argv: list[str] | None = None) -> int:
         settings = [{name: values[k] for name, (_, values) in options.items()} for k in (0, 1)]
         with open_source(args.clip) as source:
             frames = [frame.image for frame in source]
-        runs: list[list[float]] = [[], []]
+        runs: list[list[tuple[float, float]]] = [[], []]
         for _ in range(args.rounds):
             for k, setting in enumerate(settings):
                 runs[k].append(_fps(args.model, frames, init, setting, args.threads))
     except (InputError, ModelError) as exc:
         print(f"constant_cost: {exc}", file=sys.stderr)
         return 2
-    a, b = (statistics.median(r) for r in runs)
+    a, b = (statistics.median(fps for fps, _ in r) for r in runs)
+    cpu_a, cpu_b = (statistics.median(cpu for _, cpu in r) for r in runs)
     labels = [", ".join(f"{n} {v:g}" for n, v in setting.items()) for setting in settings]
     machine = machine_info()
     flags = speed_flags_text(machine["cpu_flags"])
     h, w = frames[0].shape[:2]
     print(f"A ({labels[0]}): {a:.1f} FPS; B ({labels[1]}): {b:.1f} FPS; ratio B/A {b / a:.3f}")
+    print(f"CPU a frame: A {cpu_a:.2f} ms, B {cpu_b:.2f} ms; ratio A/B {cpu_a / cpu_b:.3f}")
     print(f"(median of {args.rounds} rounds, {len(frames) - 1} frames of {w}x{h}, "
           f"{args.threads} engine threads; {machine['cpu']}: {flags})")
     return 0

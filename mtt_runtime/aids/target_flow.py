@@ -217,7 +217,7 @@ def _window(frame: np.ndarray, gray: np.ndarray | None, origin: tuple[int, int],
     x0, y0 = origin
     rows, cols = slice(y0, y0 + kept[1] * shrink), slice(x0, x0 + kept[0] * shrink)
     window = grey_uint8(frame[rows, cols]) if gray is None else gray[rows, cols]
-    return window if shrink == 1 else halved(window, shrink)
+    return np.ascontiguousarray(window) if shrink == 1 else halved(window, shrink)
 
 
 def own_step(previous: FlowPatch, frame: np.ndarray, center: Sequence[float],
