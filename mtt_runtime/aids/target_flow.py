@@ -53,8 +53,8 @@ WINDOW_MARGIN = 16
 # A window whose longer side (cut at the frame's edges) passes this many pixels is kept shrunk
 # by a power of two (halved, 2 x 2 means) to at most this side, and its points are followed
 # at that resolution: a huge target's state and flow stay bounded. The suites' targets (at most
-# 144 px on real, real-96 and uav-test, windows under 470 px) and any window of a frame up to
-# 640 px wide stay at full resolution.
+# 144 px on real, real-96 and uav-test, windows under 470 px) and every window of a frame of
+# at most 640 px a side stay at full resolution.
 WINDOW_CAP = 640
 # A measured step counts only where it lies within STEP_CHANGE pixels plus STEP_SHARE of the
 # last counted step's length of it: an occluder that crosses the box, or a look-alike, moves
@@ -104,7 +104,7 @@ class FlowTrack(AidState):
     def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> FlowTrack:
         check_array_names(arrays, ("gray", "origin"), ("step", "center", "shrink"))
         gray, origin = arrays["gray"], arrays["origin"]
-        # Any size: a window kept before WINDOW_CAP bounded it still tracks.
+        # Any size: a window larger than WINDOW_CAP, cut unshrunk, still tracks.
         if gray.dtype != np.uint8 or gray.ndim != 2 or 0 in gray.shape:
             raise ValueError(f"gray {gray.dtype} {gray.shape} is not a grey image")
         shrink = arrays.get("shrink", np.array(1))
