@@ -64,13 +64,15 @@ class AidState:
 @dataclass(frozen=True)
 class AidTarget:
     """One target as the aids see it on a frame: where it was on its last frame (its size
-    already scaled by any aid that acted before the crop) and the background's motion since
-    then (a 2x3 similarity, frame pixels; None where unmeasured)."""
+    already scaled by any aid that acted before the crop), the background's motion since
+    then (a 2x3 similarity, frame pixels; None where unmeasured) and the frame in grey (uint8,
+    full resolution; converted once for every aid that reads the motion, else None)."""
 
     center: np.ndarray
     size: np.ndarray
     velocity: np.ndarray
     motion: np.ndarray | None
+    gray: np.ndarray | None = None
 
 
 class TrackedTarget(Protocol):

@@ -12,13 +12,13 @@ no aid (none learns the background); found again, ``resume`` sets its aids on th
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from ..heads import clip_box
-from .background import ZoomFrame, background_motion, zoom_frame
+from .background import ZoomFrame, background_motion, grey_uint8, zoom_frame
 from .base import Aid, AidState, AidTarget, TrackedTarget
 
 __all__ = ["AidChain", "AidFrame"]
@@ -61,15 +61,16 @@ class AidChain:
 
     def before_crop(self, frame: np.ndarray, targets: Sequence[TrackedTarget]) -> AidFrame:
         """The background's motion for each target, and its size after every aid acted."""
-        current = zoom_frame(frame) if self.uses_motion else None
+        gray = grey_uint8(frame) if self.uses_motion else None
+        current = zoom_frame(frame, gray) if gray is not None else None
         motions = _motions(targets, current) if current is not None else [None] * len(targets)
         seen = []
         for target, motion in zip(targets, motions, strict=True):
-            view = AidTarget(target.center, target.size, target.velocity, motion)
+            view = AidTarget(target.center, target.size, target.velocity, motion, gray)
             for aid in self.aids:
                 size = aid.before_crop(target.aids.get(aid.name), view)
                 if size is not view.size:
-                    view = AidTarget(view.center, size, view.velocity, motion)
+                    view = replace(view, size=size)
             seen.append(view)
         return AidFrame(current, tuple(seen))
 
