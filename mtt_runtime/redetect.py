@@ -4,7 +4,9 @@ A lost target may come back anywhere (it left the view, the camera cut away). Ea
 while it is lost, ``search_tiles`` search crops at the target's last scale (the template's,
 so the network sees it as it learnt it) run through the per-frame graphs as one batch with
 the other targets: the crop at the last candidate (or the last place the target was held),
-then the next ones of a grid that covers the frame, nearest to that place first. One crop's
+then those where the aids match the target's first appearance best over the whole frame
+(``search_proposals`` of them, ``Aid.proposals``), then the next ones of a grid that covers the
+frame, nearest to that place first. One crop's
 head reaches about +-80 crop pixels, so the grid's step is ``TILE_OVERLAP`` of that reach in
 frame pixels; a frame-wide sweep takes a few frames for a small target, one for a large one.
 """
@@ -12,6 +14,7 @@ frame pixels; a frame-wide sweep takes a few frames for a small target, one for 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -41,12 +44,13 @@ def tile_grid(frame_wh: tuple[int, int], s_x: float, c: TrackingConstants,
     return grid[order]
 
 
-def search_centres(grid: np.ndarray, first: np.ndarray, count: int, sweep: int
+def search_centres(grid: np.ndarray, leading: Sequence[np.ndarray], count: int, sweep: int
                    ) -> tuple[np.ndarray, int]:
-    """(centres of this frame's crops, the next sweep position): ``first`` (the last candidate
-    or the last place held), then ``count - 1`` crops of ``grid`` from position ``sweep`` on,
-    wrapping round."""
-    rest = max(0, min(count - 1, len(grid)))
+    """(centres of this frame's crops, the next sweep position): the ``leading`` centres (the
+    last candidate or the last place held, then the aids' proposals), then crops of ``grid``
+    from position ``sweep`` on, wrapping round, up to ``count`` in all."""
+    centres = [np.asarray(c, np.float64) for c in leading[:max(count, 1)]]
+    rest = max(0, min(count - len(centres), len(grid)))
     picks = [(sweep + k) % len(grid) for k in range(rest)]
-    centres = np.concatenate([np.asarray(first, np.float64)[None], grid[picks]], axis=0)
-    return centres, (sweep + rest) % len(grid)
+    return (np.concatenate([np.stack(centres), grid[picks]], axis=0),
+            (sweep + rest) % len(grid))

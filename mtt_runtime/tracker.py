@@ -305,7 +305,7 @@ class Tracker:
             if view.size is not states[i].size:
                 states[i] = replace(states[i], size=view.size)
         crops = [crop for i, s in enumerate(states)
-                 for crop in (self._search_crops(i, s, frame_wh) if lost[i]
+                 for crop in (self._search_crops(i, s, frame) if lost[i]
                               else [self._tracking_crop(i, s, frame.shape)])]
         first_fill = rules.crop_fill == "first_frame_mean"
         searches = self._scratch.get(len(crops), c.search_size)
@@ -397,16 +397,19 @@ class Tracker:
         return SearchCrop(target, s.center + c.motion_lead * s.velocity, side, scale, widened,
                           s.size)
 
-    def _search_crops(self, target: int, s: TargetState, frame_wh: tuple[int, int]
+    def _search_crops(self, target: int, s: TargetState, frame: np.ndarray
                       ) -> list[SearchCrop]:
         """The crops a lost target is searched in on this frame (``redetect``)."""
         p = s.presence
         assert p is not None and p.last_center is not None and p.last_size is not None
         side, scale, _ = search_side(float(p.last_size[0]), float(p.last_size[1]), 0.0,
                                      self.constants, self.rules, None, s.context)
-        grid = tile_grid(frame_wh, side, self.constants, p.last_center)
+        c = self.constants
+        grid = tile_grid(frame.shape[1::-1], side, c, p.last_center)
         first = p.candidate if p.candidate is not None else p.last_center
-        centres, sweep = search_centres(grid, first, self.constants.search_tiles, p.sweep)
+        count = min(c.search_proposals, c.search_tiles - 1)
+        proposed = self.aids.proposals(frame, s.aids, p.last_size, count) if count > 0 else []
+        centres, sweep = search_centres(grid, [first, *proposed], c.search_tiles, p.sweep)
         return [SearchCrop(target, centre, side, scale, False, p.last_size, True, sweep)
                 for centre in centres]
 

@@ -13,6 +13,7 @@ import pytest
 from textured_scenes import box_around, paste, texture
 
 from mtt_export.presets import PRESETS
+from mtt_runtime.aids.box_refine import first_patch, frame_matches
 from mtt_runtime.constants import TrackingConstants
 from mtt_runtime.frontends.opencv_adapter import create_tracker
 from mtt_runtime.presence import Presence, held, held_update, lost_update
@@ -114,10 +115,16 @@ def test_the_search_covers_the_frame_nearest_first_and_wraps_round() -> None:
     assert nearest.max() <= reach / 2
     distances = np.hypot(*(grid - [600.0, 20.0]).T)
     assert (np.diff(distances) >= 0).all()
-    centres, sweep = search_centres(grid, np.array([1.0, 2.0]), 4, len(grid) - 1)
+    centres, sweep = search_centres(grid, [np.array([1.0, 2.0])], 4, len(grid) - 1)
     np.testing.assert_array_equal(centres[0], [1.0, 2.0])
     np.testing.assert_array_equal(centres[1:], grid[[len(grid) - 1, 0, 1]])
     assert sweep == 2
+    # The aids' proposals come after the first crop and leave fewer crops to the sweep.
+    leading = [np.array([1.0, 2.0]), np.array([300.0, 100.0]), np.array([50.0, 60.0])]
+    centres, sweep = search_centres(grid, leading, 4, 0)
+    np.testing.assert_array_equal(centres[:3], np.stack(leading))
+    np.testing.assert_array_equal(centres[3:], grid[[0]])
+    assert sweep == 1
 
 
 # ---- in the tracker -------------------------------------------------------------------------
@@ -206,6 +213,57 @@ def test_in_a_batch_one_target_is_lost_while_the_other_is_held(demo_dir) -> None
                                atol=1e-3)
     assert not any(p[0].present for p in pairs[15:23])
     assert pairs[-1][0].present
+
+
+
+def test_the_first_patch_is_matched_over_the_whole_frame_best_first() -> None:
+    start = _frame(START)
+    patch = first_patch(start, np.array(START), SIZE)
+    # Where it went, beside a look-alike of its make: the target matches best, and no two
+    # proposals lie within a box of each other.
+    frame = _frame(RETURN, look_alike=ELSEWHERE)
+    proposals = frame_matches(frame, SIZE, patch, 3)
+    assert len(proposals) == 3
+    assert np.hypot(*(proposals[0] - RETURN)) < 4
+    for a in range(3):
+        for b in range(a):
+            gap = np.abs(proposals[a] - proposals[b])
+            assert gap[0] > SIZE[0] / 2 or gap[1] > SIZE[1] / 2
+    # Found at a 4K frame's scale too, from a frame shrunk to a few hundred pixels.
+    big = cv2.resize(frame, (3840, 2160), interpolation=cv2.INTER_LINEAR)
+    far = frame_matches(big, SIZE * 6, patch, 1)[0]
+    assert np.hypot(*(far - (np.array(RETURN) + 0.5) * 6 + 0.5)) < 24
+    assert frame_matches(frame, SIZE, np.full((48, 64, 3), 90, np.uint8), 3) == []
+    assert frame_matches(frame, SIZE * 20, patch, 3) == []  # a box wider than the frame
+
+
+def test_the_search_goes_first_where_the_first_patch_matches(demo_dir) -> None:
+    # A 1920x1080 frame takes a sweep of dozens of crops; with one crop at the last place and
+    # one more a frame, only the proposal reaches the target where it came back.
+    wide = (1920, 1080)
+    ground = (texture(1, wide, blur=31).astype(np.float32) * 0.5 + 64).astype(np.uint8)
+    back_at = (1700.0, 900.0)
+
+    def frame(center):
+        out = ground.copy()
+        if center is not None:
+            paste(out, 7, center, SIZE)
+        return out
+
+    frames = ([frame((START[0] + 2 * t, START[1])) for t in range(12)]
+              + [frame(None) for _ in range(12)] + [frame(back_at) for _ in range(8)])
+    results = {}
+    for proposals in (1, 0):
+        tracker = Tracker(demo_dir, constants={**DEMO, "search_tiles": 2,
+                                               "search_proposals": proposals})
+        results[proposals] = _track(tracker, frames)
+    found = [r.present for r in results[1]]
+    assert not any(found[15:23])
+    assert any(found[23:27])
+    box = results[1][-1].box
+    assert np.hypot(box[0] + (box[2] - 1) / 2 - back_at[0],
+                    box[1] + (box[3] - 1) / 2 - back_at[1]) < 8
+    assert not any(r.present for r in results[0][15:])
 
 
 # ---- what apps and mtt-run see --------------------------------------------------------------

@@ -141,6 +141,12 @@ class Aid(ABC):
         alone takes a look-alike of the same colour for the target."""
         return None
 
+    def proposals(self, state: AidState | None, frame: np.ndarray, size: np.ndarray,
+                  count: int) -> list[np.ndarray]:
+        """At most ``count`` centres in ``frame`` where a lost target of ``size`` most likely
+        is, best first (none by default): the search for it crops there first."""
+        return []
+
 
 def check_array_names(arrays: Mapping[str, np.ndarray], required: Sequence[str],
                       optional: Sequence[str] = ()) -> None:

@@ -23,8 +23,8 @@ from .base import Aid, AidState, AidTarget
 from .halving import halved, halving_factor
 from .peak import parabola_offset
 
-__all__ = ["MIN_PEAK", "STORE_SIDE", "BoxRefine", "FirstPatch", "first_patch", "match_box",
-           "refined_box"]
+__all__ = ["MIN_PEAK", "STORE_SIDE", "BoxRefine", "FirstPatch", "first_patch", "frame_matches",
+           "match_box", "refined_box"]
 
 # The stored patch's longer side: enough detail to be matched at MATCH_SIDE after the target
 # doubles, a few kB per target in a snapshot.
@@ -46,6 +46,11 @@ CENTER_WEIGHT = 0.5
 REGION_CAP = 512
 # Patches flatter than this (the largest channel's standard deviation) have nothing to match.
 MIN_CONTRAST = 1.0
+# A lost target is looked for over the whole frame shrunk so that its box's longer side is
+# this many pixels (a coarse match: the network places it), the shrunk frame at most
+# PROPOSAL_PIXELS (a few milliseconds a frame).
+PROPOSAL_SIDE = 16
+PROPOSAL_PIXELS = 320 * 240
 
 
 def first_patch(frame: np.ndarray, center: np.ndarray, size: np.ndarray) -> np.ndarray:
@@ -107,6 +112,42 @@ def best_match(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: n
     if best is None or not np.isfinite(best[0]):
         return None
     return np.array([best[1], best[2]]), best[3], best[0]
+
+
+def frame_matches(frame: np.ndarray, size: np.ndarray, patch: np.ndarray, count: int
+                  ) -> list[np.ndarray]:
+    """The centres of the ``count`` best matches of ``patch`` at ``size`` over all of
+    ``frame``, best first, each at least a box's size from the others; none where there is
+    nothing to match. The frame is shrunk so that the box's longer side is ``PROPOSAL_SIDE``
+    (or less, so that the shrunk frame holds at most ``PROPOSAL_PIXELS``)."""
+    h, w = frame.shape[:2]
+    longer = max(float(size[0]), float(size[1]), 1.0)
+    k = min(PROPOSAL_SIDE / longer, math.sqrt(PROPOSAL_PIXELS / (w * h)), 1.0)
+    tw, th = max(3, round(float(size[0]) * k)), max(3, round(float(size[1]) * k))
+    sw, sh = max(1, round(w * k)), max(1, round(h * k))
+    if count <= 0 or tw >= sw or th >= sh:
+        return []
+    small = frame if (sw, sh) == (w, h) else cv2.resize(frame, (sw, sh),
+                                                         interpolation=cv2.INTER_AREA)
+    if small.dtype != np.uint8:
+        small = np.clip(small, 0, 255).astype(np.uint8)
+    if patch.ndim == 2:
+        small = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
+    template = cv2.resize(patch, (tw, th), interpolation=cv2.INTER_AREA)
+    if _contrast(template) < MIN_CONTRAST:
+        return []
+    response = cv2.matchTemplate(small, template, cv2.TM_CCOEFF_NORMED)
+    response[~np.isfinite(response)] = -1.0
+    out = []
+    for _ in range(count):
+        _, peak, _, (px, py) = cv2.minMaxLoc(response)
+        if peak <= -1.0:
+            break
+        # The match's centre: shrunk pixels -> frame pixels.
+        u, v = px + (tw - 1) / 2.0, py + (th - 1) / 2.0
+        out.append(np.array([(u + 0.5) * w / sw - 0.5, (v + 0.5) * h / sh - 0.5]))
+        response[max(0, py - th):py + th + 1, max(0, px - tw):px + tw + 1] = -1.0
+    return out
 
 
 def refined_box(frame: np.ndarray, center: np.ndarray, size: np.ndarray, patch: np.ndarray
@@ -204,3 +245,10 @@ class BoxRefine(Aid):
         assert isinstance(state, FirstPatch)
         center, size = refined_box(frame, center, size, state.patch)
         return center, size, None
+
+    def proposals(self, state: AidState | None, frame: np.ndarray, size: np.ndarray,
+                  count: int) -> list[np.ndarray]:
+        if state is None:
+            return []
+        assert isinstance(state, FirstPatch)
+        return frame_matches(frame, size, state.patch, count)

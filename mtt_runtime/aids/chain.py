@@ -125,6 +125,17 @@ class AidChain:
             return False
         return True if True in verdicts else None
 
+    def proposals(self, frame: np.ndarray, held: Mapping[str, AidState], size: np.ndarray,
+                  count: int) -> list[np.ndarray]:
+        """Where the aids place a lost target of ``size`` in ``frame`` (``Aid.proposals``),
+        each aid's best first, in the chain's order; at most ``count``."""
+        out: list[np.ndarray] = []
+        for aid in self.aids:
+            if len(out) >= count:
+                break
+            out += aid.proposals(held.get(aid.name), frame, size, count - len(out))
+        return out[:count]
+
 
 def _motions(targets: Sequence[TrackedTarget], current: ZoomFrame) -> list[np.ndarray | None]:
     """Each target's background motion since the frame it last saw (None where it holds none):
