@@ -28,6 +28,23 @@ def cpu_flags(path: str = "/proc/cpuinfo") -> frozenset[str]:
     return frozenset()
 
 
+@functools.cache
+def cpu_model(path: str = "/proc/cpuinfo") -> str:
+    """The CPU's model name as Linux reports it (x86 says "model name"; ARM boards such as the
+    Xavier say "Model" or "Hardware"); else Python's guess."""
+    import platform
+
+    try:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() in ("model name", "Model", "Hardware") and value.strip():
+                    return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def native_bf16() -> bool:
     """Whether the CPU computes in bf16 natively (else bf16 is emulated, slower than fp32)."""
     return bool(set(NATIVE_BF16_FLAGS) & cpu_flags())

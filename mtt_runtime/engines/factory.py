@@ -4,7 +4,11 @@
 |---|---|---|
 | fp32 | the exported ones | onnxruntime (``OnnxEngine``), any execution provider |
 | bf16 | the exported ones | OpenVINO's CPU runtime, inference precision hint bf16 |
-| int8 | the folder's int8 variant | ``INT8_BACKEND`` (see below) |
+| int8 | the folder's int8 variant | ``INT8_BACKEND`` (see below), or OpenVINO |
+| auto | the fastest of the above that runs natively here (``auto_precision``) | |
+
+Every engine it makes carries a ``PrecisionChoice`` (``precision_choice(engine)``): the variant,
+the backend, and why (asked for, measured, cached or by rule), with the CPU's flags.
 
 Every check that needs no model loading (precision, threads, provider for OpenVINO) comes first.
 """
@@ -15,6 +19,14 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ..manifest import load_manifest
+from .auto_precision import (
+    AUTO,
+    Candidate,
+    PrecisionChoice,
+    asked_choice,
+    resolve_auto,
+    this_cpu,
+)
 from .onnx_engine import OnnxEngine, SessionConfig
 from .precision import PrecisionError, check_precision, import_openvino
 from .protocol import Engine
@@ -40,6 +52,9 @@ def preflight(
     engine will give (bf16 running as f32)."""
     check_precision(precision)
     check_threads(threads)
+    if precision == AUTO:  # auto runs only what is native here and what the folder holds
+        load_manifest(model_dir)
+        return []
     backend = backend or default_backend(precision)
     notes: list[str] = []
     if backend == "openvino":
@@ -58,6 +73,11 @@ def engine_notes(engine: Engine) -> list[str]:
     return list(getattr(engine, "notes", []))
 
 
+def precision_choice(engine: Engine) -> PrecisionChoice | None:
+    """The variant ``make_engine`` chose for ``engine`` and why (None: not made by it)."""
+    return getattr(engine, "precision_choice", None)
+
+
 def make_engine(
     model_dir: str | Path,
     precision: str = "fp32",
@@ -66,18 +86,51 @@ def make_engine(
     optimization: str = "all",
     backend: str | None = None,
 ) -> Engine:
-    """The engine for ``model_dir`` at ``precision`` (fp32 | bf16 | int8).
+    """The engine for ``model_dir`` at ``precision`` (fp32 | bf16 | int8 | auto).
 
     ``threads``: 0 (the runtime chooses) up to the usable cores, else ValueError. ``provider``:
     onnxruntime's execution provider(s), for the onnxruntime backend only. ``backend``:
     onnxruntime or openvino (default: onnxruntime for fp32, openvino for bf16,
     ``INT8_BACKEND`` for int8); bf16 exists only on openvino. A missing ``openvino`` package
     is a one-line ``MissingExtraError`` naming the extra; int8 on a folder without int8 graphs
-    a one-line ``ModelError``.
+    a one-line ``ModelError``. ``auto`` measures the variants that run natively here on the
+    CPU provider (``auto_precision.resolve_auto``), and runs fp32 on any other provider.
     """
     check_precision(precision)
     check_threads(threads)
     providers = (provider,) if isinstance(provider, str) else tuple(provider)
+    if precision == AUTO:
+        return _auto_engine(model_dir, threads, providers, optimization, backend)
+    engine = _engine(model_dir, precision, threads, providers, optimization, backend)
+    engine.precision_choice = asked_choice(precision, backend or default_backend(precision))
+    return engine
+
+
+def _auto_engine(model_dir: str | Path, threads: int, providers: tuple[str, ...],
+                 optimization: str, backend: str | None) -> Engine:
+    if backend is not None:
+        raise PrecisionError("precision auto chooses the backend itself: give a precision "
+                             "with the backend")
+    if providers != (CPU,):
+        engine = _engine(model_dir, "fp32", threads, providers, optimization, None)
+        engine.precision_choice = PrecisionChoice(
+            "fp32", "onnxruntime", f"auto chooses among CPU variants; {', '.join(providers)} "
+            "runs fp32", "rule", *this_cpu())
+        return engine
+
+    def build(candidate: Candidate) -> Engine:
+        return _engine(model_dir, candidate.precision, threads, providers, optimization,
+                       candidate.backend)
+
+    choice, engine = resolve_auto(model_dir, build, threads)
+    if engine is None:
+        engine = build(Candidate(choice.precision, choice.backend))
+    engine.precision_choice = choice
+    return engine
+
+
+def _engine(model_dir: str | Path, precision: str, threads: int, providers: tuple[str, ...],
+            optimization: str, backend: str | None) -> Engine:
     backend = backend or default_backend(precision)
     if backend not in BACKENDS:
         raise PrecisionError(f"backend {backend!r}: not one of {', '.join(BACKENDS)}")

@@ -49,7 +49,7 @@ class OpenVinoEngine:
     ) -> None:
         """``threads``: OpenVINO's inference threads (0: OpenVINO chooses); ``precision``:
         fp32 | bf16 (the fp32 graphs) | int8 (the folder's int8 graphs)."""
-        check_precision(precision)
+        check_precision(precision, auto=False)
         check_threads(threads)
         ov = import_openvino(precision)
         self.model_dir = Path(model_dir)

@@ -3,7 +3,8 @@
 ``fp32``: the exported graphs as they are. ``bf16``: the same graphs in OpenVINO's CPU runtime
 with its inference precision hint at bf16 (onnxruntime's OpenVINO execution provider takes only
 FP32 on a CPU, so bf16 needs OpenVINO's own runtime). ``int8``: the statically quantized graphs
-that ``mtt-export --precision int8 --calibrate DATA`` writes beside the fp32 ones.
+that ``mtt-export`` writes beside the fp32 ones. ``auto``: the fastest of those that this CPU
+runs natively and the folder holds, measured (``auto_precision``).
 """
 
 from __future__ import annotations
@@ -15,6 +16,9 @@ from ..errors import InputError, MttError
 from .cpu_features import NATIVE_BF16_FLAGS
 
 PRECISIONS = ("fp32", "bf16", "int8")
+AUTO = "auto"
+# What --precision and precision= take: a variant, or auto to measure and choose one.
+PRECISION_CHOICES = (*PRECISIONS, AUTO)
 OPENVINO_EXTRA = "pip install '.[openvino]'"
 
 
@@ -26,11 +30,13 @@ class MissingExtraError(MttError, ImportError):
     """An optional dependency that the requested precision needs is not installed."""
 
 
-def check_precision(precision: str, what: str = "precision") -> str:
-    """``precision`` if it is one of PRECISIONS, else PrecisionError naming ``what``."""
-    if precision not in PRECISIONS:
+def check_precision(precision: str, what: str = "precision", auto: bool = True) -> str:
+    """``precision`` if it is one of PRECISIONS (or ``auto``, unless ``auto`` is False), else
+    PrecisionError naming ``what``."""
+    allowed = PRECISION_CHOICES if auto else PRECISIONS
+    if precision not in allowed:
         raise PrecisionError(
-            f"{what} {precision!r}: not a precision (one of {', '.join(PRECISIONS)})"
+            f"{what} {precision!r}: not a precision (one of {', '.join(allowed)})"
         )
     return precision
 

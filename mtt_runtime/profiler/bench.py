@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from mtt_runtime.engines.cpu_features import SPEED_FLAGS, cpu_flags
+from mtt_runtime.engines.cpu_features import SPEED_FLAGS, cpu_flags, cpu_model
 from mtt_runtime.manifest import GRAPH_NAMES, Manifest
 from mtt_runtime.tracker import STAGES, Box, TargetState, Tracker
 
@@ -384,24 +384,13 @@ def machine_info() -> dict[str, Any]:
     import cv2
     import onnxruntime
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                # x86 says "model name"; ARM boards such as the Xavier say "Model" or nothing.
-                key, _, value = line.partition(":")
-                if key.strip() in ("model name", "Model", "Hardware") and value.strip():
-                    cpu = value.strip()
-                    break
-    except OSError:
-        pass
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         usable = os.cpu_count()
     flags = cpu_flags()
     return {
-        "cpu": cpu,
+        "cpu": cpu_model(),
         "cpu_flags": [f for f in SPEED_FLAGS if f in flags],
         "openvino": _openvino_version(),
         "logical_cores": os.cpu_count(),
