@@ -193,8 +193,11 @@ class Tracker:
     ) -> None:
         """``tau`` overrides the model's threshold; ``memory_update=False`` turns the tau rule
         off (the template memory keeps the first frame's descriptor: the paper's ablation).
-        ``precision`` (fp32 | bf16 | int8) and ``threads`` pick the engine of a model folder
-        (``make_engine``); both raise ValueError when out of range. ``constants`` overrides
+        ``precision`` (fp32 | bf16 | int8 | auto) and ``threads`` pick the engine of a model
+        folder (``make_engine``); both raise ValueError when out of range. ``auto`` runs the
+        fastest variant this CPU runs natively and the folder holds (measured once, cached;
+        ``precision_choice(tracker.engine)`` says which and why); the default stays fp32, so
+        that the library's boxes are the same on every machine. ``constants`` overrides
         tunable tracking constants (``TUNABLE_CONSTANTS``) of the manifest for this tracker
         only; ValueError names a constant that is not tunable or a value out of its bounds."""
         if isinstance(model, (str, os.PathLike)):

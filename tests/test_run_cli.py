@@ -175,7 +175,7 @@ def test_folder_with_frame_limit(model_dir: Path, clip: Clip, data: Path, tmp_pa
 def test_same_boxes_as_the_tracker(model_dir: Path, clip: Clip, data: Path, tmp_path: Path):
     # The folder's JPEGs read back identically, so the CLI must reproduce the library exactly.
     result = _invoke([data / "seq", "--init", _init(clip), "--model", model_dir,
-                      "--json", tmp_path / "r.json", "--frames", 3, "-q"])
+                      "--json", tmp_path / "r.json", "--frames", 3, "-q", "--precision", "fp32"])
     assert result.exit_code == 0, result.output
     images = sorted((data / "seq" / "img").iterdir())
     frames = [cv2.imread(str(p)) for p in images[:3]]

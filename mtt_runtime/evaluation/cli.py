@@ -36,8 +36,9 @@ import numpy as np
 
 from mtt_runtime.atomic_output import write_all
 from mtt_runtime.defaults import resolve_model_dir
-from mtt_runtime.engines.factory import preflight
-from mtt_runtime.engines.precision import PRECISIONS
+from mtt_runtime.engines.auto_precision import PrecisionChoice
+from mtt_runtime.engines.factory import make_engine, precision_choice, preflight
+from mtt_runtime.engines.precision import AUTO, PRECISION_CHOICES
 from mtt_runtime.engines.threads import check_threads
 from mtt_runtime.errors import InputError, MttError
 from mtt_runtime.frontends.cli_support import NUMBER, MttCommand, user_errors
@@ -176,8 +177,10 @@ def write_outputs(
 @click.option("--threads", type=int, default=1, show_default=True,
               help="Engine threads in each process, at most the usable cores.")
 @click.option("--precision", default="fp32", show_default=True,
-              help=f"Network precision: {' | '.join(PRECISIONS)} (bf16 runs on OpenVINO; int8 "
-                   "needs the model's int8 graphs); with --sweep, a list: fp32,bf16.")
+              help=f"Network precision: {' | '.join(PRECISION_CHOICES)} (auto: the fastest "
+                   "variant this CPU runs natively and the model holds, measured once before "
+                   "the run; bf16 runs on OpenVINO; int8 needs the model's int8 graphs); with "
+                   "--sweep, a list: fp32,bf16.")
 @click.option("--compare", multiple=True, metavar="[NAME=]DIR",
               help="Score another tracker's result folder (<sequence>.txt files) beside ours; "
                    "repeatable.")
@@ -239,6 +242,8 @@ def eval_main(
     others = _read_compared(compare, dataset, set() if no_track else {tracker_name})
     model_dirs = [] if no_track else [_check_model(m, precisions.values, threads)
                                       for m in models or (None,)]
+    choice = (_auto_choice(model_dirs[0], threads) if model_dirs and precision == AUTO
+              else None)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -258,6 +263,9 @@ def eval_main(
         dataset, ours, tracked = _track_dataset(dataset, factory, out, backend, quiet,
                                                 protocol)
         extra.update(tracked)
+        if choice is not None:
+            extra["precision"] = choice.precision
+            extra["precision_choice"] = choice.to_dict()
         evaluations.append(ours)
         # From the files as written, as the OPE scores are.
         scored.append((load_results(out / "results", dataset),
@@ -326,6 +334,15 @@ def _check_model(model: Path | None, precisions: Sequence[str], threads: int) ->
         for note in preflight(model_dir, precision, threads):
             click.echo(f"{PROG}: note: {note}", err=True)
     return model_dir
+
+
+def _auto_choice(model_dir: Path, threads: int) -> PrecisionChoice | None:
+    """What ``--precision auto`` runs, decided once here (the workers' engines find the same
+    decision in the cache), announced on stderr."""
+    choice = precision_choice(make_engine(model_dir, AUTO, threads))
+    if choice is not None:
+        click.echo(f"{PROG}: {choice.summary()}", err=True)
+    return choice
 
 
 def _constant_axes(items: tuple[str, ...], tau: float | None, sweep: bool,

@@ -59,8 +59,10 @@ class CvTracker:
     """OpenCV-style single-target tracker: ``init(frame, bbox)``, ``update(frame)``.
 
     ``model``: a model folder (then ``tracker_kwargs`` go to :class:`Tracker`: ``tau``,
-    ``threads``, ``providers``, ``optimization``) or a ready :class:`Tracker`, which is shared,
-    not copied (its stateful API is used, so give each CvTracker its own Tracker).
+    ``threads``, ``providers``, ``optimization``, ``precision``: fp32 by default, ``"auto"``
+    for the fastest variant this CPU runs natively and the folder holds) or a ready
+    :class:`Tracker`, which is shared, not copied (its stateful API is used, so give each
+    CvTracker its own Tracker).
     """
 
     def __init__(self, model: str | os.PathLike[str] | Tracker, **tracker_kwargs: Any) -> None:
@@ -109,6 +111,7 @@ def create_tracker(
     """A :class:`CvTracker` in the style of ``cv2.TrackerMIL_create()``.
 
     ``model_dir`` defaults to ``$MTT_MODEL``, then the model ``make demo`` builds (ModelError,
-    one line, when there is none).
+    one line, when there is none); ``precision="auto"`` runs the fastest variant here
+    (``Tracker``).
     """
     return CvTracker(resolve_model_dir(model_dir), **tracker_kwargs)

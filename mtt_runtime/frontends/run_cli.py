@@ -27,8 +27,8 @@ import numpy as np
 
 from mtt_runtime.atomic_output import OutputError, StagedFile, check_writable, commit_all
 from mtt_runtime.defaults import resolve_model_dir
-from mtt_runtime.engines.factory import engine_notes, preflight
-from mtt_runtime.engines.precision import PRECISIONS, check_precision
+from mtt_runtime.engines.factory import engine_notes, precision_choice, preflight
+from mtt_runtime.engines.precision import AUTO, PRECISION_CHOICES, check_precision
 from mtt_runtime.engines.threads import check_threads
 from mtt_runtime.errors import InputError
 from mtt_runtime.evaluation.scoring import PRECISION_PX, score_sequence
@@ -555,9 +555,11 @@ def _on_bad_frame(index: int, reason: str) -> None:
               help="Memory-update threshold [default: the model manifest's].")
 @click.option("--threads", type=int, default=0, show_default=True,
               help="Engine threads, at most the usable cores (0: the engine chooses).")
-@click.option("--precision", default="fp32", show_default=True,
-              help=f"Network precision: {' | '.join(PRECISIONS)} (bf16 needs OpenVINO; int8 "
-                   "the model's int8 graphs, from mtt-export --precision int8).")
+@click.option("--precision", default=AUTO, show_default=True,
+              help=f"Network precision: {' | '.join(PRECISION_CHOICES)} (auto: the fastest "
+                   "variant this CPU runs natively and the model holds, measured once and "
+                   "cached; bf16 needs OpenVINO; int8 the model's int8 graphs, which mtt-export "
+                   "writes).")
 @click.option("--frames", "max_frames", type=int, default=None, metavar="N",
               help="Stop after N frames (the init frame counts).")
 @click.option("--absent", "absent_rows", type=click.Choice(["last", "nan"]), default="last",
@@ -585,7 +587,8 @@ def run_main(
     "skipped": true; --save-video leaves it out.
 
     \b
-    --json FILE holds one object with keys video, model, precision, tau, init, summary,
+    --json FILE holds one object with keys video, model, precision (the variant run),
+    precision_choice (it, its backend, why, and the CPU flags), tau, init, summary,
     scores and frames; frames has one entry per --output line:
       {"frame": i, "box": [x, y, w, h], "confidence": c, "present": bool,
        "presence": p, "memory_updated": bool, "latency_ms": t, "skipped": bool}
@@ -639,15 +642,20 @@ def run_main(
         tracker = Tracker(model_dir, tau=tau, threads=threads, precision=precision)
         for note in engine_notes(tracker.engine):
             click.echo(f"{PROG}: note: {note}", err=True)
+        choice = precision_choice(tracker.engine)
         outputs = _Outputs(output, json_path, save_video, absent_rows)
         try:
             run, stats, scores, written = _track_and_write(
                 source, tracker, init_box, outputs, max_frames, quiet, gt_boxes,
-                {"video": video, "model": str(model_dir), "precision": precision},
+                {"video": video, "model": str(model_dir),
+                 "precision": choice.precision if choice else precision,
+                 "precision_choice": choice.to_dict() if choice else None},
             )
         except BaseException:
             outputs.discard()
             raise
+        if choice is not None:
+            click.echo(choice.summary())
         _print_summary(source, model_dir, stats, scores, written)
     if run.interrupted:
         click.echo(

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from mtt_runtime.engines.cpu_features import SPEED_FLAGS, cpu_flags, cpu_model
+from mtt_runtime.engines.factory import precision_choice
 from mtt_runtime.manifest import GRAPH_NAMES, Manifest
 from mtt_runtime.tracker import STAGES, Box, TargetState, Tracker
 
@@ -65,6 +66,8 @@ UNITS = {
     "flops": "2 x macs: one MAC = one multiply + one add = 2 FLOPs",
     "params": "parameters (weights) of the graph (manifest)",
     "gflops_per_s": "achieved: 2 x macs x targets / median time of the graph per frame / 1e9",
+    "config.precision_choice": "the variant run (precision, backend), why (reason; decided_by: "
+                               "asked, measured, cache or rule), the CPU and its speed flags",
 }
 
 
@@ -456,9 +459,13 @@ def run_benchmark(
     loop.restart()
     samples.init.append(loop.init_seconds)
     loop.run(frames, warmup, samples)
+    choice = precision_choice(tracker.engine)
+    ran = choice.precision if choice else precision
+    on_openvino = choice.backend == "openvino" if choice else precision == "bf16"
     config = {
-        "model_dir": str(model_dir), "precision": precision,
-        "provider": provider if precision != "bf16" else "OpenVINO CPU", "threads": threads,
+        "model_dir": str(model_dir), "precision": ran, "precision_asked": precision,
+        "precision_choice": choice.to_dict() if choice else None,
+        "provider": "OpenVINO CPU" if on_openvino else provider, "threads": threads,
         "optimization": optimization, "targets": targets, "batched": batched,
         "frames": frames, "warmup": warmup, "clip": f"generated 640x360, seed {seed}",
     }
@@ -479,6 +486,12 @@ def format_table(result: BenchResult) -> str:
         f"{c.get('optimization')}, "
         f"{n} target{'s' if n != 1 else ''} ({mode}), {c.get('frames')} frames after "
         f"{c.get('warmup')} warm-up",
+    ]
+    choice = c.get("precision_choice")
+    if choice:
+        lines.append(f"precision {choice['precision']} on {choice['backend']} "
+                     f"({choice['decided_by']}: {choice['reason']})")
+    lines += [
         "",
         f"{'stage':<24}{'p50 ms':>10}{'p90 ms':>10}{'mean ms':>10}",
     ]

@@ -15,7 +15,7 @@ import onnxruntime as ort
 from mtt_runtime.atomic_output import check_writable, write_text
 from mtt_runtime.defaults import resolve_model_dir
 from mtt_runtime.engines.factory import preflight
-from mtt_runtime.engines.precision import PRECISIONS, check_precision
+from mtt_runtime.engines.precision import AUTO, PRECISION_CHOICES, check_precision
 from mtt_runtime.engines.threads import check_threads
 from mtt_runtime.errors import InputError
 from mtt_runtime.frontends.cli_support import MttCommand, user_errors
@@ -58,9 +58,10 @@ def resolve_provider(name: str) -> str:
               help="Frames run first and not timed (onnxruntime allocates on its first runs).")
 @click.option("--threads", type=int, default=0, show_default=True, metavar="T",
               help="Engine threads, at most the usable cores (0: the engine chooses).")
-@click.option("--precision", default="fp32", show_default=True,
-              help=f"Network precision: {' | '.join(PRECISIONS)} (bf16 runs on OpenVINO; int8 "
-                   "needs the model's int8 graphs).")
+@click.option("--precision", default=AUTO, show_default=True,
+              help=f"Network precision: {' | '.join(PRECISION_CHOICES)} (auto: the fastest "
+                   "variant this CPU runs natively and the model holds, measured once and "
+                   "cached; bf16 runs on OpenVINO; int8 needs the model's int8 graphs).")
 @click.option("--targets", type=int, default=1, show_default=True, metavar="N",
               help="Targets per frame, batched through the graphs.")
 @click.option("--one-by-one", is_flag=True,
@@ -93,8 +94,10 @@ def bench_main(
     --json FILE holds at least
       {"fps": F, "targets_per_s": T, "overhead": R,
        "stages": {NAME: {"p50_ms": A, "p90_ms": B}},
-       "graphs": {NAME: {"macs": M, "params": P, "gflops_per_s": G}}}
-    plus config, machine (CPU, cores, load, versions) and units (what each key means).
+       "graphs": {NAME: {"macs": M, "params": P, "gflops_per_s": G}},
+       "config": {"precision": VARIANT, "precision_choice": {"precision", "backend",
+                  "reason", "decided_by", "cpu", "flags", "timings_ms"}, ...}}
+    plus machine (CPU, cores, load, versions) and units (what each key means).
 
     Timings on a machine that is busy with other work are noisy: look at the load
     average it prints. Errors exit with code 2.
