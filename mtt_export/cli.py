@@ -121,12 +121,13 @@ def info_command(ckpt: Path, allow_partial: bool) -> None:
                    "show; a checkpoint of the other one is refused).")
 @click.option("--check-frames", default=30, show_default=True,
               help="Frames of the generated clip the verification tracks.")
-@click.option("--precision", default="fp32", show_default=True,
-              help="fp32: the graphs as exported; int8: also int8 graphs beside them, "
-                   "calibrated on --calibrate (bf16 needs no graphs of its own: it is chosen "
-                   "at run time).")
+@click.option("--precision", default="int8", show_default=True,
+              help="int8: the fp32 graphs and int8 graphs beside them, which precision auto "
+                   "runs where they are faster; fp32: the fp32 graphs only (bf16 needs no "
+                   "graphs of its own: it is chosen at run time).")
 @click.option("--calibrate", type=click.Path(path_type=Path), default=None, metavar="DATA",
-              help="int8 calibration frames: a video or a folder of images.")
+              help="int8 calibration frames: a video or a folder of images [default: "
+                   "generated clips and, where make data fetched it, the real train split].")
 @click.option("--calibrate-frames", default=64, show_default=True, metavar="N",
               help="At most N calibration frames, spread over DATA.")
 @click.option("--preset", type=click.Choice(sorted(PRESETS)), default=None,
@@ -156,8 +157,9 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     OUT/temporal_correlation.onnx  (search crop, state) -> correlation map, feature, state
     OUT/mutual_transformer.onnx    (correlation map, history) -> heads, history
     OUT/manifest.json              tensors, state bindings, constants, hashes, FLOPs
-    OUT/*.int8.onnx                with --precision int8: the per-frame graphs quantized,
-                                   listed with their hashes under the manifest's variants
+    OUT/*.int8.onnx                unless --precision fp32: temporal_correlation quantized,
+                                   listed with its hash and calibration frames under the
+                                   manifest's variants
 
     A TCTrack checkpoint (vision4robotics/TCTrack, as its training saves it) exports to the
     same three slots: the third holds TCTrack's temporal transformer and heads, and the
@@ -208,6 +210,8 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
     if allow_partial:
         _print_partial(loaded.report)
     if loaded.architecture == "tctrack":
+        if calibration is not None:
+            click.echo("int8 graphs: MT-Track exports only; TCTrack's are fp32", err=True)
         _export_tctrack(model, out, force, no_check, check_frames, overrides)
         return
     verify = None
@@ -229,33 +233,51 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
 
             if verify is not None:
                 verify(model, folder)
-            result["int8"] = quantize_model(folder, calibration, progress=_progress,
-                                            source=str(calibrate))
+            result["int8"] = quantize_model(folder, calibration.frames, progress=_progress,
+                                            source=calibration.record)
 
     manifest = export_model(model, out, force=force, verify=finish, progress=_progress,
                             constants=overrides)
     _print_summary(manifest, result.get("diffs"), out)
     if "int8" in result:
         _print_int8(result["int8"])
+        click.echo(f"int8 calibration: {_calibration_text(calibration.record)}")
+
+
+def _calibration_text(record: dict) -> str:
+    """One line on the frames the int8 graphs were calibrated on."""
+    if "given" in record:
+        return f"{record['frames']} frames of {record['given']}"
+    seeds = ", ".join(str(c["seed"]) for c in record["generated"])
+    real = record["real"]
+    text = (f"{record['frames']} frames: {len(record['generated'])} generated clips (seeds "
+            f"{seeds})")
+    if real["files"]:
+        return text + f", {len(real['files'])} files of make data's train split"
+    return text + "; no real frames (make data's train split is missing: run make data)"
 
 
 def _calibration(precision: str, data: Path | None, limit: int):
-    """The int8 calibration frames (None for fp32); every mistake is a one-line error."""
+    """The int8 calibration frames and their record (None for fp32); every mistake is a
+    one-line error. Without DATA: ``calibration.default_calibration``."""
     if precision == "bf16":
-        raise InputError("--precision bf16 needs no graphs of its own: export fp32 and run "
-                         "with --precision bf16")
+        raise InputError("--precision bf16 needs no graphs of its own: export int8 or fp32 "
+                         "and run with --precision bf16")
     if precision not in ("fp32", "int8"):
-        raise InputError(f"--precision {precision!r}: one of fp32, int8")
+        raise InputError(f"--precision {precision!r}: one of int8, fp32")
     if precision == "fp32":
         if data is not None:
             raise InputError("--calibrate is for --precision int8")
         return None
     if data is None:
-        raise InputError("--precision int8 needs --calibrate DATA (a video or a folder of "
-                         "images)")
+        from .calibration import default_calibration
+
+        return default_calibration()
+    from .calibration import CalibrationSet
     from .quantize import calibration_frames
 
-    return calibration_frames(data, limit)
+    frames = calibration_frames(data, limit)
+    return CalibrationSet(frames, {"given": str(data), "frames": len(frames)})
 
 
 def _print_int8(report) -> None:

@@ -33,6 +33,7 @@ import math
 from collections.abc import Callable, Collection, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import onnx
@@ -291,7 +292,7 @@ def quantize_model(
     boxes: Sequence[Box] | None = None,
     method: str = "minmax",
     progress: Callable[[str], None] = lambda _: None,
-    source: str = "",
+    source: str | dict[str, Any] = "",
     op_types: Sequence[str] | None = QUANTIZED_OPS,
     exclude: Sequence[str] = (),
     graphs: Sequence[str] = QUANTIZED_GRAPHS,
@@ -302,7 +303,8 @@ def quantize_model(
 
     ``op_types``: the op types quantized (None: all that onnxruntime can); ``exclude``: more
     node names kept fp32; ``graphs``: which graphs get an int8 version; ``headroom``: how far
-    past the calibrated ranges the int8 ranges reach (at least 1)."""
+    past the calibrated ranges the int8 ranges reach (at least 1); ``source``: what the frames
+    were, as the manifest records it (``calibration.CalibrationSet.record``, or a path)."""
     model_dir = Path(model_dir)
     manifest = load_manifest(model_dir)
     methods = {"minmax": CalibrationMethod.MinMax, "percentile": CalibrationMethod.Percentile,
@@ -357,7 +359,8 @@ def quantize_model(
     return report
 
 
-def _write_variant(model_dir: Path, report: QuantizeReport, method: str, source: str,
+def _write_variant(model_dir: Path, report: QuantizeReport, method: str,
+                   source: str | dict[str, Any],
                    headroom: float) -> None:
     path = model_dir / MANIFEST_NAME
     raw = json.loads(path.read_text())

@@ -127,7 +127,7 @@ def test_unknown_precision_is_a_value_error_and_a_one_line_error(small_model_dir
 def test_int8_without_int8_graphs_is_one_line(small_model_dir):
     with pytest.raises(ModelError, match="no int8 graphs") as err:
         make_engine(small_model_dir, precision="int8")
-    assert "\n" not in str(err.value) and "--precision int8 --calibrate" in str(err.value)
+    assert "\n" not in str(err.value) and "unless --precision fp32" in str(err.value)
 
 
 def test_bf16_needs_openvino_in_one_line(small_model_dir):
@@ -379,8 +379,7 @@ def test_export_writes_int8_graphs_from_the_command_line(tmp_path, small_checkpo
     out = tmp_path / "model"
     runner = CliRunner()
     for args, message in [
-        (["--precision", "int8"], "needs --calibrate"),
-        (["--calibrate", str(video)], "--calibrate is for --precision int8"),
+        (["--precision", "fp32", "--calibrate", str(video)], "--calibrate is for --precision int8"),
         (["--precision", "bf16"], "needs no graphs of its own"),
         (["--precision", "int8", "--calibrate", str(tmp_path / "none.mp4")], "--calibrate"),
     ]:

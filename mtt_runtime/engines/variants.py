@@ -37,8 +37,8 @@ def variant_graph_files(model_dir: str | Path, manifest: Manifest, variant: str)
     info = variant_info(manifest, variant)
     if info is None:
         raise ModelError(
-            f"{model_dir} has no {variant} graphs: export them with "
-            f"mtt-export CKPT OUT --precision {variant} --calibrate DATA"
+            f"{model_dir} has no {variant} graphs: export again with mtt-export CKPT OUT "
+            "(it writes them unless --precision fp32)"
         )
     graphs = info.get("graphs")
     if not isinstance(graphs, dict) or any(g not in graphs for g in GRAPH_NAMES):
