@@ -13,10 +13,14 @@ exports it to a temporary folder, generates one clip, and tracks it with every c
 - onnxruntime's graph optimisation levels disable / basic / extended / all;
 - the MACs and parameters: the paper's thop convention (``benchmarks/counts.py``) and the true
   counts from the exported graphs, beside the paper's MT-Track and TCTrack figures;
-- the precisions side by side: fp32 (onnxruntime), bf16 (OpenVINO, inference precision bf16)
-  and int8 (the graphs quantized on the clip's frames, ``mtt_export/quantize.py``), each at 1
-  and 2 threads and with 8 targets batched; bf16 and int8 rows are left out, with a note,
-  where OpenVINO is not installed;
+- the precision variants side by side: fp32 (onnxruntime), bf16 (OpenVINO, inference
+  precision bf16), int8 on onnxruntime and on OpenVINO (the graphs ``mtt-export`` writes,
+  calibrated on its default frames, ``mtt_export/calibration.py``) and ``auto`` (what
+  ``precision="auto"`` chose here, and why), each at 1 and 2 threads and with 8 targets
+  batched; the OpenVINO rows are left out, with a note, where OpenVINO is not installed;
+- with ``--accuracy MODEL_DIR`` (the trained demo model; ``make bench`` passes it), every
+  variant's success AUC on ``uav-test`` and ``real`` beside fp32's
+  (``benchmarks/variant_accuracy.py``);
 - onnxruntime's intra-op spinning: SessionConfig's default (off) against spinning on;
 - where the graph time goes by op type (onnxruntime's profiler, on separate sessions).
 
@@ -59,6 +63,7 @@ if str(ROOT) not in sys.path:  # run as a script: make the repository's packages
     sys.path.insert(0, str(ROOT))
 
 from benchmarks.counts import counts  # noqa: E402
+from mtt_export.calibration import default_calibration  # noqa: E402
 from mtt_export.config import ModelConfig  # noqa: E402
 from mtt_export.export import export_model  # noqa: E402
 from mtt_export.quantize import quantize_model  # noqa: E402
@@ -66,7 +71,7 @@ from mtt_export.random_init import seeded_random_model  # noqa: E402
 from mtt_export.reference import reference_tracker  # noqa: E402
 from mtt_runtime.atomic_output import write_text  # noqa: E402
 from mtt_runtime.engines.cpu_features import speed_flags_text  # noqa: E402
-from mtt_runtime.engines.factory import make_engine  # noqa: E402
+from mtt_runtime.engines.factory import make_engine, precision_choice  # noqa: E402
 from mtt_runtime.engines.onnx_engine import OnnxEngine, SessionConfig  # noqa: E402
 from mtt_runtime.engines.precision import OPENVINO_EXTRA  # noqa: E402
 from mtt_runtime.engines.protocol import Engine  # noqa: E402
@@ -99,9 +104,11 @@ TARGET_BF16 = 3.0  # bf16 runtime vs fp32 runtime, same threads
 TARGET_BF16_FPS = 50.0  # bf16 runtime, 1 target, main threads
 TARGET_OVERHEAD = 1.05  # end-to-end frame time / graph time
 PRECISIONS = ("fp32", "bf16", "int8")
+# More variants, each a precision on a backend: int8 on OpenVINO, and what auto chooses.
+EXTRA_VARIANTS = {"int8_openvino": ("int8", "openvino"), "auto": ("auto", None)}
+VARIANT_ENGINES = {"bf16": ("bf16", "openvino"), "int8": ("int8", "onnxruntime"),
+                   **EXTRA_VARIANTS}
 N_BATCH = 8  # targets of the batched precision rows
-# Frames the int8 graphs are calibrated on (the bench clip's first ones).
-CALIBRATION_FRAMES = 32
 
 # What a missed target's note says: the measured figures that explain it.
 WHY_SPEEDUP = (
@@ -163,6 +170,18 @@ def plan(main_threads: int, with_openvino: bool = True) -> list[Config]:
     return configs
 
 
+def variant_plan(main_threads: int, with_openvino: bool = True) -> list[Config]:
+    """The EXTRA_VARIANTS rows (int8 on OpenVINO only where it is installed)."""
+    configs = []
+    for p in EXTRA_VARIANTS:
+        if p == "int8_openvino" and not with_openvino:
+            continue
+        configs += [Config(f"{p}_{t}t", "runtime", t, precision=p) for t in THREADS]
+        configs.append(Config(f"{p}_batched_{N_BATCH}", "runtime", main_threads, N_BATCH,
+                              precision=p))
+    return configs
+
+
 def precision_name(precision: str, threads: int, main_threads: int, targets: int = 1) -> str:
     """The configuration of a precision row: fp32 rows are the runtime's own."""
     if precision == "fp32":
@@ -217,7 +236,8 @@ def measure(
 def config_engine(model_dir: Path, c: Config) -> Engine:
     """The engine of a runtime configuration: its precision, threads, level and spinning."""
     if c.precision != "fp32":
-        return make_engine(model_dir, precision=c.precision, threads=c.threads)
+        precision, backend = VARIANT_ENGINES[c.precision]
+        return make_engine(model_dir, precision=precision, threads=c.threads, backend=backend)
     spinning = {} if c.spinning is None else {"spinning": c.spinning}
     return OnnxEngine(model_dir, SessionConfig(c.threads, optimization=c.optimization,
                                                **spinning))
@@ -269,7 +289,7 @@ def comparisons(results: dict[str, BenchResult], main_threads: int) -> dict[str,
             "shipped_vs_spinning": speed_ratio(p50_s("spin"), p50_s("runtime")),
         }
     out["precision"] = {}
-    for p in PRECISIONS:
+    for p in (*PRECISIONS, *EXTRA_VARIANTS):
         names = {t: precision_name(p, t, main_threads) for t in THREADS}
         if not all(n in results for n in names.values()):
             continue
@@ -577,12 +597,28 @@ def _precision_section(report: dict[str, Any], results: dict[str, BenchResult]) 
         rows.append((f"{p}, {N_BATCH} targets batched, {threads_text(s['threads'])}",
                      "", "", "", f"{figures[f'batched_{N_BATCH}_targets_per_s']:.2f} "
                      "targets/s", "", ""))
+    auto = [f"at {threads_text(r['threads'])}: {c['precision']} on {c['backend']} "
+            f"({c['decided_by']}: {c['reason']})"
+            for r, c in ((results[name].config, c) for name, c in
+                         report.get("auto_choices", {}).items())
+            if r.get("targets", 1) == 1]
     return ["## Precision (p50 / p90 ms, 1 target unless said)",
             "fp32: onnxruntime; bf16: OpenVINO with inference precision bf16; int8: "
-            "onnxruntime on the QDQ graphs that `mtt-export --precision int8` writes "
-            "(calibrated on this clip's first frames; template_embed stays fp32).",
+            "onnxruntime on the QDQ graphs that `mtt-export` writes (its default calibration "
+            "frames; template_embed and mutual_transformer stay fp32); int8_openvino: the same "
+            "graphs on OpenVINO; auto: what `--precision auto` chose.",
             md_table(("", "frame", "temporal_correlation", "mutual_transformer", "FPS",
-                      "vs fp32", "vs reference"), rows)]
+                      "vs fp32", "vs reference"), rows),
+            *(["auto chose " + "; ".join(auto) + "."] if auto else [])]
+
+
+def _accuracy_section(report: dict[str, Any], results: dict[str, BenchResult]) -> list[str]:
+    accuracy = report.get("accuracy")
+    if not accuracy:
+        return []
+    from benchmarks.variant_accuracy import markdown as accuracy_markdown
+
+    return ["## Accuracy of each variant (the demo model)", accuracy_markdown(accuracy)]
 
 
 def _counts_section(report: dict[str, Any], results: dict[str, BenchResult]) -> list[str]:
@@ -613,7 +649,7 @@ def _targets_section(report: dict[str, Any], results: dict[str, BenchResult]) ->
 
 
 _SECTIONS = (_reference_section, _stages_section, _scaling_section, _session_options_section,
-             _precision_section, _counts_section, _targets_section)
+             _precision_section, _accuracy_section, _counts_section, _targets_section)
 
 
 def full_markdown(report: dict[str, Any], results: dict[str, BenchResult]) -> str:
@@ -649,6 +685,9 @@ def _parser() -> argparse.ArgumentParser:
                         help=f"the main thread count (default {THREADS[-1]})")
     parser.add_argument("--quick", action="store_true",
                         help="smoke run: quarter-width network, few frames")
+    parser.add_argument("--accuracy", type=Path, default=None, metavar="MODEL_DIR",
+                        help="also score every variant of MODEL_DIR (trained weights: the "
+                             "demo model) on uav-test and real")
     parser.add_argument("--readme", type=Path, default=None, metavar="FILE",
                         help=f"replace FILE's {README_BEGIN} ... {README_END} section")
     return parser
@@ -659,6 +698,8 @@ def _argument_error(args: argparse.Namespace, frames: int, rounds: int) -> str |
     if frames < 1 or rounds < 1 or args.warmup < 0 or args.threads not in THREADS:
         return (f"--frames and --rounds must be >= 1, --warmup >= 0, --threads one of "
                 f"{THREADS}")
+    if args.accuracy is not None and not (args.accuracy / "manifest.json").is_file():
+        return f"--accuracy {args.accuracy}: no manifest.json (not an exported model)"
     if args.readme is not None:
         try:
             text = args.readme.read_text()
@@ -680,6 +721,7 @@ class _Measured:
     counts: dict[str, Any]
     profile: dict[str, dict[str, float]]
     with_openvino: bool
+    auto_choices: dict[str, Any]  # per auto configuration: what auto chose and why
 
 
 def _measure_all(model: Any, threads: int, frames: int, rounds: int, warmup: int,
@@ -694,9 +736,9 @@ def _measure_all(model: Any, threads: int, frames: int, rounds: int, warmup: int
         count_report = counts(model, seed=0, model_dir=model_dir)
         clip_frames, box = bench_clip(frames + warmup + rounds + 1, seed=0)
         with_openvino = importlib.util.find_spec("openvino") is not None
-        if with_openvino:
-            log(f"quantizing to int8 (calibration: {CALIBRATION_FRAMES} frames of the clip)")
-            quantize_model(model_dir, clip_frames[:CALIBRATION_FRAMES], source="bench clip")
+        calibration = default_calibration()
+        log(f"quantizing to int8 (calibration: mtt-export's {len(calibration.frames)} frames)")
+        quantize_model(model_dir, calibration.frames, source=calibration.record)
 
         trackers: dict[tuple[Any, ...], Tracker] = {}
         reference = reference_tracker(model)
@@ -709,14 +751,20 @@ def _measure_all(model: Any, threads: int, frames: int, rounds: int, warmup: int
                 trackers[key] = Tracker(config_engine(model_dir, c))
             return trackers[key]
 
-        configs = plan(threads, with_openvino)
+        configs = plan(threads, with_openvino) + variant_plan(threads, with_openvino)
         log(f"{len(configs)} configurations, {frames} frames each in {rounds} rounds")
         samples, loads = measure(configs, make_tracker, clip_frames, box, frames, rounds,
                                  warmup, log)
         profile_runs = min(frames, 5)
         log(f"profiling the main configuration ({profile_runs} frames, onnxruntime's profiler)")
         profile = op_profile(model_dir, threads, clip_frames, box, profile_runs)
-    return _Measured(configs, samples, loads, manifest, count_report, profile, with_openvino)
+        choices = {}
+        for c in configs:
+            choice = precision_choice(make_tracker(c).engine) if c.precision == "auto" else None
+            if choice is not None:
+                choices[c.name] = choice.to_dict()
+    return _Measured(configs, samples, loads, manifest, count_report, profile, with_openvino,
+                     choices)
 
 
 def _report(args: argparse.Namespace, width: float, frames: int, rounds: int,
@@ -738,6 +786,7 @@ def _report(args: argparse.Namespace, width: float, frames: int, rounds: int,
         "openvino_missing": None if m.with_openvino else (
             f"OpenVINO is not installed: no bf16 or int8 rows ({OPENVINO_EXTRA})."),
         "op_profile_ms_per_frame": m.profile,
+        "auto_choices": m.auto_choices,
         "counts": {**m.counts, "graphs": {
             name: {"macs": g.macs, "params": g.params} for name, g in m.manifest.graphs.items()}},
         "configs": {name: {"config": r.config, **{k: v for k, v in r.to_dict().items()
@@ -770,6 +819,10 @@ def main(argv: list[str] | None = None) -> int:
     measured = _measure_all(model, args.threads, frames, rounds, args.warmup, log)
     results = summarize(measured.configs, measured.samples, measured.manifest)
     report = _report(args, width, frames, rounds, load_start, measured, results)
+    if args.accuracy is not None:
+        from benchmarks.variant_accuracy import measure as measure_accuracy
+
+        report["accuracy"] = measure_accuracy(args.accuracy, log=log)
     markdown = full_markdown(report, results)
     write_text(args.out / "bench.json", json.dumps(report, indent=2) + "\n")
     write_text(args.out / "bench.md", markdown)
