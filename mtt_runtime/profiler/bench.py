@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from mtt_runtime.engines.cpu_features import SPEED_FLAGS, cpu_flags, cpu_model
-from mtt_runtime.engines.factory import precision_choice
+from mtt_runtime.engines.factory import make_engine, precision_choice
 from mtt_runtime.manifest import GRAPH_NAMES, Manifest
 from mtt_runtime.tracker import STAGES, Box, TargetState, Tracker
 
@@ -436,19 +436,22 @@ def run_benchmark(
     batched: bool = True,
     seed: int = 0,
     precision: str = "fp32",
+    backend: str | None = None,
 ) -> BenchResult:
     """Track ``warmup`` + ``frames`` frames of a generated clip with ``targets`` targets.
 
     The sessions are made once, before anything is timed; the warm-up frames (onnxruntime
     allocates its arenas and picks kernels on the first runs) are excluded. A provider other
-    than the CPU one falls back to the CPU for the nodes it cannot run.
+    than the CPU one falls back to the CPU for the nodes it cannot run. ``backend``
+    (onnxruntime | openvino) runs ``precision`` on that runtime (``make_engine``).
     """
     if frames < 1 or targets < 1 or warmup < 0 or threads < 0:
         raise ValueError("frames and targets must be >= 1, warmup and threads >= 0")
     providers = (provider,) if provider == "CPUExecutionProvider" else (
         provider, "CPUExecutionProvider")
-    tracker = Tracker(model_dir, threads=threads, providers=providers, optimization=optimization,
-                      precision=precision)
+    engine = make_engine(model_dir, precision=precision, threads=threads, provider=providers,
+                         optimization=optimization, backend=backend)
+    tracker = Tracker(engine)
     clip_frames, box = bench_clip(warmup + frames + 1, seed)
     loop = FrameLoop(tracker, clip_frames, target_boxes(box, targets, clip_frames[0].shape),
                      batched)

@@ -14,7 +14,7 @@ import onnxruntime as ort
 
 from mtt_runtime.atomic_output import check_writable, write_text
 from mtt_runtime.defaults import resolve_model_dir
-from mtt_runtime.engines.factory import preflight
+from mtt_runtime.engines.factory import BACKENDS, preflight
 from mtt_runtime.engines.precision import AUTO, PRECISION_CHOICES, check_precision
 from mtt_runtime.engines.threads import check_threads
 from mtt_runtime.errors import InputError
@@ -62,6 +62,9 @@ def resolve_provider(name: str) -> str:
               help=f"Network precision: {' | '.join(PRECISION_CHOICES)} (auto: the fastest "
                    "variant this CPU runs natively and the model holds, measured once and "
                    "cached; bf16 runs on OpenVINO; int8 needs the model's int8 graphs).")
+@click.option("--backend", type=click.Choice(BACKENDS), default=None,
+              help="Runtime of the variant (default: onnxruntime for fp32 and int8, openvino "
+                   "for bf16; auto chooses its own).")
 @click.option("--targets", type=int, default=1, show_default=True, metavar="N",
               help="Targets per frame, batched through the graphs.")
 @click.option("--one-by-one", is_flag=True,
@@ -78,8 +81,8 @@ def resolve_provider(name: str) -> str:
 @user_errors(PROG)
 def bench_main(
     model_dir: Path | None, frames: int, warmup: int, threads: int, precision: str,
-    targets: int, one_by_one: bool, provider: str, optimization: str, seed: int,
-    json_path: Path | None,
+    backend: str | None, targets: int, one_by_one: bool, provider: str, optimization: str,
+    seed: int, json_path: Path | None,
 ) -> None:
     """Time the runtime on MODEL_DIR (an exported model; default $MTT_MODEL, else the demo
     model that make demo builds) over a generated clip.
@@ -123,13 +126,17 @@ def bench_main(
         check_writable(json_path, "--json")
     model_dir = resolve_model_dir(model_dir)
     load_manifest(model_dir)  # a one-line ModelError now rather than after the clip is made
-    for note in preflight(model_dir, precision, threads):
+    if backend is not None and precision == AUTO:
+        raise InputError("--backend: --precision auto chooses the backend itself")
+    if backend == "onnxruntime" and precision == "bf16":
+        raise InputError("--backend onnxruntime: bf16 runs on openvino only")
+    for note in preflight(model_dir, precision, threads, backend):
         click.echo(f"{PROG}: note: {note}", err=True)
 
     result = run_benchmark(
         model_dir, frames=frames, threads=threads, targets=targets, provider=provider,
         optimization=optimization, warmup=warmup, batched=not one_by_one, seed=seed,
-        precision=precision,
+        precision=precision, backend=backend,
     )
     click.echo(format_table(result))
     if json_path is not None:
