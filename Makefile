@@ -190,9 +190,11 @@ tau-ablation: install $(DEMO_MODEL)/manifest.json
 		--work $(EVAL_DIR)/tau --out benchmarks/results
 
 # Speed side by side on the full-size network (a quiet machine gives figures worth quoting);
-# its summary table goes into docs/speed.md.
-bench: install
-	$(BIN)/python benchmarks/run_bench.py --out benchmarks/results --readme docs/speed.md
+# its summary table goes into docs/speed.md. Every precision variant of the demo model (its
+# int8 graphs are mtt-export's default) is also scored on uav-test and real beside fp32.
+bench: install data $(DEMO_MODEL)/manifest.json
+	$(BIN)/python benchmarks/run_bench.py --out benchmarks/results --readme docs/speed.md \
+		--accuracy $(DEMO_MODEL)
 
 clean:
 	rm -rf $(VENV) $(BENCH_VENV) build *.egg-info .pytest_cache $(DEMO_DIR) $(EVAL_DIR)
