@@ -240,3 +240,38 @@ def test_real_calibration_frames_come_from_the_train_split():
     assert len(found.frames) % 4 == 0  # whole segments of the calibration tracks
     assert all(f.shape == (FRAME_SIZE[1], FRAME_SIZE[0], 3) for f in found.frames)
     assert all(len(f["sha256"]) == 64 for f in files)
+
+
+def test_run_json_and_summary_say_what_ran(small_model_dir, tmp_path, monkeypatch):
+    from mtt_runtime.frontends.run_cli import run_main
+    from mtt_runtime.synthetic.clips import write_video
+
+    monkeypatch.setenv("MTT_HOME", str(tmp_path))
+    clip = generate_clip(ClipSpec(frames=3, seed=2))
+    video = tmp_path / "clip.mp4"
+    write_video(clip, video)
+    init = ",".join(f"{v:g}" for v in clip.boxes[0])
+    for args, decided in (([], "measured"), (["--precision", "fp32"], "asked")):
+        out = tmp_path / "run.json"
+        result = CliRunner().invoke(run_main, [str(video), "--init", init, "--model",
+                                               str(small_model_dir), "--json", str(out), "-q",
+                                               *args])
+        assert result.exit_code == 0, result.output
+        document = json.loads(out.read_text())
+        choice = document["precision_choice"]
+        assert choice["decided_by"] == decided and document["precision"] == choice["precision"]
+        assert choice["flags"] == speed_flags() and choice["cpu"]
+        assert result.stdout.splitlines()[0].startswith(
+            f"precision {choice['precision']} on {choice['backend']} ({decided}: ")
+
+
+def test_bench_backend_errors_are_one_line(small_model_dir):
+    from mtt_runtime.profiler.cli import bench_main
+
+    for args, message in ((["--precision", "auto", "--backend", "openvino"],
+                           "auto chooses the backend itself"),
+                          (["--precision", "bf16", "--backend", "onnxruntime"],
+                           "bf16 runs on openvino only")):
+        result = CliRunner().invoke(bench_main, [str(small_model_dir), *args])
+        lines = result.output.strip().splitlines()
+        assert result.exit_code == 2 and len(lines) == 1 and message in lines[0], result.output
