@@ -20,6 +20,7 @@ from mtt_runtime.engines.auto_precision import (
 from mtt_runtime.engines.cpu_features import speed_flags
 from mtt_runtime.engines.factory import make_engine, precision_choice
 from mtt_runtime.engines.precision import PRECISIONS, PrecisionError
+from mtt_runtime.errors import ModelError
 from mtt_runtime.manifest import MANIFEST_NAME, load_manifest
 from mtt_runtime.synthetic.clips import ClipSpec, generate_clip
 
@@ -134,6 +135,19 @@ def test_an_unwritable_cache_is_not_an_error(int8_dir, tmp_path):
     choice, engine = resolve_auto(int8_dir, build, threads=1, flags=AVX2_ONLY, openvino=False,
                                   cache=blocker / "auto.json")
     assert choice.decided_by == "measured" and engine is not None
+
+
+def test_a_candidate_that_cannot_load_is_left_out_with_its_error(int8_dir, tmp_path):
+    def build(candidate: Candidate):
+        if candidate.precision == "int8":
+            raise ModelError("onnxruntime cannot load x.onnx: broken")
+        return make_engine(int8_dir, "fp32", threads=1)
+
+    choice, engine = resolve_auto(int8_dir, build, threads=1, flags=AVX2_ONLY, openvino=False,
+                                  cache=tmp_path / "auto.json")
+    assert (choice.precision, choice.decided_by) == ("fp32", "measured") and engine is not None
+    assert list(choice.timings_ms) == ["fp32 on onnxruntime"]
+    assert "int8 on onnxruntime: onnxruntime cannot load x.onnx: broken" in choice.reason
 
 
 def test_make_engine_auto_records_its_choice(int8_dir, tmp_path, monkeypatch):

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..defaults import mtt_home
+from ..errors import MttError
 from ..manifest import GRAPH_NAMES, Manifest, load_manifest
 from .cpu_features import NATIVE_BF16_FLAGS, SPEED_FLAGS, cpu_flags, cpu_model
 from .protocol import Engine
@@ -213,7 +214,6 @@ def _read_cache(path: Path) -> dict[str, Any]:
 def _write_cache(path: Path, key: str, choice: PrecisionChoice) -> None:
     """Add ``choice`` under ``key``; a cache that cannot be written is left alone."""
     from ..atomic_output import write_text
-    from ..errors import MttError
 
     data = _read_cache(path)
     data[key] = {"precision": choice.precision, "backend": choice.backend,
@@ -288,7 +288,15 @@ def resolve_auto(
     if hit is not None:
         return PrecisionChoice(hit.precision, hit.backend, hit.reason, "cache", cpu, shown,
                                hit.timings_ms), None
-    engines = {c.label: build(c) for c in found}
+    engines = {}
+    for candidate in found:
+        try:
+            engines[candidate.label] = build(candidate)
+        except MttError as exc:  # a runtime that cannot load a graph is left out, not fatal
+            if candidate == found[0]:
+                raise
+            left_out.append(f"{candidate.label}: {exc}")
+    found = [c for c in found if c.label in engines]
     timings = time_engines(engines, frame_feeds(manifest))
     chosen = fastest(timings, found)
     choice = PrecisionChoice(chosen.precision, chosen.backend,
