@@ -221,7 +221,7 @@ def lt_model_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("lt") / "model"
     weights = Path(__file__).resolve().parents[1] / "weights" / "demo.pt"
     result = CliRunner().invoke(export_main, [str(weights), str(out), "--preset", "demo-lt",
-                                              "--no-check"])
+                                              "--no-check", "--precision", "fp32"])
     assert result.exit_code == 0, result.output
     return out
 

@@ -63,11 +63,12 @@ def test_constant_flags_override_the_preset_and_keep_the_rest() -> None:
 def test_the_demo_preset_exports_what_its_flags_export(small_checkpoint: Path,
                                                            tmp_path: Path) -> None:
     by_flags = tmp_path / "flags"
-    proc = _export(str(small_checkpoint), str(by_flags), "--no-check",
+    proc = _export(str(small_checkpoint), str(by_flags), "--no-check", "--precision", "fp32",
                    *(arg for flag in DEMO_FLAGS for arg in ("--constant", flag)))
     assert proc.returncode == 0, proc.stderr
     by_preset = tmp_path / "preset"
-    proc = _export(str(small_checkpoint), str(by_preset), "--no-check", "--preset", "demo")
+    proc = _export(str(small_checkpoint), str(by_preset), "--no-check", "--precision", "fp32",
+                   "--preset", "demo")
     assert proc.returncode == 0, proc.stderr
     assert _constants(by_preset) == _constants(by_flags)
     assert load_manifest(by_preset).constants == load_manifest(by_flags).constants
@@ -79,8 +80,8 @@ def test_the_demo_preset_exports_what_its_flags_export(small_checkpoint: Path,
 def test_a_constant_flag_overrides_the_preset_in_the_manifest(small_checkpoint: Path,
                                                               tmp_path: Path) -> None:
     out = tmp_path / "model"
-    proc = _export(str(small_checkpoint), str(out), "--no-check", "--preset", "demo",
-                   "--constant", "target_flow=0", "--constant", "lr=0.05")
+    proc = _export(str(small_checkpoint), str(out), "--no-check", "--precision", "fp32",
+                   "--preset", "demo", "--constant", "target_flow=0", "--constant", "lr=0.05")
     assert proc.returncode == 0, proc.stderr
     constants = load_manifest(out).constants
     assert constants.target_flow == 0 and constants.lr == 0.05
