@@ -233,15 +233,17 @@ def export_main(ckpt: Path, out: Path, force: bool, no_check: bool, allow_partia
 
             if verify is not None:
                 verify(model, folder)
-            result["int8"] = quantize_model(folder, calibration.frames, progress=_progress,
-                                            source=calibration.record)
+            frames = calibration()
+            result["calibration"] = frames.record
+            result["int8"] = quantize_model(folder, frames.frames, progress=_progress,
+                                            source=frames.record)
 
     manifest = export_model(model, out, force=force, verify=finish, progress=_progress,
                             constants=overrides)
     _print_summary(manifest, result.get("diffs"), out)
     if "int8" in result:
         _print_int8(result["int8"])
-        click.echo(f"int8 calibration: {_calibration_text(calibration.record)}")
+        click.echo(f"int8 calibration: {_calibration_text(result['calibration'])}")
 
 
 def _calibration_text(record: dict) -> str:
@@ -258,8 +260,9 @@ def _calibration_text(record: dict) -> str:
 
 
 def _calibration(precision: str, data: Path | None, limit: int):
-    """The int8 calibration frames and their record (None for fp32); every mistake is a
-    one-line error. Without DATA: ``calibration.default_calibration``."""
+    """What makes the int8 calibration frames and their record (None for fp32): DATA's frames,
+    read now so that every mistake is a one-line error before the export, or, without DATA,
+    ``calibration.default_calibration`` when the graphs are there to calibrate."""
     if precision == "bf16":
         raise InputError("--precision bf16 needs no graphs of its own: export int8 or fp32 "
                          "and run with --precision bf16")
@@ -269,15 +272,15 @@ def _calibration(precision: str, data: Path | None, limit: int):
         if data is not None:
             raise InputError("--calibrate is for --precision int8")
         return None
-    if data is None:
-        from .calibration import default_calibration
+    from .calibration import CalibrationSet, default_calibration
 
-        return default_calibration()
-    from .calibration import CalibrationSet
+    if data is None:
+        return default_calibration
     from .quantize import calibration_frames
 
     frames = calibration_frames(data, limit)
-    return CalibrationSet(frames, {"given": str(data), "frames": len(frames)})
+    given = CalibrationSet(frames, {"given": str(data), "frames": len(frames)})
+    return lambda: given
 
 
 def _print_int8(report) -> None:

@@ -174,7 +174,7 @@ def fastest(timings_ms: dict[str, float], found: list[Candidate]) -> Candidate:
     return best
 
 
-def model_digest(manifest: Manifest, model_dir: Path) -> str:
+def model_digest(manifest: Manifest) -> str:
     """A digest of every graph the folder holds (fp32 and variants), from the manifest."""
     parts = [manifest.graphs[name].sha256 for name in GRAPH_NAMES]
     variants = manifest.extra.get(VARIANTS_KEY) or {}
@@ -226,7 +226,9 @@ def _write_cache(path: Path, key: str, choice: PrecisionChoice) -> None:
         pass
 
 
-def _cached(path: Path, key: str, found: list[Candidate]) -> PrecisionChoice | None:
+def _cached(path: Path, key: str, found: list[Candidate], cpu: str, flags: tuple[str, ...],
+            ) -> PrecisionChoice | None:
+    """The decision cached under ``key``, if it is still one of the candidates found."""
     entry = _read_cache(path).get(key)
     if not isinstance(entry, dict):
         return None
@@ -235,7 +237,7 @@ def _cached(path: Path, key: str, found: list[Candidate]) -> PrecisionChoice | N
         return None
     return PrecisionChoice(chosen.precision, chosen.backend,
                            f"{entry.get('reason', '')} (measured {entry.get('date', '?')})",
-                           "cache", timings_ms=dict(entry.get("timings_ms") or {}))
+                           "cache", cpu, flags, dict(entry.get("timings_ms") or {}))
 
 
 def _measured_reason(chosen: Candidate, timings_ms: dict[str, float], threads: int,
@@ -283,11 +285,10 @@ def resolve_auto(
         return PrecisionChoice(chosen.precision, chosen.backend, reason, "rule", cpu,
                                shown), None
     path = cache or cache_path()
-    key = cache_key(model_digest(manifest, model_dir), flags, threads)
-    hit = _cached(path, key, found)
+    key = cache_key(model_digest(manifest), flags, threads)
+    hit = _cached(path, key, found, cpu, shown)
     if hit is not None:
-        return PrecisionChoice(hit.precision, hit.backend, hit.reason, "cache", cpu, shown,
-                               hit.timings_ms), None
+        return hit, None
     engines = {}
     for candidate in found:
         try:
