@@ -289,3 +289,23 @@ def test_bench_backend_errors_are_one_line(small_model_dir):
         result = CliRunner().invoke(bench_main, [str(small_model_dir), *args])
         lines = result.output.strip().splitlines()
         assert result.exit_code == 2 and len(lines) == 1 and message in lines[0], result.output
+
+
+def test_eval_auto_decides_once_and_records_it(small_model_dir, tmp_path, monkeypatch):
+    from mtt_runtime.evaluation.cli import eval_main
+
+    monkeypatch.setenv("MTT_HOME", str(tmp_path / "home"))
+    out = tmp_path / "eval"
+    result = CliRunner().invoke(eval_main, [
+        "--suite", "tiny", "--cache", str(tmp_path / "suites"), "--model", str(small_model_dir),
+        "--precision", "auto", "--workers", "1", "--out", str(out), "--quiet", "--no-plots"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    choice = summary["precision_choice"]
+    assert summary["precision"] == choice["precision"] and choice["decided_by"] == "measured"
+    assert f"mtt-eval: precision {choice['precision']} on {choice['backend']} (measured: " in (
+        result.stderr)
+    # The workers' engines found the same decision in the cache.
+    cached = json.loads((tmp_path / "home" / "cache" / "auto-precision.json").read_text())
+    assert [(e["precision"], e["backend"]) for e in cached.values()] == [
+        (choice["precision"], choice["backend"])]
