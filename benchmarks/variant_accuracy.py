@@ -148,7 +148,9 @@ def markdown(report: dict[str, Any]) -> str:
     lines = ["| " + " | ".join(header) + " |",
              "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
     for label, row in report["variants"].items():
-        aucs = [f"{row[s]['success_auc']:.3f} ({row[s]['auc_vs_fp32']:+.3f})" for s in suites]
+        # round() first: -0.0004 reads +0.000, not -0.000
+        aucs = [f"{row[s]['success_auc']:.3f} ({round(row[s]['auc_vs_fp32'], 3) + 0.0:+.3f})"
+                for s in suites]
         fps = [f"{row[s]['fps']:.1f}" if row[s]["fps"] else "n/a" for s in suites]
         within = all(abs(row[s]["auc_vs_fp32"]) <= report["bound"] for s in suites)
         lines.append("| " + " | ".join([label, *aucs, *fps, "yes" if within else "no"]) + " |")
