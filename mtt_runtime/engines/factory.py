@@ -35,8 +35,9 @@ from .variants import variant_graph_files
 
 CPU = "CPUExecutionProvider"
 BACKENDS = ("onnxruntime", "openvino")
-# Which runtime runs the int8 graphs by default. Both run the same QDQ graphs; onnxruntime
-# needs no extra package (benchmarks/results/bench.md has the two side by side).
+# Which runtime runs the int8 graphs when int8 is asked for. Both run the same QDQ graphs;
+# onnxruntime needs no extra package (docs/precision.md has the two side by side; auto times
+# both and keeps the faster).
 INT8_BACKEND = "onnxruntime"
 
 
