@@ -242,8 +242,9 @@ def eval_main(
     others = _read_compared(compare, dataset, set() if no_track else {tracker_name})
     model_dirs = [] if no_track else [_check_model(m, precisions.values, threads)
                                       for m in models or (None,)]
-    choice = (_auto_choice(model_dirs[0], threads) if model_dirs and precision == AUTO
-              else None)
+    # Decided once here, also for a sweep: its workers find the decision in the cache.
+    choices = {m: _auto_choice(m, threads) for m in model_dirs if AUTO in precisions.values}
+    choice = choices.get(model_dirs[0]) if model_dirs and precision == AUTO else None
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
