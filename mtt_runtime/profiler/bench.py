@@ -38,7 +38,8 @@ from typing import Any
 
 import numpy as np
 
-from mtt_runtime.engines.cpu_features import SPEED_FLAGS, cpu_flags
+from mtt_runtime.engines.cpu_features import SPEED_FLAGS, cpu_flags, cpu_model
+from mtt_runtime.engines.factory import make_engine, precision_choice
 from mtt_runtime.manifest import GRAPH_NAMES, Manifest
 from mtt_runtime.tracker import STAGES, Box, TargetState, Tracker
 
@@ -65,6 +66,8 @@ UNITS = {
     "flops": "2 x macs: one MAC = one multiply + one add = 2 FLOPs",
     "params": "parameters (weights) of the graph (manifest)",
     "gflops_per_s": "achieved: 2 x macs x targets / median time of the graph per frame / 1e9",
+    "config.precision_choice": "the variant run (precision, backend), why (reason; decided_by: "
+                               "asked, measured, cache or rule), the CPU and its speed flags",
 }
 
 
@@ -384,24 +387,13 @@ def machine_info() -> dict[str, Any]:
     import cv2
     import onnxruntime
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                # x86 says "model name"; ARM boards such as the Xavier say "Model" or nothing.
-                key, _, value = line.partition(":")
-                if key.strip() in ("model name", "Model", "Hardware") and value.strip():
-                    cpu = value.strip()
-                    break
-    except OSError:
-        pass
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         usable = os.cpu_count()
     flags = cpu_flags()
     return {
-        "cpu": cpu,
+        "cpu": cpu_model(),
         "cpu_flags": [f for f in SPEED_FLAGS if f in flags],
         "openvino": _openvino_version(),
         "logical_cores": os.cpu_count(),
@@ -444,19 +436,22 @@ def run_benchmark(
     batched: bool = True,
     seed: int = 0,
     precision: str = "fp32",
+    backend: str | None = None,
 ) -> BenchResult:
     """Track ``warmup`` + ``frames`` frames of a generated clip with ``targets`` targets.
 
     The sessions are made once, before anything is timed; the warm-up frames (onnxruntime
     allocates its arenas and picks kernels on the first runs) are excluded. A provider other
-    than the CPU one falls back to the CPU for the nodes it cannot run.
+    than the CPU one falls back to the CPU for the nodes it cannot run. ``backend``
+    (onnxruntime | openvino) runs ``precision`` on that runtime (``make_engine``).
     """
     if frames < 1 or targets < 1 or warmup < 0 or threads < 0:
         raise ValueError("frames and targets must be >= 1, warmup and threads >= 0")
     providers = (provider,) if provider == "CPUExecutionProvider" else (
         provider, "CPUExecutionProvider")
-    tracker = Tracker(model_dir, threads=threads, providers=providers, optimization=optimization,
-                      precision=precision)
+    engine = make_engine(model_dir, precision=precision, threads=threads, provider=providers,
+                         optimization=optimization, backend=backend)
+    tracker = Tracker(engine)
     clip_frames, box = bench_clip(warmup + frames + 1, seed)
     loop = FrameLoop(tracker, clip_frames, target_boxes(box, targets, clip_frames[0].shape),
                      batched)
@@ -467,9 +462,13 @@ def run_benchmark(
     loop.restart()
     samples.init.append(loop.init_seconds)
     loop.run(frames, warmup, samples)
+    choice = precision_choice(tracker.engine)
+    ran = choice.precision if choice else precision
+    on_openvino = choice.backend == "openvino" if choice else precision == "bf16"
     config = {
-        "model_dir": str(model_dir), "precision": precision,
-        "provider": provider if precision != "bf16" else "OpenVINO CPU", "threads": threads,
+        "model_dir": str(model_dir), "precision": ran, "precision_asked": precision,
+        "precision_choice": choice.to_dict() if choice else None,
+        "provider": "OpenVINO CPU" if on_openvino else provider, "threads": threads,
         "optimization": optimization, "targets": targets, "batched": batched,
         "frames": frames, "warmup": warmup, "clip": f"generated 640x360, seed {seed}",
     }
@@ -490,6 +489,12 @@ def format_table(result: BenchResult) -> str:
         f"{c.get('optimization')}, "
         f"{n} target{'s' if n != 1 else ''} ({mode}), {c.get('frames')} frames after "
         f"{c.get('warmup')} warm-up",
+    ]
+    choice = c.get("precision_choice")
+    if choice:
+        lines.append(f"precision {choice['precision']} on {choice['backend']} "
+                     f"({choice['decided_by']}: {choice['reason']})")
+    lines += [
         "",
         f"{'stage':<24}{'p50 ms':>10}{'p90 ms':>10}{'mean ms':>10}",
     ]
