@@ -148,7 +148,7 @@ class TrackingConstants:
                                **_POSITIVE)
     search_tiles: int = _const(8, "search crops per frame while a target is lost (under "
                                   "presence)", tunable=True, optional=True, **_POSITIVE)
-    search_proposals: int = _const(3, "of the search crops, this many go where the aids see "
+    search_proposals: int = _const(1, "of the search crops, this many go where the aids see "
                                       "the target's first appearance best matched in the "
                                       "frame (under presence)", tunable=True, optional=True,
                                    low=0)

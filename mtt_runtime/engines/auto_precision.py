@@ -2,9 +2,9 @@
 
 Candidates: fp32 on onnxruntime always; bf16 on OpenVINO where the CPU computes bf16 natively
 (``NATIVE_BF16_FLAGS``) and OpenVINO is installed; int8 on onnxruntime, and on OpenVINO where it
-is installed, where the folder holds int8 graphs. Every variant a folder can hold stays within
-the accuracy bound that ``make bench`` checks (success AUC within 0.01 of fp32 on ``uav-test``
-and ``real``), so the choice is one of speed only.
+is installed, where the folder holds int8 graphs. The choice is one of speed only; what each
+variant does to accuracy, ``make bench`` measures beside fp32 (success AUC on ``uav-test`` and
+``real``: ``benchmarks/results/variant_accuracy.md``).
 
 Speed is measured, not assumed: which variant wins depends on more than the flags (on an
 AVX2-only EPYC bf16 runs as f32 and int8 wins; with AMX, bf16 beats int8 by 2x). Each candidate
