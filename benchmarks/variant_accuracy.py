@@ -30,6 +30,7 @@ if str(ROOT) not in sys.path:  # run as a script: make the repository's packages
     sys.path.insert(0, str(ROOT))
 
 from mtt_runtime.atomic_output import write_text  # noqa: E402
+from mtt_runtime.engines.auto_precision import Candidate as Variant  # noqa: E402
 from mtt_runtime.engines.cpu_features import speed_flags_text  # noqa: E402
 from mtt_runtime.engines.factory import make_engine  # noqa: E402
 from mtt_runtime.engines.variants import variant_info  # noqa: E402
@@ -45,15 +46,6 @@ SUITES = ("uav-test", "real")
 # The bound every variant is held to (make bench's tables say whether it holds).
 AUC_BOUND = 0.01
 
-
-@dataclass(frozen=True)
-class Variant:
-    precision: str
-    backend: str
-
-    @property
-    def label(self) -> str:
-        return f"{self.precision} on {self.backend}"
 
 
 class _VariantTracker:
