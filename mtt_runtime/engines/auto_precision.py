@@ -32,7 +32,13 @@ import numpy as np
 from ..defaults import mtt_home
 from ..errors import MttError
 from ..manifest import GRAPH_NAMES, Manifest, load_manifest
-from .cpu_features import NATIVE_BF16_FLAGS, SPEED_FLAGS, cpu_flags, cpu_model
+from .cpu_features import (
+    NATIVE_BF16_FLAGS,
+    SPEED_FLAGS,
+    cpu_flags,
+    cpu_model,
+    speed_flags_text,
+)
 from .protocol import Engine
 from .variants import VARIANTS_KEY, variant_info
 
@@ -77,8 +83,7 @@ class PrecisionChoice:
     def summary(self) -> str:
         """One line for a command's summary: the variant, why, and the CPU flags."""
         return (f"precision {self.precision} on {self.backend} ({self.decided_by}: "
-                f"{self.reason}); CPU {self.cpu or 'unknown'}, flags "
-                f"{', '.join(self.flags) or 'none'} of {', '.join(SPEED_FLAGS)}")
+                f"{self.reason}); CPU {self.cpu or 'unknown'}: {speed_flags_text(self.flags)}")
 
 
 def this_cpu() -> tuple[str, tuple[str, ...]]:
