@@ -34,7 +34,7 @@ STEP = (12, 6)
 
 
 @dataclass
-class _Target:
+class HeldTarget:
     """A held target as the chain reads it (``aids.base.TrackedTarget``)."""
 
     center: np.ndarray
@@ -58,7 +58,7 @@ def _round(frames: list[np.ndarray], centers: list[np.ndarray], size: np.ndarray
     t0 = time.perf_counter()
     background, (states,) = chain.start(frames[0], [(centers[0], size)])
     start = time.perf_counter() - t0
-    target = _Target(centers[0], size, np.zeros(2), background, states)
+    target = HeldTarget(centers[0], size, np.zeros(2), background, states)
     times = []
     for k in range(1, len(frames)):
         t0 = time.perf_counter()
@@ -67,7 +67,7 @@ def _round(frames: list[np.ndarray], centers: list[np.ndarray], size: np.ndarray
         out_c, out_s, out_states = chain.after_decode(frames[k], [target], seen,
                                                       [centers[k - 1]], [size], 4.0)
         times.append(time.perf_counter() - t0)
-        target = _Target(out_c[0], out_s[0], out_c[0] - target.center, seen.background,
+        target = HeldTarget(out_c[0], out_s[0], out_c[0] - target.center, seen.background,
                          out_states[0])
     state_bytes = sum(a.nbytes for a in aid_arrays(target.background, target.aids).values())
     miss = float(np.hypot(*(target.center - centers[-1])))

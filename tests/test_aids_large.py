@@ -3,14 +3,13 @@ still followed, while a box of the suites' sizes keeps the state it had at full 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Any
 
 import cv2
 import numpy as np
 import pytest
 
+from benchmarks.aids_large import HeldTarget
 from mtt_runtime.aids import active_aids, box_refine, correlation_filter, target_flow
 from mtt_runtime.aids.background import background_motion, grey_uint8, zoom_frame
 from mtt_runtime.aids.chain import AidChain
@@ -61,17 +60,6 @@ def frames() -> tuple[np.ndarray, np.ndarray]:
     return _frame(CORNER), _frame(_MOVED)
 
 
-@dataclass
-class _Target:
-    """A held target as the chain reads it (``aids.base.TrackedTarget``)."""
-
-    center: np.ndarray
-    size: np.ndarray
-    velocity: np.ndarray
-    background: Any
-    aids: dict
-
-
 def test_a_huge_targets_aid_state_stays_small(frames) -> None:
     background, (states,) = AidChain(active_aids(ALL_AIDS)).start(frames[0],
                                                                     [(_center(CORNER), SIZE)])
@@ -109,7 +97,7 @@ def test_the_chain_moves_a_huge_box_that_the_network_left_behind(frames) -> None
     chain = AidChain(active_aids(ALL_AIDS))
     center = _center(CORNER)
     background, (states,) = chain.start(before, [(center, SIZE)])
-    target = _Target(center, SIZE, np.zeros(2), background, states)
+    target = HeldTarget(center, SIZE, np.zeros(2), background, states)
     seen = chain.before_crop(after, [target])
     centers, sizes, learnt = chain.after_decode(after, [target], seen, [center], [SIZE], 4.0)
     truth = _center(_MOVED)
