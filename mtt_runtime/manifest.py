@@ -176,6 +176,13 @@ def split_binding(binding: str) -> tuple[str, str]:
     return graph, tensor
 
 
+def graphs_digest(manifest: Manifest, *extra: str) -> str:
+    """A short digest of the manifest's graph hashes (and of ``extra`` texts): which model a
+    target state or a cached measurement belongs to."""
+    parts = [manifest.graphs[name].sha256 for name in GRAPH_NAMES]
+    return hashlib.sha256("|".join([*parts, *extra]).encode()).hexdigest()[:16]
+
+
 def sha256_of(path: Path) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as f:

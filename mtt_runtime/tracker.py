@@ -17,7 +17,6 @@ Several targets in one frame run through each graph as one batch. The functional
 
 from __future__ import annotations
 
-import hashlib
 import os
 import threading
 import time
@@ -46,7 +45,7 @@ from .engines.protocol import Engine
 from .engines.state_wiring import TAU_RULE, State, StateWiring
 from .errors import ModelError, SettingError
 from .heads import decode_heads, hanning_window, select_box, update_target
-from .manifest import GRAPH_NAMES
+from .manifest import GRAPH_NAMES, graphs_digest
 from .memory import push_memory, should_update
 from .presence import Presence, held, held_update, lost_update
 from .redetect import search_centres, tile_grid
@@ -529,10 +528,7 @@ def model_id(engine: Engine) -> str:
     """A digest of the engine's graphs, as its manifest hashes them ("" for an engine without
     a manifest, such as the PyTorch reference's)."""
     manifest = getattr(engine, "manifest", None)
-    if manifest is None:
-        return ""
-    joined = "|".join(manifest.graphs[name].sha256 for name in GRAPH_NAMES)
-    return hashlib.sha256(joined.encode()).hexdigest()[:16]
+    return "" if manifest is None else graphs_digest(manifest)
 
 
 def _tau_rule_states(wiring: StateWiring) -> tuple[str, str] | None:

@@ -323,12 +323,8 @@ def _uint8_window(frame: np.ndarray, center: np.ndarray, cell: float
     """The part of a float frame (0..255) that the region about ``center`` reads, in uint8, and
     the centre in its pixels: only those pixels are converted, not the whole frame. Where the
     region passes the frame's edge the window ends there too, so edges replicate alike."""
-    h, w = frame.shape[:2]
-    reach = cell * SIDE / 2.0 + 2.0  # the region's half side and the interpolation's margin
-    x0 = min(max(math.floor(float(center[0]) - reach), 0), w - 1)
-    y0 = min(max(math.floor(float(center[1]) - reach), 0), h - 1)
-    x1 = max(min(math.ceil(float(center[0]) + reach) + 1, w), x0 + 1)
-    y1 = max(min(math.ceil(float(center[1]) + reach) + 1, h), y0 + 1)
+    # The region's half side and the interpolation's margin.
+    x0, y0, x1, y1 = _window_bounds(frame, center, cell * SIDE / 2.0 + 2.0)
     window = np.clip(frame[y0:y1, x0:x1], 0, 255).astype(np.uint8)
     return window, np.array([float(center[0]) - x0, float(center[1]) - y0])
 
@@ -339,17 +335,25 @@ def _shrunk_window(frame: np.ndarray, center: np.ndarray, side: int, shrink: int
     frame's edges), each pixel the mean of a ``shrink`` x ``shrink`` block (a power of two),
     the centre in its pixels and the factor (less than ``shrink`` where the window is cut
     thinner than its blocks: a region all but off the frame)."""
-    h, w = frame.shape[:2]
-    reach = side / 2.0 + 2.0 * shrink  # the region's half side and the interpolation's margin
-    x0 = min(max(math.floor(float(center[0]) - reach), 0), w - 1)
-    y0 = min(max(math.floor(float(center[1]) - reach), 0), h - 1)
-    x1 = max(min(math.ceil(float(center[0]) + reach) + 1, w), x0 + 1)
-    y1 = max(min(math.ceil(float(center[1]) + reach) + 1, h), y0 + 1)
+    # The region's half side and the interpolation's margin.
+    x0, y0, x1, y1 = _window_bounds(frame, center, side / 2.0 + 2.0 * shrink)
     shrink = min(shrink, halving_factor(x1 - x0, y1 - y0, 0.0))
     small = halved(frame[y0:y1, x0:x1], shrink)
     # Window pixel u covers frame pixels x0 + shrink u .. x0 + shrink u + shrink - 1.
     offset = np.array([x0, y0], np.float64) + (shrink - 1) / 2.0
     return small, (np.asarray(center, np.float64) - offset) / shrink, shrink
+
+
+def _window_bounds(frame: np.ndarray, center: np.ndarray, reach: float
+                   ) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1) of the pixels within ``reach`` of ``center``, cut at the frame's edges
+    (never empty)."""
+    h, w = frame.shape[:2]
+    x0 = min(max(math.floor(float(center[0]) - reach), 0), w - 1)
+    y0 = min(max(math.floor(float(center[1]) - reach), 0), h - 1)
+    x1 = max(min(math.ceil(float(center[0]) + reach) + 1, w), x0 + 1)
+    y1 = max(min(math.ceil(float(center[1]) + reach) + 1, h), y0 + 1)
+    return x0, y0, x1, y1
 
 
 def _energy(spectrum: np.ndarray) -> np.ndarray:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import statistics
 import time
 from collections.abc import Callable, Iterable
@@ -31,7 +30,7 @@ import numpy as np
 
 from ..defaults import mtt_home
 from ..errors import MttError
-from ..manifest import GRAPH_NAMES, Manifest, load_manifest
+from ..manifest import GRAPH_NAMES, Manifest, graphs_digest, load_manifest
 from .cpu_features import (
     NATIVE_BF16_FLAGS,
     SPEED_FLAGS,
@@ -40,6 +39,7 @@ from .cpu_features import (
     speed_flags_text,
 )
 from .protocol import Engine
+from .threads import usable_cores
 from .variants import VARIANTS_KEY, variant_info
 
 AUTO = "auto"
@@ -181,10 +181,8 @@ def fastest(timings_ms: dict[str, float], found: list[Candidate]) -> Candidate:
 
 def model_digest(manifest: Manifest) -> str:
     """A digest of every graph the folder holds (fp32 and variants), from the manifest."""
-    parts = [manifest.graphs[name].sha256 for name in GRAPH_NAMES]
     variants = manifest.extra.get(VARIANTS_KEY) or {}
-    parts.append(json.dumps(variants, sort_keys=True, default=str))
-    return hashlib.sha256("|".join(parts).encode()).hexdigest()[:16]
+    return graphs_digest(manifest, json.dumps(variants, sort_keys=True, default=str))
 
 
 def cache_key(digest: str, flags: Iterable[str], threads: int) -> str:
@@ -195,12 +193,8 @@ def cache_key(digest: str, flags: Iterable[str], threads: int) -> str:
         import openvino
 
         versions.append(f"openvino {openvino.__version__}")
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:
-        cores = os.cpu_count() or 1
     text = "|".join([digest, cpu_model(), ",".join(sorted(flags)), f"threads {threads}",
-                     f"cores {cores}", *versions])
+                     f"cores {usable_cores()}", *versions])
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
