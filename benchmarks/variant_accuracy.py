@@ -6,7 +6,8 @@
 Each variant (fp32 on onnxruntime, bf16 on OpenVINO, int8 on onnxruntime and on OpenVINO, as
 far as this machine and the folder have them) tracks every sequence through ``mtt-eval``'s
 harness (``run_dataset``, scored by ``evaluate`` from the written result files), one engine
-thread per worker. Prints a Markdown table with each AUC's difference from fp32 and writes
+thread per worker. Prints a Markdown table with each AUC's difference from fp32 (a variant
+holds the bound when no suite's AUC is more than ``AUC_BOUND`` below fp32's) and writes
 ``DIR/variant_accuracy.json``. MODEL_DIR should hold trained weights (the demo model): a random
 network's AUC says nothing about how far a precision moves the boxes.
 """
@@ -43,7 +44,8 @@ from mtt_runtime.profiler.bench import machine_info  # noqa: E402
 
 PROG = "variant_accuracy"
 SUITES = ("uav-test", "real")
-# The bound every variant is held to (make bench's tables say whether it holds).
+# The bound every variant is held to (make bench's tables say whether it holds): at most this
+# far below fp32's AUC on each suite. Above fp32 is no loss of accuracy, so it is not bounded.
 AUC_BOUND = 0.01
 
 
@@ -136,7 +138,7 @@ def markdown(report: dict[str, Any]) -> str:
     """The table: one row per variant, AUC and its difference from fp32 per suite, FPS."""
     suites = report["suites"]
     header = ["variant", *[f"`{s}` AUC (vs fp32)" for s in suites],
-              *[f"`{s}` FPS" for s in suites], f"within {report['bound']} of fp32"]
+              *[f"`{s}` FPS" for s in suites], f"at most {report['bound']} below fp32"]
     lines = ["| " + " | ".join(header) + " |",
              "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
     for label, row in report["variants"].items():
@@ -144,7 +146,7 @@ def markdown(report: dict[str, Any]) -> str:
         aucs = [f"{row[s]['success_auc']:.3f} ({round(row[s]['auc_vs_fp32'], 3) + 0.0:+.3f})"
                 for s in suites]
         fps = [f"{row[s]['fps']:.1f}" if row[s]["fps"] else "n/a" for s in suites]
-        within = all(abs(row[s]["auc_vs_fp32"]) <= report["bound"] for s in suites)
+        within = all(row[s]["auc_vs_fp32"] >= -report["bound"] for s in suites)
         lines.append("| " + " | ".join([label, *aucs, *fps, "yes" if within else "no"]) + " |")
     m = report["machine"]
     return "\n".join([

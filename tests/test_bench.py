@@ -328,6 +328,25 @@ def test_markdown_table_and_readme_section(tmp_path: Path) -> None:
         run_bench.update_readme(tmp_path / "plain.md", "x")
 
 
+
+def test_variant_accuracy_bounds_only_the_loss_against_fp32() -> None:
+    """A variant above fp32 holds the bound however far; one more than the bound below on any
+    suite does not."""
+    from benchmarks.variant_accuracy import AUC_BOUND, markdown
+
+    def row(*diffs: float) -> dict:
+        return {s: {"success_auc": 0.7 + d, "auc_vs_fp32": d, "fps": 20.0}
+                for s, d in zip(("a", "b"), diffs, strict=True)}
+
+    report = {"model_dir": "M", "suites": ["a", "b"], "bound": AUC_BOUND,
+              "machine": {"cpu": "cpu", "cpu_flags": [], "usable_cores": 2},
+              "variants": {"fp32": row(0.0, 0.0), "above": row(0.03, -AUC_BOUND),
+                           "below": row(0.03, -AUC_BOUND - 0.002)}}
+    verdicts = {line.split(" | ")[0].lstrip("| "): line.rstrip(" |").rsplit(" | ", 1)[1]
+                for line in markdown(report).splitlines() if line.startswith("| ")}
+    assert verdicts == {"variant": f"at most {AUC_BOUND} below fp32", "fp32": "yes",
+                        "above": "yes", "below": "no"}
+
 # ---- mtt-bench ----------------------------------------------------------------------------------
 
 
