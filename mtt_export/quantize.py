@@ -8,7 +8,8 @@ Calibration inputs are what the graphs see when tracking: the fp32 tracker (the 
 crop code, on the fp32 graphs) runs over the calibration frames, and a recording engine keeps
 every feed of every graph call: crops, and the state tensors those fp32 graphs produced.
 onnxruntime's ``quantize_static`` then takes activation ranges from them (QDQ format, per-channel
-int8 weights, uint8 activations), on convolutions only. These stay fp32:
+int8 weights, uint8 activations), on convolutions only, each range cut at the 99.999th
+percentile of the tensor's magnitudes (``METHOD``). These stay fp32:
 
 - the last convolution of each head (cls, quality, loc): a quantized head is a known failure of
   int8 Siamese trackers (the scores decide the box);
@@ -89,6 +90,10 @@ HELD_OUT = 4
 # such peaks a little and keeps more resolution than wider ranges did (2 and 3 put the heads
 # further from fp32 on the test clips).
 HEADROOM = 1.5
+# How calibration turns the feeds into ranges. Percentile drops the rare extremes that a few
+# dozen feeds happen to hold: on the validation suites (real-val, uav-val and their long-term
+# versions) its int8 tracks stayed nearer fp32's than min-max ranges did.
+METHOD = "percentile"
 
 
 class QuantizeError(MttError):
@@ -290,7 +295,7 @@ def quantize_model(
     model_dir: str | Path,
     frames: Iterable[np.ndarray],
     boxes: Sequence[Box] | None = None,
-    method: str = "minmax",
+    method: str = METHOD,
     progress: Callable[[str], None] = lambda _: None,
     source: str | dict[str, Any] = "",
     op_types: Sequence[str] | None = QUANTIZED_OPS,
