@@ -29,6 +29,8 @@ feature feed every later frame.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 from collections.abc import Callable, Collection, Iterable, Sequence
@@ -339,29 +341,37 @@ def quantize_model(
         proto = onnx.load(str(fp32))
         keep = [*head_nodes(proto, exact.get(name, [])), *descriptor_convs(proto)]
         progress(f"quantizing {name} ({len(calib)} calibration feeds, fp32: {', '.join(keep)})")
-        try:
-            # quantize_static calibrates again; these overrides replace the ranges it finds.
-            overrides = widened_ranges(
-                calibrated_ranges(fp32, calib, methods[method], op_types), headroom,
-                product_tensors(proto))
-            quantize_static(
-                str(fp32), str(out), _Feeds(calib),
-                quant_format=QuantFormat.QDQ, per_channel=True,
-                activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                calibrate_method=methods[method], nodes_to_exclude=[*keep, *exclude],
-                op_types_to_quantize=list(op_types) if op_types else None,
-                calibration_providers=["CPUExecutionProvider"],
-                extra_options={"TensorQuantOverrides": overrides},
-            )
-        except Exception as exc:  # onnxruntime's quantizer raises many types
-            out.unlink(missing_ok=True)
-            raise QuantizeError(f"quantizing {name} failed: {exc}") from None
+        # onnxruntime's histogram calibrators print their progress: keep the command's output ours.
+        with contextlib.redirect_stdout(io.StringIO()):
+            try:
+                _quantize(fp32, out, calib, methods[method], op_types, headroom, proto,
+                          [*keep, *exclude])
+            except Exception as exc:  # onnxruntime's quantizer raises many types
+                out.unlink(missing_ok=True)
+                raise QuantizeError(f"quantizing {name} failed: {exc}") from None
         report.files[name] = out.name
         report.fp32_nodes[name] = keep
         report.calibration[name] = len(calib)
         report.parity[name] = _parity(fp32, out, held)
     _write_variant(model_dir, report, method, source, headroom)
     return report
+
+
+def _quantize(fp32: Path, out: Path, calib: Sequence[dict[str, np.ndarray]],
+              method: CalibrationMethod, op_types: Sequence[str] | None, headroom: float,
+              proto: onnx.ModelProto, fp32_nodes: list[str]) -> None:
+    # quantize_static calibrates again; these overrides replace the ranges it finds.
+    overrides = widened_ranges(calibrated_ranges(fp32, calib, method, op_types), headroom,
+                               product_tensors(proto))
+    quantize_static(
+        str(fp32), str(out), _Feeds(calib),
+        quant_format=QuantFormat.QDQ, per_channel=True,
+        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+        calibrate_method=method, nodes_to_exclude=fp32_nodes,
+        op_types_to_quantize=list(op_types) if op_types else None,
+        calibration_providers=["CPUExecutionProvider"],
+        extra_options={"TensorQuantOverrides": overrides},
+    )
 
 
 def _write_variant(model_dir: Path, report: QuantizeReport, method: str,

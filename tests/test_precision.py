@@ -391,4 +391,5 @@ def test_export_writes_int8_graphs_from_the_command_line(tmp_path, small_checkpo
     assert result.exit_code == 0, result.output
     assert (out / "temporal_correlation.int8.onnx").is_file()
     assert "int8 graphs" in result.output
+    assert "histogram" not in result.output  # onnxruntime's calibrators print their progress
     Tracker(out, precision="int8", threads=1)  # loads, hashes checked
