@@ -360,14 +360,15 @@ def quantize_model(
 def _quantize(fp32: Path, out: Path, calib: Sequence[dict[str, np.ndarray]],
               method: CalibrationMethod, op_types: Sequence[str] | None, headroom: float,
               proto: onnx.ModelProto, fp32_nodes: list[str]) -> None:
-    # quantize_static calibrates again; these overrides replace the ranges it finds.
+    # quantize_static calibrates again, by min-max, the cheapest pass: these overrides replace
+    # every range it finds.
     overrides = widened_ranges(calibrated_ranges(fp32, calib, method, op_types), headroom,
                                product_tensors(proto))
     quantize_static(
         str(fp32), str(out), _Feeds(calib),
         quant_format=QuantFormat.QDQ, per_channel=True,
         activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-        calibrate_method=method, nodes_to_exclude=fp32_nodes,
+        calibrate_method=CalibrationMethod.MinMax, nodes_to_exclude=fp32_nodes,
         op_types_to_quantize=list(op_types) if op_types else None,
         calibration_providers=["CPUExecutionProvider"],
         extra_options={"TensorQuantOverrides": overrides},
