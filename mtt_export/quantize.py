@@ -8,7 +8,8 @@ Calibration inputs are what the graphs see when tracking: the fp32 tracker (the 
 crop code, on the fp32 graphs) runs over the calibration frames, and a recording engine keeps
 every feed of every graph call: crops, and the state tensors those fp32 graphs produced.
 onnxruntime's ``quantize_static`` then takes activation ranges from them (QDQ format, per-channel
-int8 weights, uint8 activations), on convolutions only. These stay fp32:
+int8 weights, uint8 activations), on convolutions only, each range cut at the 99.999th
+percentile of the tensor's magnitudes (``METHOD``). These stay fp32:
 
 - the last convolution of each head (cls, quality, loc): a quantized head is a known failure of
   int8 Siamese trackers (the scores decide the box);
@@ -28,6 +29,8 @@ feature feed every later frame.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 from collections.abc import Callable, Collection, Iterable, Sequence
@@ -89,6 +92,10 @@ HELD_OUT = 4
 # such peaks a little and keeps more resolution than wider ranges did (2 and 3 put the heads
 # further from fp32 on the test clips).
 HEADROOM = 1.5
+# How calibration turns the feeds into ranges. Percentile drops the rare extremes that a few
+# dozen feeds happen to hold: on the validation suites (real-val, uav-val and their long-term
+# versions) its int8 tracks stayed nearer fp32's than min-max ranges did.
+METHOD = "percentile"
 
 
 class QuantizeError(MttError):
@@ -290,7 +297,7 @@ def quantize_model(
     model_dir: str | Path,
     frames: Iterable[np.ndarray],
     boxes: Sequence[Box] | None = None,
-    method: str = "minmax",
+    method: str = METHOD,
     progress: Callable[[str], None] = lambda _: None,
     source: str | dict[str, Any] = "",
     op_types: Sequence[str] | None = QUANTIZED_OPS,
@@ -334,29 +341,38 @@ def quantize_model(
         proto = onnx.load(str(fp32))
         keep = [*head_nodes(proto, exact.get(name, [])), *descriptor_convs(proto)]
         progress(f"quantizing {name} ({len(calib)} calibration feeds, fp32: {', '.join(keep)})")
-        try:
-            # quantize_static calibrates again; these overrides replace the ranges it finds.
-            overrides = widened_ranges(
-                calibrated_ranges(fp32, calib, methods[method], op_types), headroom,
-                product_tensors(proto))
-            quantize_static(
-                str(fp32), str(out), _Feeds(calib),
-                quant_format=QuantFormat.QDQ, per_channel=True,
-                activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                calibrate_method=methods[method], nodes_to_exclude=[*keep, *exclude],
-                op_types_to_quantize=list(op_types) if op_types else None,
-                calibration_providers=["CPUExecutionProvider"],
-                extra_options={"TensorQuantOverrides": overrides},
-            )
-        except Exception as exc:  # onnxruntime's quantizer raises many types
-            out.unlink(missing_ok=True)
-            raise QuantizeError(f"quantizing {name} failed: {exc}") from None
+        # onnxruntime's histogram calibrators print their progress: keep the command's output ours.
+        with contextlib.redirect_stdout(io.StringIO()):
+            try:
+                _quantize(fp32, out, calib, methods[method], op_types, headroom, proto,
+                          [*keep, *exclude])
+            except Exception as exc:  # onnxruntime's quantizer raises many types
+                out.unlink(missing_ok=True)
+                raise QuantizeError(f"quantizing {name} failed: {exc}") from None
         report.files[name] = out.name
         report.fp32_nodes[name] = keep
         report.calibration[name] = len(calib)
         report.parity[name] = _parity(fp32, out, held)
     _write_variant(model_dir, report, method, source, headroom)
     return report
+
+
+def _quantize(fp32: Path, out: Path, calib: Sequence[dict[str, np.ndarray]],
+              method: CalibrationMethod, op_types: Sequence[str] | None, headroom: float,
+              proto: onnx.ModelProto, fp32_nodes: list[str]) -> None:
+    # quantize_static calibrates again, by min-max, the cheapest pass: these overrides replace
+    # every range it finds.
+    overrides = widened_ranges(calibrated_ranges(fp32, calib, method, op_types), headroom,
+                               product_tensors(proto))
+    quantize_static(
+        str(fp32), str(out), _Feeds(calib),
+        quant_format=QuantFormat.QDQ, per_channel=True,
+        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+        calibrate_method=CalibrationMethod.MinMax, nodes_to_exclude=fp32_nodes,
+        op_types_to_quantize=list(op_types) if op_types else None,
+        calibration_providers=["CPUExecutionProvider"],
+        extra_options={"TensorQuantOverrides": overrides},
+    )
 
 
 def _write_variant(model_dir: Path, report: QuantizeReport, method: str,
