@@ -32,8 +32,9 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import logging
 import math
-from collections.abc import Callable, Collection, Iterable, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -341,8 +342,9 @@ def quantize_model(
         proto = onnx.load(str(fp32))
         keep = [*head_nodes(proto, exact.get(name, [])), *descriptor_convs(proto)]
         progress(f"quantizing {name} ({len(calib)} calibration feeds, fp32: {', '.join(keep)})")
-        # onnxruntime's histogram calibrators print their progress: keep the command's output ours.
-        with contextlib.redirect_stdout(io.StringIO()):
+        # onnxruntime's histogram calibrators print their progress and its quantizer logs advice
+        # on the root logger: keep the command's output ours.
+        with contextlib.redirect_stdout(io.StringIO()), _root_log_level(logging.ERROR):
             try:
                 _quantize(fp32, out, calib, methods[method], op_types, headroom, proto,
                           [*keep, *exclude])
@@ -355,6 +357,18 @@ def quantize_model(
         report.parity[name] = _parity(fp32, out, held)
     _write_variant(model_dir, report, method, source, headroom)
     return report
+
+
+@contextlib.contextmanager
+def _root_log_level(level: int) -> Iterator[None]:
+    """The root logger at ``level`` for the block, as it was after."""
+    root = logging.getLogger()
+    previous = root.level
+    root.setLevel(level)
+    try:
+        yield
+    finally:
+        root.setLevel(previous)
 
 
 def _quantize(fp32: Path, out: Path, calib: Sequence[dict[str, np.ndarray]],

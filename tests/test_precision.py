@@ -11,6 +11,7 @@ feature). Speed is never asserted.
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import subprocess
 import sys
@@ -369,7 +370,7 @@ def test_int8_boxes_stay_with_fp32_over_a_clip(demo_int8_dir, drift_clip):
     assert mean < INT8_DRIFT_PX[0] and worst < INT8_DRIFT_PX[1], (mean, worst)
 
 
-def test_export_writes_int8_graphs_from_the_command_line(tmp_path, small_checkpoint):
+def test_export_writes_int8_graphs_from_the_command_line(tmp_path, small_checkpoint, caplog):
     """``mtt-export --precision int8 --calibrate DATA`` on a video; its errors in one line."""
     from mtt_export.cli import export_main
     from mtt_runtime.synthetic.clips import write_video
@@ -392,4 +393,6 @@ def test_export_writes_int8_graphs_from_the_command_line(tmp_path, small_checkpo
     assert (out / "temporal_correlation.int8.onnx").is_file()
     assert "int8 graphs" in result.output
     assert "histogram" not in result.output  # onnxruntime's calibrators print their progress
+    # ... and its quantizer logs advice on the root logger
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING], caplog.text
     Tracker(out, precision="int8", threads=1)  # loads, hashes checked
