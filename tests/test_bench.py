@@ -328,7 +328,6 @@ def test_markdown_table_and_readme_section(tmp_path: Path) -> None:
         run_bench.update_readme(tmp_path / "plain.md", "x")
 
 
-
 def test_variant_accuracy_bounds_only_the_loss_against_fp32() -> None:
     """A variant above fp32 holds the bound however far; one more than the bound below on any
     suite does not."""
@@ -346,6 +345,7 @@ def test_variant_accuracy_bounds_only_the_loss_against_fp32() -> None:
                 for line in markdown(report).splitlines() if line.startswith("| ")}
     assert verdicts == {"variant": f"at most {AUC_BOUND} below fp32", "fp32": "yes",
                         "above": "yes", "below": "no"}
+
 
 # ---- mtt-bench ----------------------------------------------------------------------------------
 
