@@ -12,7 +12,10 @@ candidate whose confidence is at least ``found_above`` of the reference on ``fou
 frames in a row, each near the last one, is the target found again. An aid that knows the
 target's appearance has a say both ways (``Aid.confirms``: the correlation filter's peak): a box
 it refuses is a weak frame, and a candidate it refuses never counts, so a look-alike of the
-target's colour that the network scores as high is neither followed nor taken. The score
+target's colour that the network scores as high is neither followed nor taken. A refused box
+the network still scores at ``VOUCHED_CONFIDENCE`` of the reference, and into which an aid
+follows the last box (``Aid.continues``: the target's flow), is not weak: the target changed its
+look faster than the filter learns it, and is still there. The score
 reported while lost is the best candidate's confidence over the reference.
 
 The rule's constants are tracking constants (``constants.py``), so a model's manifest carries
@@ -30,7 +33,7 @@ import numpy as np
 from .aids.base import check_array_names, check_pixel_pair
 from .constants import TrackingConstants
 
-__all__ = ["SCORE_RATE", "Presence", "held", "lost_update", "held_update"]
+__all__ = ["SCORE_RATE", "VOUCHED_CONFIDENCE", "Presence", "held", "lost_update", "held_update"]
 
 # Each frame's confidence weighs this much in the running score: two or three frames decide.
 SCORE_RATE = 0.5
@@ -38,6 +41,10 @@ SCORE_RATE = 0.5
 # (light, scale) but not a few frames' trouble.
 REFERENCE_RATE = 0.05
 REFERENCE_FLOOR = 0.9
+# A held box an aid refuses is not weak where the network scores it at this share of the
+# reference or more and an aid follows the last box into it (``Aid.continues``): chosen on
+# real-val and real-lt-val (weights/README.md, "Presence").
+VOUCHED_CONFIDENCE = 0.8
 # A candidate counts as the same one as last frame's within this many of the target's sizes
 # (the square root of its area): a target moves less than that in a frame.
 CANDIDATE_REACH = 1.0

@@ -47,7 +47,7 @@ from .errors import ModelError, SettingError
 from .heads import decode_heads, hanning_window, select_box, update_target
 from .manifest import GRAPH_NAMES, graphs_digest
 from .memory import push_memory, should_update
-from .presence import Presence, held, held_update, lost_update
+from .presence import VOUCHED_CONFIDENCE, Presence, held, held_update, lost_update
 from .redetect import search_centres, tile_grid
 from .snapshot import STATE_PREFIX, SnapshotError
 
@@ -424,8 +424,12 @@ class Tracker:
         if self.constants.presence:
             start = s.presence if s.presence is not None else held()
             # Judged by what the aids knew before this frame taught them.
-            verdict = self.aids.confirms(frame, s.aids, center, size, candidate=False)
-            confirmed = verdict is not False
+            verdicts = self.aids.verdicts(frame, s.aids, center, size, candidate=False)
+            refused = [name for name, verdict in verdicts.items() if verdict is False]
+            confirmed = not refused or self._vouched(s, start, frame, center, size, confidence)
+            # An aid that refuses the box does not learn it: learnt, an occluder sliding over
+            # the target or the ground it left becomes the look the aid confirms.
+            aids = {**aids, **{name: s.aids[name] for name in refused if name in s.aids}}
             presence = held_update(start, confidence, center, size, self.constants, confirmed)
             if not presence.present:
                 assert presence.last_center is not None and presence.last_size is not None
@@ -434,6 +438,15 @@ class Tracker:
                        velocity=(center - s.center if presence is None or presence.present
                                  else np.zeros(2)),
                        background=background, aids=aids, presence=presence)
+
+    def _vouched(self, s: TargetState, presence: Presence, frame: np.ndarray,
+                 center: np.ndarray, size: np.ndarray, confidence: float) -> bool:
+        """Whether a held box an aid refuses is still the target: the network scores it at
+        ``VOUCHED_CONFIDENCE`` of the target's usual confidence or more, and an aid follows the
+        last box into it (``Aid.continues``), so the target changed its look and did not go."""
+        return (presence.reference > 0.0
+                and confidence >= VOUCHED_CONFIDENCE * presence.reference
+                and self.aids.continues(frame, s.aids, s.center, s.size, center, size))
 
     def _best_candidate(self, s: TargetState, frame: np.ndarray, rows: list[int],
                         confidences: np.ndarray, centers: list[np.ndarray],

@@ -13,6 +13,7 @@ import pytest
 from textured_scenes import box_around, paste, texture
 
 from mtt_export.presets import PRESETS
+from mtt_runtime.aids import Aid, AidChain
 from mtt_runtime.aids.box_refine import first_patch, frame_matches
 from mtt_runtime.constants import TrackingConstants
 from mtt_runtime.frontends.opencv_adapter import create_tracker
@@ -214,6 +215,46 @@ def test_in_a_batch_one_target_is_lost_while_the_other_is_held(demo_dir) -> None
     assert not any(p[0].present for p in pairs[15:23])
     assert pairs[-1][0].present
 
+
+
+def test_a_box_the_filter_refuses_is_not_learnt_by_it_and_counts_as_weak(demo_dir) -> None:
+    # The target's pattern swapped for another where it stands: the filter refuses the box,
+    # and the flow cannot follow the old pattern's points into it.
+    frames = [_frame(START) for _ in range(12)] + [_frame(None, look_alike=START)] * 2
+    tracker = Tracker(demo_dir, constants=DEMO)
+    results = _track(tracker, frames[:12])
+    assert all(r.present for r in results)
+    before = tracker.states[0]
+    assert float(before.aids["correlation_filter"].level) >= 15.0  # it judges
+    tracker.update(frames[12])
+    after = tracker.states[0]
+    assert after.presence.weak == 1
+    assert after.aids["correlation_filter"] is before.aids["correlation_filter"]
+    assert after.aids["target_flow"] is not before.aids["target_flow"]  # the others learn
+
+
+class _Refuses(Aid):
+    """An aid that refuses every box, as an appearance aid does once the target changes."""
+
+    name = "refuses"
+
+    def start(self, frame, center, size):
+        return None
+
+    def confirms(self, state, frame, center, size, candidate):
+        return False
+
+
+@pytest.mark.parametrize("flow", [1, 0])
+def test_a_refused_box_the_flow_follows_into_stays_held(demo_dir, flow) -> None:
+    frames = [_frame((START[0] + 2 * t, START[1])) for t in range(24)]
+    tracker = Tracker(demo_dir, constants={**DEMO, "correlation_filter": 0, "target_flow": flow})
+    tracker.aids = AidChain([*tracker.aids.aids, _Refuses()])
+    flags = [r.present for r in _track(tracker, frames)]
+    if flow:  # the network holds it near its usual confidence, and its points follow
+        assert all(flags)
+    else:
+        assert not any(flags[TrackingConstants().lost_frames - 1:])
 
 
 def test_the_first_patch_is_matched_over_the_whole_frame_best_first() -> None:

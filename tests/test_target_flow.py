@@ -13,7 +13,9 @@ from mtt_runtime.aids.background import background_motion, zoom_frame
 from mtt_runtime.aids.target_flow import (
     FLOW_TOLERANCE,
     MIN_SIDE,
+    TargetFlow,
     consistent_step,
+    continued_share,
     flow_patch,
     own_step,
 )
@@ -120,6 +122,27 @@ def test_a_step_continues_the_last_within_its_margin_only() -> None:
     assert not consistent_step(np.array([4.0, 0.95]), last)
     assert not consistent_step(np.array([3.0, 0.0]), last)
     assert consistent_step(np.array([-30.0, 9.0]), None)  # nothing measured yet
+
+
+def test_a_box_continues_the_last_where_its_points_land_in_it() -> None:
+    center, step = np.array([150.0, 120.0]), np.array([4.0, -3.0])
+    before = _frame(np.zeros(2), [(7, center, SIZE)])
+    after = _frame(np.array([1.0, 1.0]), [(7, center + step, SIZE)])
+    patch = flow_patch(before, center, SIZE)
+    assert continued_share(patch, after, center, SIZE, center + step, SIZE) > 0.9
+    # A box two widths off holds none of them.
+    assert continued_share(patch, after, center, SIZE, center + [2 * SIZE[0], 0], SIZE) == 0.0
+    # The target replaced by another pattern (a cut, or it left and the ground differs):
+    # its points do not follow forward and back.
+    replaced = _frame(np.array([1.0, 1.0]), [(8, center + step, SIZE)])
+    assert continued_share(patch, replaced, center, SIZE, center + step, SIZE) < 0.5
+    aid = TargetFlow()
+    track = aid.start(before, center, SIZE)
+    assert aid.continues(track, after, center, SIZE, center + step, SIZE) is True
+    assert aid.continues(track, replaced, center, SIZE, center + step, SIZE) is False
+    assert aid.continues(None, after, center, SIZE, center + step, SIZE) is None
+    # A frame of another size than the window's is not followed.
+    assert continued_share(patch, after[:100, :100], center, SIZE, center, SIZE) == 0.0
 
 
 def _crossing_clip(frames: int) -> tuple[list[np.ndarray], list[np.ndarray]]:

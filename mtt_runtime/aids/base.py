@@ -141,6 +141,14 @@ class Aid(ABC):
         alone takes a look-alike of the same colour for the target."""
         return None
 
+    def continues(self, state: AidState | None, frame: np.ndarray, last_center: np.ndarray,
+                  last_size: np.ndarray, center: np.ndarray, size: np.ndarray) -> bool | None:
+        """Whether the box (center, size) of ``frame`` holds what the target's box (last_center,
+        last_size) held on its last frame, followed from one frame to the next (None: no
+        opinion, by default). A target that changes its look stays continuous where an aid that
+        knows its look refuses it; a target that has gone leaves no such trail."""
+        return None
+
     def proposals(self, state: AidState | None, frame: np.ndarray, size: np.ndarray,
                   count: int) -> list[np.ndarray]:
         """At most ``count`` centres in ``frame`` where a lost target of ``size`` most likely

@@ -114,16 +114,27 @@ class AidChain:
         return out
 
 
+    def verdicts(self, frame: np.ndarray, held: Mapping[str, AidState], center: np.ndarray,
+                 size: np.ndarray, candidate: bool) -> dict[str, bool | None]:
+        """Each aid's verdict on the box (center, size) as the target's (``Aid.confirms``),
+        by the aid's name."""
+        return {aid.name: aid.confirms(held.get(aid.name), frame, center, size, candidate)
+                for aid in self.aids}
+
     def confirms(self, frame: np.ndarray, held: Mapping[str, AidState], center: np.ndarray,
                  size: np.ndarray, candidate: bool) -> bool | None:
-        """The aids' verdict on the box (center, size) as the target's (``Aid.confirms``):
-        False where one refuses it, True where one confirms it and none refuses, None where
-        none has an opinion."""
-        verdicts = [aid.confirms(held.get(aid.name), frame, center, size, candidate)
-                    for aid in self.aids]
-        if False in verdicts:
-            return False
-        return True if True in verdicts else None
+        """The aids' verdict on the box (center, size) as the target's: False where one
+        refuses it, True where one confirms it and none refuses, None where none has an
+        opinion."""
+        return _combined(self.verdicts(frame, held, center, size, candidate))
+
+    def continues(self, frame: np.ndarray, held: Mapping[str, AidState],
+                  last_center: np.ndarray, last_size: np.ndarray, center: np.ndarray,
+                  size: np.ndarray) -> bool:
+        """Whether an aid follows the target's last box into the box (center, size) of
+        ``frame`` (``Aid.continues``)."""
+        return any(aid.continues(held.get(aid.name), frame, last_center, last_size, center,
+                                 size) for aid in self.aids)
 
     def proposals(self, frame: np.ndarray, held: Mapping[str, AidState], size: np.ndarray,
                   count: int) -> list[np.ndarray]:
@@ -135,6 +146,14 @@ class AidChain:
                 break
             out += aid.proposals(held.get(aid.name), frame, size, count - len(out))
         return out[:count]
+
+
+def _combined(verdicts: Mapping[str, bool | None]) -> bool | None:
+    """False where an aid refuses, True where one confirms and none refuses, else None."""
+    values = list(verdicts.values())
+    if False in values:
+        return False
+    return True if True in values else None
 
 
 def _motions(targets: Sequence[TrackedTarget], current: ZoomFrame) -> list[np.ndarray | None]:

@@ -22,9 +22,9 @@ from .background import grey_uint8
 from .base import MAX_PIXELS, Aid, AidState, AidTarget, check_array_names, check_pixel_pair
 from .halving import halved, halving_factor
 
-__all__ = ["FLOW_LEAN", "FLOW_TOLERANCE", "STEP_CHANGE", "STEP_SHARE", "FlowPatch",
-           "FlowTrack", "TargetFlow", "consistent_step", "flow_patch", "next_track", "own_step",
-           "placed_center", "tracked_step"]
+__all__ = ["CONTINUED_SHARE", "FLOW_LEAN", "FLOW_TOLERANCE", "STEP_CHANGE", "STEP_SHARE",
+           "FlowPatch", "FlowTrack", "TargetFlow", "consistent_step", "continued_share",
+           "flow_patch", "next_track", "own_step", "placed_center", "tracked_step"]
 
 # Points on a GRID x GRID lattice inside the box.
 GRID = 8
@@ -65,6 +65,17 @@ STEP_SHARE = 0.1
 # of the target's size apart. Each frame the track leans this share of the way to the box.
 FLOW_TOLERANCE = 0.05
 FLOW_LEAN = 0.05
+
+# Where the presence rule asks whether a box continues the last one (``TargetFlow.continues``),
+# the last box's GRID x GRID points are followed into the frame on a wider window and pyramid
+# (no ground motion to start from), trusted within CONTINUITY_ROUND_TRIP pixels, and the box
+# continues where at least CONTINUED_SHARE of them land in it. On real-lt-val the target's
+# refused boxes keep a median 0.88 of them, the absent target's 0.18 (weights/README.md,
+# "Presence").
+CONTINUITY_WINDOW = 15
+CONTINUITY_LEVELS = 3
+CONTINUITY_ROUND_TRIP = 1.0
+CONTINUED_SHARE = 0.7
 
 
 @dataclass(frozen=True)
@@ -147,6 +158,14 @@ class TargetFlow(Aid):
                size: np.ndarray) -> FlowTrack:
         # The last own step and track belong to a motion long over: start afresh.
         return self.start(frame, center, size)
+
+    def continues(self, state: AidState | None, frame: np.ndarray, last_center: np.ndarray,
+                  last_size: np.ndarray, center: np.ndarray, size: np.ndarray) -> bool | None:
+        if state is None:
+            return None
+        assert isinstance(state, FlowTrack)
+        share = continued_share(state.patch, frame, last_center, last_size, center, size)
+        return share >= CONTINUED_SHARE
 
     def learn(self, state: AidState | None, frame: np.ndarray, center: np.ndarray,
               size: np.ndarray, note: tuple[np.ndarray | None, ...] | None) -> FlowTrack:
@@ -273,6 +292,37 @@ def own_step(previous: FlowPatch, frame: np.ndarray, center: Sequence[float],
     if support[best] < MIN_POINTS:
         return None
     return steps[near[best]].mean(axis=0).astype(np.float64)
+
+
+def continued_share(previous: FlowPatch, frame: np.ndarray, last_center: Sequence[float],
+                    last_size: Sequence[float], center: Sequence[float], size: Sequence[float]
+                    ) -> float:
+    """The share of the box (last_center, last_size)'s GRID x GRID points in the frame
+    ``previous`` was cut from that Lucas-Kanade follows forward and back into ``frame`` (BGR)
+    and that land inside the box (center, size); 0 for a frame of another size."""
+    ph, pw = previous.gray.shape
+    x0, y0 = previous.origin
+    k = previous.shrink
+    if x0 + pw * k > frame.shape[1] or y0 + ph * k > frame.shape[0]:
+        return 0.0
+    offsets = (np.arange(GRID) + 0.5) / GRID - 0.5
+    grid = np.stack(np.meshgrid(float(last_center[0]) + offsets * float(last_size[0]),
+                                float(last_center[1]) + offsets * float(last_size[1])),
+                    axis=-1).reshape(-1, 2)
+    origin = np.array([x0, y0], dtype=np.float64)
+    centre_of_first = origin if k == 1 else origin + (k - 1) / 2.0
+    start = _in_window(grid, centre_of_first, k).astype(np.float32).reshape(-1, 1, 2)
+    after = _window(frame, None, (x0, y0), (pw, ph), k)
+    params = {"winSize": (CONTINUITY_WINDOW, CONTINUITY_WINDOW), "maxLevel": CONTINUITY_LEVELS}
+    moved, found, _ = cv2.calcOpticalFlowPyrLK(previous.gray, after, start, None, **params)
+    back, found_back, _ = cv2.calcOpticalFlowPyrLK(after, previous.gray, moved, None, **params)
+    moved, back, start = moved.reshape(-1, 2), back.reshape(-1, 2), start.reshape(-1, 2)
+    good = ((found.ravel() == 1) & (found_back.ravel() == 1)
+            & (np.linalg.norm(back - start, axis=1) < CONTINUITY_ROUND_TRIP))
+    placed = moved.astype(np.float64) * k + centre_of_first
+    half = np.array([float(size[0]), float(size[1])]) / 2.0
+    inside = (np.abs(placed - np.array([float(center[0]), float(center[1])])) <= half).all(axis=1)
+    return float((good & inside).mean())
 
 
 def _in_window(points: np.ndarray, centre_of_first: np.ndarray, shrink: int) -> np.ndarray:
