@@ -14,8 +14,9 @@ target's appearance has a say both ways (``Aid.confirms``: the correlation filte
 it refuses is a weak frame, and a candidate it refuses never counts, so a look-alike of the
 target's colour that the network scores as high is neither followed nor taken. A refused box
 the network still scores at ``VOUCHED_CONFIDENCE`` of the reference, and into which an aid
-follows the last box (``Aid.continues``: the target's flow), is not weak: the target changed its
-look faster than the filter learns it, and is still there. The score
+follows the last box (``Aid.continues``: the target's flow) as it followed every refused box
+since the last confirmed one (``trail``), is not weak: the target changed its look faster than
+the filter learns it, and is still there. The score
 reported while lost is the best candidate's confidence over the reference.
 
 The rule's constants are tracking constants (``constants.py``), so a model's manifest carries
@@ -69,13 +70,19 @@ class Presence:
     candidate: np.ndarray | None = None
     lost_for: int = 0  # frames since the target was lost
     sweep: int = 0  # the next tile of the frame-wide search
+    # While held: whether an aid followed each box an aid refused since the last one no aid
+    # refused from the box before it (``Aid.continues``). A box reached across a break (a
+    # camera cut, a look-alike after the target left) is never vouched for, however smoothly
+    # the frames after it follow it.
+    trail: bool = True
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Its snapshot form: named arrays, those not measured left out."""
         out = {"present": np.array(self.present), "score": np.array(self.score),
                "reference": np.array(self.reference),
                "weak": np.array(self.weak), "found": np.array(self.found),
-               "lost_for": np.array(self.lost_for), "sweep": np.array(self.sweep)}
+               "lost_for": np.array(self.lost_for), "sweep": np.array(self.sweep),
+               "trail": np.array(self.trail)}
         for name in ("last_center", "last_size", "candidate"):
             value = getattr(self, name)
             if value is not None:
@@ -87,10 +94,12 @@ class Presence:
         """The presence whose ``arrays`` these are; ValueError for any that it cannot be."""
         counts, pairs = ("weak", "found", "lost_for", "sweep"), ("last_center", "last_size",
                                                                  "candidate")
-        check_array_names(arrays, ("present", "score", "reference", *counts), pairs)
-        present, score = arrays["present"], arrays["score"]
-        if present.shape != () or present.dtype != np.bool_:
-            raise ValueError(f"present {present!r} is not a flag")
+        check_array_names(arrays, ("present", "score", "reference", *counts), (*pairs, "trail"))
+        trail = arrays.get("trail", np.array(True))  # snapshots from before it: unbroken
+        for name, flag in (("present", arrays["present"]), ("trail", trail)):
+            if flag.shape != () or flag.dtype != np.bool_:
+                raise ValueError(f"{name} {flag!r} is not a flag")
+        present = arrays["present"]
         for name in ("score", "reference"):
             value = arrays[name]
             if value.shape != () or value.dtype.kind != "f" or not np.isfinite(value):
@@ -106,10 +115,10 @@ class Presence:
                 check_pixel_pair(name, arrays[name])
         if not bool(present) and ("last_center" not in arrays or "last_size" not in arrays):
             raise ValueError("a lost target without the box it was last held at")
-        return cls(bool(present), float(score), float(arrays["reference"]),
+        return cls(bool(present), float(arrays["score"]), float(arrays["reference"]),
                    *(int(arrays[k]) for k in ("weak", "found")),
                    *(arrays.get(k) for k in pairs), int(arrays["lost_for"]),
-                   int(arrays["sweep"]))
+                   int(arrays["sweep"]), bool(trail))
 
 
 def held() -> Presence:
@@ -118,11 +127,12 @@ def held() -> Presence:
 
 
 def held_update(state: Presence, confidence: float, center: np.ndarray, size: np.ndarray,
-                c: TrackingConstants, confirmed: bool = True) -> Presence:
+                c: TrackingConstants, confirmed: bool = True, trail: bool = True) -> Presence:
     """The presence after a frame the target was tracked on with ``confidence``: still held,
     or lost on the ``lost_frames``-th weak frame in a row (the box it keeps is the last one
     seen before the weak frames). A frame whose box an aid refuses (``confirmed`` False) is
-    weak whatever its confidence."""
+    weak whatever its confidence; ``trail`` is the held target's ``Presence.trail`` after
+    this frame."""
     confidence = confidence if math.isfinite(confidence) else 0.0
     reference = state.reference if state.reference > 0.0 else max(confidence, 1e-6)
     score = (1.0 - SCORE_RATE) * state.score + SCORE_RATE * confidence / reference
@@ -133,10 +143,10 @@ def held_update(state: Presence, confidence: float, center: np.ndarray, size: np
         return Presence(True, score, (1.0 - REFERENCE_RATE) * reference
                         + REFERENCE_RATE * confidence if learns else reference,
                         last_center=np.asarray(center, np.float64).copy(),
-                        last_size=np.asarray(size, np.float64).copy())
+                        last_size=np.asarray(size, np.float64).copy(), trail=trail)
     weak = state.weak + 1
     if weak < c.lost_frames:
-        return replace(state, score=score, reference=reference, weak=weak)
+        return replace(state, score=score, reference=reference, weak=weak, trail=trail)
     last_center = state.last_center if state.last_center is not None else center
     last_size = state.last_size if state.last_size is not None else size
     return Presence(False, score, reference,

@@ -426,11 +426,14 @@ class Tracker:
             # Judged by what the aids knew before this frame taught them.
             verdicts = self.aids.verdicts(frame, s.aids, center, size, candidate=False)
             refused = [name for name, verdict in verdicts.items() if verdict is False]
-            confirmed = not refused or self._vouched(s, start, frame, center, size, confidence)
+            confirmed, trail = True, True
+            if refused:
+                confirmed, trail = self._vouched(s, start, frame, center, size, confidence)
             # An aid that refuses the box does not learn it: learnt, an occluder sliding over
             # the target or the ground it left becomes the look the aid confirms.
             aids = {**aids, **{name: s.aids[name] for name in refused if name in s.aids}}
-            presence = held_update(start, confidence, center, size, self.constants, confirmed)
+            presence = held_update(start, confidence, center, size, self.constants, confirmed,
+                                   trail)
             if not presence.present:
                 assert presence.last_center is not None and presence.last_size is not None
                 center, size = presence.last_center.copy(), presence.last_size.copy()
@@ -440,13 +443,17 @@ class Tracker:
                        background=background, aids=aids, presence=presence)
 
     def _vouched(self, s: TargetState, presence: Presence, frame: np.ndarray,
-                 center: np.ndarray, size: np.ndarray, confidence: float) -> bool:
-        """Whether a held box an aid refuses is still the target: the network scores it at
-        ``VOUCHED_CONFIDENCE`` of the target's usual confidence or more, and an aid follows the
-        last box into it (``Aid.continues``), so the target changed its look and did not go."""
-        return (presence.reference > 0.0
-                and confidence >= VOUCHED_CONFIDENCE * presence.reference
-                and self.aids.continues(frame, s.aids, s.center, s.size, center, size))
+                 center: np.ndarray, size: np.ndarray, confidence: float) -> tuple[bool, bool]:
+        """(whether a held box an aid refuses is still the target, the trail after it): it
+        is where an aid follows the last box into it (``Aid.continues``) and has done so for
+        every refused box since the last one no aid refused (``Presence.trail``), and the
+        network scores it at ``VOUCHED_CONFIDENCE`` of the target's usual confidence or more:
+        the target changed its look and did not go."""
+        if presence.reference <= 0.0:
+            return False, presence.trail
+        trail = presence.trail and self.aids.continues(frame, s.aids, s.center, s.size, center,
+                                                       size)
+        return trail and confidence >= VOUCHED_CONFIDENCE * presence.reference, trail
 
     def _best_candidate(self, s: TargetState, frame: np.ndarray, rows: list[int],
                         confidences: np.ndarray, centers: list[np.ndarray],

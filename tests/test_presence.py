@@ -257,6 +257,23 @@ def test_a_refused_box_the_flow_follows_into_stays_held(demo_dir, flow) -> None:
         assert not any(flags[TrackingConstants().lost_frames - 1:])
 
 
+def test_a_refused_box_reached_across_a_break_is_never_vouched_for(demo_dir) -> None:
+    # The target moves right; at frame 12 another pattern replaces it (a cut to a look-alike),
+    # which then moves on as smoothly.
+    frames = [_frame((START[0] + 2 * t, START[1])) for t in range(12)] + [
+        _frame(None, look_alike=(START[0] + 2 * t, START[1])) for t in range(12, 24)]
+    tracker = Tracker(demo_dir, constants={**DEMO, "correlation_filter": 0})
+    tracker.aids = AidChain([*tracker.aids.aids, _Refuses()])
+    results = _track(tracker, frames[:12])
+    assert all(r.present for r in results) and tracker.states[0].presence.trail
+    tracker.update(frames[12])
+    assert not tracker.states[0].presence.trail
+    restored = TargetState.from_bytes(tracker.states[0].to_bytes())
+    assert not restored.presence.trail
+    flags = [tracker.update(f).present for f in frames[13:]]
+    assert not any(flags[TrackingConstants().lost_frames - 2:])
+
+
 def test_the_first_patch_is_matched_over_the_whole_frame_best_first() -> None:
     start = _frame(START)
     patch = first_patch(start, np.array(START), SIZE)
