@@ -429,9 +429,11 @@ class Tracker:
             confirmed, trail = True, True
             if refused:
                 confirmed, trail = self._vouched(s, start, frame, center, size, confidence)
-            # An aid that refuses the box does not learn it: learnt, an occluder sliding over
-            # the target or the ground it left becomes the look the aid confirms.
-            aids = {**aids, **{name: s.aids[name] for name in refused if name in s.aids}}
+            if not confirmed:
+                # An aid does not learn a box it refuses that nothing vouches for: learnt, an
+                # occluder sliding over the target or the ground it left becomes the look the
+                # aid confirms.
+                aids = {**aids, **{name: s.aids[name] for name in refused if name in s.aids}}
             presence = held_update(start, confidence, center, size, self.constants, confirmed,
                                    trail)
             if not presence.present:
