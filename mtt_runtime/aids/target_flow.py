@@ -257,9 +257,7 @@ def own_step(previous: FlowPatch, frame: np.ndarray, center: Sequence[float],
         return None
     if x0 + pw * k > frame.shape[1] or y0 + ph * k > frame.shape[0]:
         return None  # a frame of another size than the one the window was cut from
-    offsets = (np.arange(GRID) + 0.5) / GRID - 0.5
-    grid = np.stack(np.meshgrid(float(center[0]) + offsets * bw, float(center[1]) + offsets * bh),
-                    axis=-1).reshape(-1, 2)
+    grid = _box_grid(center, size)
     with_ground = grid @ motion[:, :2].T + motion[:, 2]
     lead = np.zeros(2) if expected_step is None else np.asarray(expected_step, np.float64)
     origin = np.array([x0, y0], dtype=np.float64)
@@ -269,15 +267,11 @@ def own_step(previous: FlowPatch, frame: np.ndarray, center: Sequence[float],
     guess = _in_window(with_ground + lead, centre_of_first, k).astype(np.float32).reshape(
         -1, 1, 2)
     after = _window(frame, gray, (x0, y0), (pw, ph), k)
-    params = {"winSize": (LK_WINDOW, LK_WINDOW), "maxLevel": LK_LEVELS}
-    moved, found, _ = cv2.calcOpticalFlowPyrLK(previous.gray, after, start, guess.copy(),
-                                               flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **params)
-    # Back from where each point went, with no hint of where it started.
-    back, found_back, _ = cv2.calcOpticalFlowPyrLK(after, previous.gray, moved, None, **params)
-    moved, back, start = moved.reshape(-1, 2), back.reshape(-1, 2), start.reshape(-1, 2)
+    moved, followed = _followed(previous.gray, after, start, guess, LK_WINDOW, LK_LEVELS,
+                                MAX_ROUND_TRIP)
+    start = start.reshape(-1, 2)
     inside = ((start >= 0) & (start < [pw, ph])).all(axis=1)
-    good = (inside & (found.ravel() == 1) & (found_back.ravel() == 1)
-            & (np.linalg.norm(back - start, axis=1) < MAX_ROUND_TRIP))
+    good = inside & followed
     # Each point's step beyond the one the background gives it (frame pixels); the shift and
     # the agreement are judged in window pixels, the flow's own precision.
     placed = moved + origin if k == 1 else moved.astype(np.float64) * k + centre_of_first
@@ -305,24 +299,45 @@ def continued_share(previous: FlowPatch, frame: np.ndarray, last_center: Sequenc
     k = previous.shrink
     if x0 + pw * k > frame.shape[1] or y0 + ph * k > frame.shape[0]:
         return 0.0
-    offsets = (np.arange(GRID) + 0.5) / GRID - 0.5
-    grid = np.stack(np.meshgrid(float(last_center[0]) + offsets * float(last_size[0]),
-                                float(last_center[1]) + offsets * float(last_size[1])),
-                    axis=-1).reshape(-1, 2)
+    grid = _box_grid(last_center, last_size)
     origin = np.array([x0, y0], dtype=np.float64)
     centre_of_first = origin if k == 1 else origin + (k - 1) / 2.0
     start = _in_window(grid, centre_of_first, k).astype(np.float32).reshape(-1, 1, 2)
     after = _window(frame, None, (x0, y0), (pw, ph), k)
-    params = {"winSize": (CONTINUITY_WINDOW, CONTINUITY_WINDOW), "maxLevel": CONTINUITY_LEVELS}
-    moved, found, _ = cv2.calcOpticalFlowPyrLK(previous.gray, after, start, None, **params)
-    back, found_back, _ = cv2.calcOpticalFlowPyrLK(after, previous.gray, moved, None, **params)
-    moved, back, start = moved.reshape(-1, 2), back.reshape(-1, 2), start.reshape(-1, 2)
-    good = ((found.ravel() == 1) & (found_back.ravel() == 1)
-            & (np.linalg.norm(back - start, axis=1) < CONTINUITY_ROUND_TRIP))
+    moved, good = _followed(previous.gray, after, start, None, CONTINUITY_WINDOW,
+                            CONTINUITY_LEVELS, CONTINUITY_ROUND_TRIP)
     placed = moved.astype(np.float64) * k + centre_of_first
     half = np.array([float(size[0]), float(size[1])]) / 2.0
     inside = (np.abs(placed - np.array([float(center[0]), float(center[1])])) <= half).all(axis=1)
     return float((good & inside).mean())
+
+
+def _box_grid(center: Sequence[float], size: Sequence[float]) -> np.ndarray:
+    """(GRID * GRID, 2) points on a lattice inside the box (center, size)."""
+    offsets = (np.arange(GRID) + 0.5) / GRID - 0.5
+    return np.stack(np.meshgrid(float(center[0]) + offsets * float(size[0]),
+                                float(center[1]) + offsets * float(size[1])),
+                    axis=-1).reshape(-1, 2)
+
+
+def _followed(before: np.ndarray, after: np.ndarray, start: np.ndarray,
+              guess: np.ndarray | None, window: int, levels: int, round_trip: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """((N, 2) where Lucas-Kanade moves the (N, 1, 2) float32 ``start`` points of ``before``
+    in ``after``, (N,) whether each was found there and followed back within ``round_trip``
+    pixels of its start); the search starts at ``guess`` where given."""
+    params = {"winSize": (window, window), "maxLevel": levels}
+    if guess is None:
+        moved, found, _ = cv2.calcOpticalFlowPyrLK(before, after, start, None, **params)
+    else:
+        moved, found, _ = cv2.calcOpticalFlowPyrLK(before, after, start, guess.copy(),
+                                                   flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **params)
+    # Back from where each point went, with no hint of where it started.
+    back, found_back, _ = cv2.calcOpticalFlowPyrLK(after, before, moved, None, **params)
+    moved, back = moved.reshape(-1, 2), back.reshape(-1, 2)
+    good = ((found.ravel() == 1) & (found_back.ravel() == 1)
+            & (np.linalg.norm(back - start.reshape(-1, 2), axis=1) < round_trip))
+    return moved, good
 
 
 def _in_window(points: np.ndarray, centre_of_first: np.ndarray, shrink: int) -> np.ndarray:
