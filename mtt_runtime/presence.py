@@ -12,12 +12,13 @@ candidate whose confidence is at least ``found_above`` of the reference on ``fou
 frames in a row, each near the last one, is the target found again. An aid that knows the
 target's appearance has a say both ways (``Aid.confirms``: the correlation filter's peak): a box
 it refuses is a weak frame, and a candidate it refuses never counts, so a look-alike of the
-target's colour that the network scores as high is neither followed nor taken. A refused box
-the network still scores at ``VOUCHED_CONFIDENCE`` of the reference, and into which an aid
-follows the last box (``Aid.continues``: the target's flow) as it followed every refused box
-since the last confirmed one (``trail``), is not weak: the target changed its look faster than
-the filter learns it, and is still there. The score
-reported while lost is the best candidate's confidence over the reference.
+target's colour that the network scores as high is neither followed nor taken. A box an aid
+follows the last box into (``Aid.continues``: the target's flow), as it followed every weak box
+since the last good one (``trail``), is not weak where the network still scores it at
+``VOUCHED_CONFIDENCE`` of the reference when an aid refuses it, or at ``FOLLOWED_CONFIDENCE``
+when only its running score is low: the target changed its look faster than the filter learns
+it, or turned from the network's view of it, and is still there. The score reported while lost
+is the best candidate's confidence over the reference.
 
 The rule's constants are tracking constants (``constants.py``), so a model's manifest carries
 them and ``mtt-export --constant`` sets them.
@@ -34,7 +35,8 @@ import numpy as np
 from .aids.base import check_array_names, check_pixel_pair
 from .constants import TrackingConstants
 
-__all__ = ["SCORE_RATE", "VOUCHED_CONFIDENCE", "Presence", "held", "lost_update", "held_update"]
+__all__ = ["FOLLOWED_CONFIDENCE", "SCORE_RATE", "VOUCHED_CONFIDENCE", "Presence", "held",
+           "held_update", "lost_update", "running_score"]
 
 # Each frame's confidence weighs this much in the running score: two or three frames decide.
 SCORE_RATE = 0.5
@@ -46,6 +48,10 @@ REFERENCE_FLOOR = 0.9
 # reference or more and an aid follows the last box into it (``Aid.continues``): chosen on
 # real-val and real-lt-val (weights/README.md, "Presence").
 VOUCHED_CONFIDENCE = 0.8
+# ... and a box weak by its running score alone, at this share: a target that turns or is
+# half hidden scores 0.5 to 0.7 of its reference for a dozen frames while its points still
+# follow (real-val and real-lt-val, weights/README.md, "Presence").
+FOLLOWED_CONFIDENCE = 0.5
 # A candidate counts as the same one as last frame's within this many of the target's sizes
 # (the square root of its area): a target moves less than that in a frame.
 CANDIDATE_REACH = 1.0
@@ -70,10 +76,10 @@ class Presence:
     candidate: np.ndarray | None = None
     lost_for: int = 0  # frames since the target was lost
     sweep: int = 0  # the next tile of the frame-wide search
-    # While held: whether an aid followed each box an aid refused since the last one no aid
-    # refused from the box before it (``Aid.continues``). A box reached across a break (a
-    # camera cut, a look-alike after the target left) is never vouched for, however smoothly
-    # the frames after it follow it.
+    # While held: whether an aid followed each weak box (refused by an aid, or under
+    # ``lost_below`` by its running score) since the last good one from the box before it
+    # (``Aid.continues``). A box reached across a break (a camera cut, a look-alike after the
+    # target left) is never vouched for, however smoothly the frames after it follow it.
     trail: bool = True
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -126,17 +132,25 @@ def held() -> Presence:
     return Presence(True, 1.0, 0.0)
 
 
+def running_score(state: Presence, confidence: float) -> tuple[float, float]:
+    """(the running score, the reference) of a held target after a frame tracked with
+    ``confidence``; a target's first frame sets the reference."""
+    confidence = confidence if math.isfinite(confidence) else 0.0
+    reference = state.reference if state.reference > 0.0 else max(confidence, 1e-6)
+    return (1.0 - SCORE_RATE) * state.score + SCORE_RATE * confidence / reference, reference
+
+
 def held_update(state: Presence, confidence: float, center: np.ndarray, size: np.ndarray,
-                c: TrackingConstants, confirmed: bool = True, trail: bool = True) -> Presence:
+                c: TrackingConstants, confirmed: bool = True, trail: bool = True,
+                followed: bool = False) -> Presence:
     """The presence after a frame the target was tracked on with ``confidence``: still held,
     or lost on the ``lost_frames``-th weak frame in a row (the box it keeps is the last one
     seen before the weak frames). A frame whose box an aid refuses (``confirmed`` False) is
-    weak whatever its confidence; ``trail`` is the held target's ``Presence.trail`` after
-    this frame."""
+    weak whatever its confidence; one an aid vouches for (``followed``) is not weak by its
+    running score; ``trail`` is the held target's ``Presence.trail`` after this frame."""
     confidence = confidence if math.isfinite(confidence) else 0.0
-    reference = state.reference if state.reference > 0.0 else max(confidence, 1e-6)
-    score = (1.0 - SCORE_RATE) * state.score + SCORE_RATE * confidence / reference
-    if score >= c.lost_below and confirmed:
+    score, reference = running_score(state, confidence)
+    if (score >= c.lost_below or followed) and confirmed:
         # Only frames near the usual confidence move it: otherwise a target slowly replaced by
         # ground the network scores lower would bring the reference down to the ground's.
         learns = confidence >= REFERENCE_FLOOR * reference

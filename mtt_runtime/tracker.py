@@ -47,7 +47,15 @@ from .errors import ModelError, SettingError
 from .heads import decode_heads, hanning_window, select_box, update_target
 from .manifest import GRAPH_NAMES, graphs_digest
 from .memory import push_memory, should_update
-from .presence import VOUCHED_CONFIDENCE, Presence, held, held_update, lost_update
+from .presence import (
+    FOLLOWED_CONFIDENCE,
+    VOUCHED_CONFIDENCE,
+    Presence,
+    held,
+    held_update,
+    lost_update,
+    running_score,
+)
 from .redetect import search_centres, tile_grid
 from .snapshot import STATE_PREFIX, SnapshotError
 
@@ -426,16 +434,18 @@ class Tracker:
             # Judged by what the aids knew before this frame taught them.
             verdicts = self.aids.verdicts(frame, s.aids, center, size, candidate=False)
             refused = [name for name, verdict in verdicts.items() if verdict is False]
-            confirmed, trail = True, True
-            if refused:
-                confirmed, trail = self._vouched(s, start, frame, center, size, confidence)
+            confirmed, trail, followed = True, True, False
+            if refused or running_score(start, confidence)[0] < self.constants.lost_below:
+                bar = VOUCHED_CONFIDENCE if refused else FOLLOWED_CONFIDENCE
+                followed, trail = self._vouched(s, start, frame, center, size, confidence, bar)
+                confirmed = followed or not refused
             if not confirmed:
                 # An aid does not learn a box it refuses that nothing vouches for: learnt, an
                 # occluder sliding over the target or the ground it left becomes the look the
                 # aid confirms.
                 aids = {**aids, **{name: s.aids[name] for name in refused if name in s.aids}}
             presence = held_update(start, confidence, center, size, self.constants, confirmed,
-                                   trail)
+                                   trail, followed)
             if not presence.present:
                 assert presence.last_center is not None and presence.last_size is not None
                 center, size = presence.last_center.copy(), presence.last_size.copy()
@@ -445,17 +455,17 @@ class Tracker:
                        background=background, aids=aids, presence=presence)
 
     def _vouched(self, s: TargetState, presence: Presence, frame: np.ndarray,
-                 center: np.ndarray, size: np.ndarray, confidence: float) -> tuple[bool, bool]:
-        """(whether a held box an aid refuses is still the target, the trail after it): it
-        is where an aid follows the last box into it (``Aid.continues``) and has done so for
-        every refused box since the last one no aid refused (``Presence.trail``), and the
-        network scores it at ``VOUCHED_CONFIDENCE`` of the target's usual confidence or more:
-        the target changed its look and did not go."""
+                 center: np.ndarray, size: np.ndarray, confidence: float, bar: float
+                 ) -> tuple[bool, bool]:
+        """(whether a weak held box is still the target, the trail after it): it is where an
+        aid follows the last box into it (``Aid.continues``) and has done so for every weak box
+        since the last good one (``Presence.trail``), and the network scores it at ``bar`` of
+        the target's usual confidence or more: the target changed its look and did not go."""
         if presence.reference <= 0.0:
             return False, presence.trail
         trail = presence.trail and self.aids.continues(frame, s.aids, s.center, s.size, center,
                                                        size)
-        return trail and confidence >= VOUCHED_CONFIDENCE * presence.reference, trail
+        return trail and confidence >= bar * presence.reference, trail
 
     def _best_candidate(self, s: TargetState, frame: np.ndarray, rows: list[int],
                         confidences: np.ndarray, centers: list[np.ndarray],

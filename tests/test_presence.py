@@ -79,6 +79,17 @@ def test_one_weak_frame_never_drops_the_target() -> None:
     assert p.present and p.weak == 0
 
 
+def test_a_followed_frame_is_held_whatever_its_score_unless_refused() -> None:
+    p = Presence(True, 1.0, 1.0, last_center=ZERO, last_size=ONE)
+    for _ in range(RULE.lost_frames + 2):
+        p = held_update(p, 0.2, ONE, ONE, RULE, followed=True)
+        assert p.present and p.weak == 0 and p.score < RULE.lost_below
+    np.testing.assert_array_equal(p.last_center, ONE)
+    assert p.reference == 1.0  # a low frame never teaches the reference
+    refused = held_update(p, 0.2, ONE, ONE, RULE, confirmed=False, followed=True)
+    assert refused.weak == 1
+
+
 def test_lost_frames_weak_frames_in_a_row_lose_it_at_its_last_held_box() -> None:
     p = Presence(True, 1.0, 1.0, last_center=np.array([5.0, 6.0]), last_size=ONE)
     for expected_weak in (1, 2):
@@ -255,6 +266,35 @@ def test_a_refused_box_the_flow_follows_into_stays_held(demo_dir, flow) -> None:
         assert all(flags)
     else:
         assert not any(flags[TrackingConstants().lost_frames - 1:])
+
+
+@pytest.mark.parametrize("flow", [1, 0])
+def test_a_box_weak_by_its_score_that_the_flow_follows_into_stays_held(demo_dir, flow) -> None:
+    # lost_below 2 makes every frame weak by its running score, which stays near 1: the
+    # network scores the target as usual, so only the flow can hold it.
+    frames = [_frame((START[0] + 2 * t, START[1])) for t in range(24)]
+    tracker = Tracker(demo_dir, constants={**DEMO, "target_flow": flow, "lost_below": 2.0})
+    results = _track(tracker, frames)
+    if flow:
+        assert all(r.present for r in results)
+        assert all(r.presence < 2.0 for r in results[1:])  # weak by the score all along
+    else:  # lost on the lost_frames-th weak frame
+        n = TrackingConstants().lost_frames
+        assert [r.present for r in results[:n]] == [True] * (n - 1) + [False]
+
+
+def test_a_box_weak_by_its_score_reached_across_a_break_is_lost(demo_dir) -> None:
+    # As above, and at frame 12 a look-alike replaces the target and moves on as smoothly.
+    frames = [_frame((START[0] + 2 * t, START[1])) for t in range(12)] + [
+        _frame(None, look_alike=(START[0] + 2 * t, START[1])) for t in range(12, 24)]
+    tracker = Tracker(demo_dir, constants={**DEMO, "correlation_filter": 0, "lost_below": 2.0})
+    assert all(r.present for r in _track(tracker, frames[:12]))
+    assert tracker.states[0].presence.trail
+    tracker.update(frames[12])
+    assert not tracker.states[0].presence.trail
+    n = TrackingConstants().lost_frames
+    flags = [tracker.update(f).present for f in frames[13:12 + n]]
+    assert flags == [True] * (n - 2) + [False]
 
 
 def test_a_refused_box_reached_across_a_break_is_never_vouched_for(demo_dir) -> None:
