@@ -68,7 +68,8 @@ CANDIDATES_ASKED = 3
 # A candidate within this many of the target's sizes of where it was last held is near it.
 NEAR_LAST_HELD = 2.0
 # A candidate no aid has an opinion on (every aid off, or a filter that does not know the
-# target) counts only at this share of the target's usual confidence, not at found_above.
+# target) counts only at this share of the target's usual confidence, not at found_above; near
+# where the target was last held, at the share that keeps a held target (lost_below).
 UNCONFIRMED_FOUND = 0.9
 STAGES = ("crop", *FRAME_GRAPHS, "decode_update")
 
@@ -472,8 +473,9 @@ class Tracker:
                         sizes: list[np.ndarray]) -> tuple[int, bool]:
         """(row, confirmed) of a lost target's best candidate: the most confident one that
         is strong enough and an aid confirms (or, where none has an opinion, that is as
-        confident as ``UNCONFIRMED_FOUND``), asked of at most ``CANDIDATES_ASKED`` in order of
-        confidence; else the most confident one, unconfirmed."""
+        confident as ``UNCONFIRMED_FOUND``, or ``lost_below`` near where it was last held),
+        asked of at most ``CANDIDATES_ASKED`` in order of confidence; else the most confident
+        one, unconfirmed."""
         ranked = sorted(rows, key=lambda r: -confidences[r])
         p = s.presence
         assert p is not None
@@ -487,9 +489,10 @@ class Tracker:
             near = float(np.hypot(*(centers[row] - p.last_center))) <= reach
             verdict = self.aids.confirms(frame, s.aids, centers[row], sizes[row],
                                          candidate=not near)
-            # On the network's word alone, only a candidate as confident as the target held.
-            if verdict or (verdict is None
-                           and confidences[row] / p.reference >= UNCONFIRMED_FOUND):
+            # On the network's word alone, only a candidate as confident as the target held;
+            # near where it was held, one that would have kept it held.
+            bar = self.constants.lost_below if near else UNCONFIRMED_FOUND
+            if verdict or (verdict is None and confidences[row] / p.reference >= bar):
                 return row, True
         return ranked[0], not strong
 

@@ -5,6 +5,7 @@ snapshots of a searching state, and batches where one target is lost and one is 
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -312,6 +313,22 @@ def test_a_refused_box_reached_across_a_break_is_never_vouched_for(demo_dir) -> 
     assert not restored.presence.trail
     flags = [tracker.update(f).present for f in frames[13:]]
     assert not any(flags[TrackingConstants().lost_frames - 2:])
+
+
+def test_a_candidate_no_aid_judges_counts_lower_near_where_the_target_was_held(demo_dir
+                                                                           ) -> None:
+    # Every aid off: the network alone speaks. At 0.8 of the reference a candidate counts
+    # near the last held box (over lost_below), not four sizes away (under 0.9).
+    tracker = Tracker(demo_dir, constants={**DEMO, "camera_zoom": 0, "correlation_filter": 0,
+                                           "target_flow": 0, "box_refine": 0})
+    frame = _frame(START)
+    state = replace(tracker.start(frame, [box_around(START, SIZE)])[0], presence=Presence(
+        False, 0.0, 2.0, last_center=np.array(START), last_size=SIZE))
+    sizes = [SIZE, SIZE]
+    for center, counted in ((np.array(START) + 10.0, True), (np.array(START) + 4 * SIZE, False)):
+        row, confirmed = tracker._best_candidate(state, frame, [0, 1], np.array([1.6, 0.2]),
+                                                 [center, np.array(START)], sizes)
+        assert row == 0 and confirmed is counted
 
 
 def test_the_first_patch_is_matched_over_the_whole_frame_best_first() -> None:
