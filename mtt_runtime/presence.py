@@ -17,10 +17,8 @@ follows the last box into (``Aid.continues``: the target's flow), as it followed
 since the last good one (``trail``), is not weak where the network still scores it at
 ``VOUCHED_CONFIDENCE`` of the reference when an aid refuses it, or at ``FOLLOWED_CONFIDENCE``
 when only its running score is low: the target changed its look faster than the filter learns
-it, or turned from the network's view of it, and is still there. A box weak by its running
-score alone that an aid confirms is not weak while the score is at least ``found_above``: a
-search candidate that the aid confirms at that score would take it back. The score reported
-while lost is the best candidate's confidence over the reference.
+it, or turned from the network's view of it, and is still there. The score reported while lost
+is the best candidate's confidence over the reference.
 
 The rule's constants are tracking constants (``constants.py``), so a model's manifest carries
 them and ``mtt-export --constant`` sets them.

@@ -436,13 +436,7 @@ class Tracker:
             verdicts = self.aids.verdicts(frame, s.aids, center, size, candidate=False)
             refused = [name for name, verdict in verdicts.items() if verdict is False]
             confirmed, trail, followed = True, True, False
-            score = running_score(start, confidence)[0]
-            if not refused and True in verdicts.values() and score >= self.constants.found_above:
-                # An aid that knows the target's look confirms it, and the network scores it
-                # as a search candidate that would be taken back: weak by its score alone, it
-                # stays held (a target turning or growing scores low against its first look).
-                followed = True
-            elif refused or score < self.constants.lost_below:
+            if refused or running_score(start, confidence)[0] < self.constants.lost_below:
                 bar = VOUCHED_CONFIDENCE if refused else FOLLOWED_CONFIDENCE
                 followed, trail = self._vouched(s, start, frame, center, size, confidence, bar)
                 confirmed = followed or not refused

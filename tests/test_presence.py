@@ -284,22 +284,6 @@ def test_a_box_weak_by_its_score_that_the_flow_follows_into_stays_held(demo_dir,
         assert [r.present for r in results[:n]] == [True] * (n - 1) + [False]
 
 
-@pytest.mark.parametrize("correlation_filter", [1, 0])
-def test_a_box_weak_by_its_score_that_the_filter_confirms_stays_held(demo_dir,
-                                                                     correlation_filter) -> None:
-    # lost_below 2 makes every frame weak by its running score, and without the flow only
-    # the correlation filter, once it judges, can hold the still target.
-    frames = [_frame(START) for _ in range(24)]
-    tracker = Tracker(demo_dir, constants={**DEMO, "target_flow": 0, "lost_below": 2.0,
-                                           "correlation_filter": correlation_filter})
-    flags = [r.present for r in _track(tracker, frames)]
-    n = TrackingConstants().lost_frames
-    if correlation_filter:
-        assert all(flags)
-    else:
-        assert flags[:n] == [True] * (n - 1) + [False]
-
-
 def test_a_box_weak_by_its_score_reached_across_a_break_is_lost(demo_dir) -> None:
     # As above, and at frame 12 a look-alike replaces the target and moves on as smoothly.
     frames = [_frame((START[0] + 2 * t, START[1])) for t in range(12)] + [
