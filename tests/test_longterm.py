@@ -333,7 +333,11 @@ def test_real_long_term_suites_hold_absences_of_every_kind() -> None:
 
     assert REAL_SUITES["real-lt"][0] == TEST and REAL_SUITES["real-lt-val"][0] == VAL
     seeds = {name: {e.spec.seed for e in entries} for name, (_, entries) in REAL_SUITES.items()}
-    assert not seeds["real-lt"] & seeds["real-lt-val"]
+    assert not seeds["real-lt"] & (seeds["real-lt-val"] | seeds["real-lt-val-32"])
+    # The wide validation suite holds real-lt-val whole, and a second draw of each condition.
+    assert REAL_SUITES["real-lt-val-32"][0] == VAL
+    assert seeds["real-lt-val"] < seeds["real-lt-val-32"]
+    assert len(REAL_SUITES["real-lt-val-32"][1]) == 2 * len(REAL_SUITES["real-lt-val"][1])
     library = _real_library(TEST)
     entries = {e.name: e for e in REAL_SUITES["real-lt"][1]}
     kinds: set[str] = set()

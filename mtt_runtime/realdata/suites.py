@@ -1,5 +1,6 @@
 """The real-imagery suites: ``real-val`` and ``real-val-96`` (for choosing), ``real`` (the
-benchmark) and ``real-96``; for long-term tracking ``real-lt-val`` and ``real-lt``.
+benchmark) and ``real-96``; for long-term tracking ``real-lt-val`` and ``real-lt-val-32``
+(for choosing) and ``real-lt``.
 
 ``real`` and ``real-val`` are 16 conditions twice over (32 sequences, 80 to 150 frames),
 ``real-val-96`` and ``real-96`` the same conditions six times over (``real-val``'s and
@@ -14,11 +15,13 @@ at once.
 
 ``real-lt`` (from the test split) and ``real-lt-val`` (from the val split) are 16 long-term
 conditions once each (300 to 540 frames, 6390 frames in all, seeds 800101-800116 and
-810101-810116): the target goes away and comes back one to three times, for 12 to 290 frames,
-by leaving the view, by an opaque cover cut from another photograph passing over it, or by a
-camera cut to another photograph and back, the target coming back at another place; in 10 of
-them a look-alike (a stamp of the same kind, or another crop of the target's photograph) stays
-in view while it is away. Each sequence's ``absences.txt`` names its absences.
+810101-810116), ``real-lt-val-32`` the same conditions twice from the val split
+(``real-lt-val``'s 16 and seeds 820101-820116): the target goes away and comes back one to
+three times, for 12 to 290 frames, by leaving the view, by an opaque cover cut from another
+photograph passing over it, or by a camera cut to another photograph and back, the target
+coming back at another place; in 10 of them a look-alike (a stamp of the same kind, or another
+crop of the target's photograph) stays in view while it is away. Each sequence's
+``absences.txt`` names its absences.
 
 Rendered on demand into ``$MTT_HOME/suites/<name>-<digest>`` in the OTB layout (plus
 ``attributes.txt`` and ``sources.txt``, the data files each sequence shows). The digest covers
@@ -161,6 +164,9 @@ REAL_SUITES: dict[str, tuple[str, tuple[RealSuiteSequence, ...]]] = {
     # Long-term: the benchmark from the test split, its validation from the val split.
     "real-lt": (TEST, _long_term("t1", 800_000)),
     "real-lt-val": (VAL, _long_term("a", 810_000)),
+    # real-lt-val's 16 plus another draw of each condition: for choices that one draw of each
+    # cannot resolve.
+    "real-lt-val-32": (VAL, _long_term("a", 810_000) + _long_term("b", 820_000)),
 }
 
 
