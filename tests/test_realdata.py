@@ -536,6 +536,20 @@ def test_real_suites_draw_their_own_seeds_below_trainings() -> None:
     assert REAL_SUITES["real-val"][0] == REAL_SUITES["real-val-96"][0] == VAL
 
 
+def test_real_val_hold_draws_the_hold_conditions_apart_from_every_other_suite() -> None:
+    from mtt_runtime.realdata.split import VAL
+    from mtt_runtime.realdata.suites import HOLD_CONDITIONS, REAL_SUITES
+
+    split, entries = REAL_SUITES["real-val-hold"]
+    assert split == VAL and len(entries) == 12 * len(HOLD_CONDITIONS) == 96
+    assert {e.name.rsplit("_", 1)[0] for e in entries} == set(HOLD_CONDITIONS)
+    seeds = {e.spec.seed for e in entries}
+    assert len(seeds) == len(entries)
+    others = {e.spec.seed for name, (_, rest) in REAL_SUITES.items() if name != "real-val-hold"
+              for e in rest}
+    assert not seeds & others
+
+
 def test_split_reads_the_manifest_or_says_make_data(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="make data"):
         read_manifest(tmp_path)

@@ -1,6 +1,6 @@
-"""The real-imagery suites: ``real-val`` and ``real-val-96`` (for choosing), ``real`` (the
-benchmark) and ``real-96``; for long-term tracking ``real-lt-val`` and ``real-lt-val-32``
-(for choosing) and ``real-lt``.
+"""The real-imagery suites: ``real-val``, ``real-val-96`` and ``real-val-hold`` (for
+choosing), ``real`` (the benchmark) and ``real-96``; for long-term tracking ``real-lt-val``
+and ``real-lt-val-32`` (for choosing) and ``real-lt``.
 
 ``real`` and ``real-val`` are 16 conditions twice over (32 sequences, 80 to 150 frames),
 ``real-val-96`` and ``real-96`` the same conditions six times over (``real-val``'s and
@@ -12,6 +12,9 @@ from a panning UAV camera, crop targets, zoom in and out, scale and aspect chang
 with blur, pan and shake, look-alike stamps and look-alike crops, a cutout passing in front,
 night, real video as the ground, large targets filling a third of a 176x144 frame, and several
 at once.
+``real-val-hold`` is the eight conditions where a held target is hardest to keep
+(``HOLD_CONDITIONS``) twelve times over from the val split, for the presence rule's cost on
+targets that never leave.
 
 ``real-lt`` (from the test split) and ``real-lt-val`` (from the val split) are 16 long-term
 conditions once each (300 to 540 frames, 6390 frames in all, seeds 800101-800116 and
@@ -94,13 +97,22 @@ CONDITIONS: tuple[tuple[str, int, dict[str, object]], ...] = (
 )
 
 
-def _suite(offsets: dict[str, int]) -> tuple[RealSuiteSequence, ...]:
-    """The conditions once per offset; seeds (offset + 101 + index) stay below training's."""
+def _suite(offsets: dict[str, int], only: tuple[str, ...] = ()
+           ) -> tuple[RealSuiteSequence, ...]:
+    """The conditions (those named in ``only``, else all) once per offset; seeds (offset + 101
+    + index) stay below training's."""
     return tuple(
         RealSuiteSequence(f"{name}_{tag}", _base(offset + 101 + index, frames, **changes))
         for tag, offset in offsets.items()
         for index, (name, frames, changes) in enumerate(CONDITIONS)
+        if not only or name in only
     )
+
+
+# The conditions where a held target is hardest to keep: a look-alike beside it, a cover
+# passing over it, its look changing, the camera shaking or blurring it.
+HOLD_CONDITIONS = ("turn_grow", "fast_blur", "pan_shake", "lookalike_stamp", "lookalike_crop",
+                   "passes_behind", "video_lookalike_crop", "hard_mix")
 
 
 def _away(*plan: tuple[str, int, int]) -> tuple[Absence, ...]:
@@ -157,6 +169,10 @@ REAL_SUITES: dict[str, tuple[str, tuple[RealSuiteSequence, ...]]] = {
     # 32 sequences cannot resolve (their bootstrap intervals span about +-0.05 AUC).
     "real-val-96": (VAL, _suite({"a": 500_000, "b": 510_000, "c": 520_000, "d": 530_000,
                                  "e": 540_000, "f": 550_000})),
+    # Those conditions twelve times over, none of real-val-96's draws: for whether the presence
+    # rule keeps a held target, which real-val-96 sees on a few sequences only.
+    "real-val-hold": (VAL, _suite(dict(zip("ghijklmnopqr", range(660_000, 780_000, 10_000),
+                                           strict=True)), HOLD_CONDITIONS)),
     "real": (TEST, _suite({"t1": 600_000, "t2": 610_000})),
     # real's 32 plus four more draws of each condition, from the test split.
     "real-96": (TEST, _suite({"t1": 600_000, "t2": 610_000, "t3": 620_000, "t4": 630_000,
