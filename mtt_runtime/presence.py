@@ -68,8 +68,8 @@ class Presence:
     reference: float  # the target's usual confidence (0: none measured yet)
     weak: int = 0  # frames in a row with the score below lost_below (while held)
     found: int = 0  # frames in a row with a candidate above found_above (while lost)
-    # Where the target was last held (centre, size, frame pixels): the box reported while it
-    # is lost, and where the search starts.
+    # Where the target was last held (centre, size, frame pixels): while it is lost, the size
+    # of its box and of its search crops, and where the grid of them starts.
     last_center: np.ndarray | None = None
     last_size: np.ndarray | None = None
     # The candidate counted last frame (while lost, found > 0).

@@ -3,11 +3,12 @@
 A lost target may come back anywhere (it left the view, the camera cut away). Each frame
 while it is lost, ``search_tiles`` search crops at the target's last scale (the template's,
 so the network sees it as it learnt it) run through the per-frame graphs as one batch with
-the other targets: the crop at the last candidate (or the last place the target was held),
-then those where the aids match the target's first appearance best over the whole frame
-(``search_proposals`` of them, ``Aid.proposals``), then the next ones of a grid that covers the
-frame, nearest to that place first. One crop's
-head reaches about +-80 crop pixels, so the grid's step is ``TILE_OVERLAP`` of that reach in
+the other targets: the crop about the lost target's box (which follows the network's
+answer there, so a target given up in view stays boxed), the one at the last candidate (or
+the last place the target was held), then those where the aids match the target's first
+appearance best over the whole frame (``search_proposals`` of them, ``Aid.proposals``), then
+the next ones of a grid that covers the frame, nearest to that place first. One crop's head
+reaches about +-80 crop pixels, so the grid's step is ``TILE_OVERLAP`` of that reach in
 frame pixels; a frame-wide sweep takes a few frames for a small target, one for a large one.
 """
 
@@ -47,8 +48,8 @@ def tile_grid(frame_wh: tuple[int, int], s_x: float, c: TrackingConstants,
 def search_centres(grid: np.ndarray, leading: Sequence[np.ndarray], count: int, sweep: int
                    ) -> tuple[np.ndarray, int]:
     """(centres of this frame's crops, the next sweep position): the ``leading`` centres (the
-    last candidate or the last place held, then the aids' proposals), then crops of ``grid``
-    from position ``sweep`` on, wrapping round, up to ``count`` in all."""
+    lost box, the last candidate or the last place held, then the aids' proposals), then crops
+    of ``grid`` from position ``sweep`` on, wrapping round, up to ``count`` in all."""
     centres = [np.asarray(c, np.float64) for c in leading[:max(count, 1)]]
     rest = max(0, min(count - len(centres), len(grid)))
     picks = [(sweep + k) % len(grid) for k in range(rest)]

@@ -163,7 +163,7 @@ class TrackResult:
     # Whether the tracker says the target is in view on this frame (always, without the
     # presence rule), and the score that says it: the rule's running score, the best search
     # candidate's confidence while lost, the confidence without the rule. While lost, ``box``
-    # is where the target was last held.
+    # is where the search follows the target (``Tracker._search_crops``).
     present: bool = True
     presence: float = float("nan")
 
@@ -385,7 +385,7 @@ class Tracker:
                                                    centers, sizes)
             new_states[i] = self._searched(states[i], frame, centers[best], sizes[best],
                                            float(confidences[best]), crops[rows[0]].sweep,
-                                           seen.background, confirmed)
+                                           seen.background, confirmed, centers[rows[0]])
         results = []
         timings["decode_update"] = time.perf_counter() - t3
         for i, st in enumerate(new_states):
@@ -420,7 +420,11 @@ class Tracker:
         first = p.candidate if p.candidate is not None else p.last_center
         count = min(c.search_proposals, c.search_tiles - 1)
         proposed = self.aids.proposals(frame, s.aids, p.last_size, count) if count > 0 else []
-        centres, sweep = search_centres(grid, [first, *proposed], c.search_tiles, p.sweep)
+        # The first crop follows the lost target's box (``_searched``): a target the rule gave
+        # up while it stayed in view (a shake, a turn) is still boxed, and searched, there.
+        follow = [] if np.array_equal(s.center, first) else [s.center]
+        centres, sweep = search_centres(grid, [*follow, first, *proposed], c.search_tiles,
+                                        p.sweep)
         return [SearchCrop(target, centre, side, scale, False, p.last_size, True, sweep)
                 for centre in centres]
 
@@ -428,7 +432,8 @@ class Tracker:
                  size: np.ndarray, tensors: dict[str, np.ndarray], aids: dict[str, AidState],
                  background: ZoomFrame | None, confidence: float) -> TargetState:
         """A held target's next state; under ``presence``, lost where this frame makes it so
-        (its box then stays where it was last held, its network state as it is)."""
+        (its box then this frame's at the size it was last held, its network state as it
+        is)."""
         presence = None
         if self.constants.presence:
             start = s.presence if s.presence is not None else held()
@@ -448,8 +453,8 @@ class Tracker:
             presence = held_update(start, confidence, center, size, self.constants, confirmed,
                                    trail, followed)
             if not presence.present:
-                assert presence.last_center is not None and presence.last_size is not None
-                center, size = presence.last_center.copy(), presence.last_size.copy()
+                assert presence.last_size is not None
+                size = presence.last_size.copy()
         return replace(s, center=center, size=size, tensors=tensors, frames=s.frames + 1,
                        velocity=(center - s.center if presence is None or presence.present
                                  else np.zeros(2)),
@@ -498,14 +503,17 @@ class Tracker:
 
     def _searched(self, s: TargetState, frame: np.ndarray, center: np.ndarray,
                   size: np.ndarray, confidence: float, sweep: int,
-                  background: ZoomFrame | None, confirmed: bool) -> TargetState:
+                  background: ZoomFrame | None, confirmed: bool, followed: np.ndarray
+                  ) -> TargetState:
         """A lost target's next state after its best candidate (center, size, confidence):
         found again, it resumes there with the network state it was lost with; else it stays
-        lost, nothing of it learnt."""
+        lost, nothing of it learnt, its box moved to ``followed`` (the answer in the crop about
+        its box)."""
         presence = lost_update(s.presence, confidence, center, size, self.constants, sweep,
                                confirmed)
         if not presence.present:
-            return replace(s, frames=s.frames + 1, background=background, presence=presence)
+            return replace(s, center=np.asarray(followed, np.float64).copy(), frames=s.frames + 1,
+                           background=background, presence=presence)
         return replace(s, center=center.copy(), size=size.copy(), frames=s.frames + 1,
                        velocity=np.zeros(2), background=background,
                        aids=self.aids.resume(frame, s.aids, center, size), presence=presence)

@@ -159,9 +159,25 @@ def test_nothing_is_learnt_while_lost(small_model_dir) -> None:
             np.testing.assert_array_equal(state.tensors[name], before.tensors[name])
         assert state.aids["correlation_filter"] is before.aids["correlation_filter"]
         assert state.aids["target_flow"] is before.aids["target_flow"]
-        np.testing.assert_array_equal(state.center, before.center)
-        assert result.box == results[-1].box  # the box where it was last held
+        # The box may follow the search's first crop, at the size the target was last held.
+        np.testing.assert_array_equal(state.size, before.presence.last_size)
     assert tracker.states[0].presence.lost_for == 5
+
+
+def test_a_target_given_up_in_view_is_still_boxed_where_it_moves(demo_dir) -> None:
+    # A bar no confidence reaches and no flow to vouch: lost on the second frame, never found;
+    # the target moves on 6 px a frame, 150 px in all, and the box follows it while the flag
+    # says it is lost.
+    constants = {**DEMO, "lost_below": 1e6, "found_above": 1e6, "lost_frames": 2,
+                 "target_flow": 0}
+    frames = [_frame((START[0] + 6 * t, START[1])) for t in range(26)]
+    results = _track(Tracker(demo_dir, constants=constants), frames)
+    assert [r.present for r in results[:3]] == [True, False, False]
+    assert not any(r.present for r in results[1:])
+    for t in (10, 18, 25):
+        box = results[t - 1].box
+        centre = (box[0] + (box[2] - 1) / 2, box[1] + (box[3] - 1) / 2)
+        assert np.hypot(centre[0] - (START[0] + 6 * t), centre[1] - START[1]) < 8, t
 
 
 def test_a_lost_target_is_found_again_far_away(demo_dir) -> None:
@@ -353,8 +369,9 @@ def test_the_first_patch_is_matched_over_the_whole_frame_best_first() -> None:
 
 
 def test_the_search_goes_first_where_the_first_patch_matches(demo_dir) -> None:
-    # A 1920x1080 frame takes a sweep of dozens of crops; with one crop at the last place and
-    # one more a frame, only the proposal reaches the target where it came back.
+    # A 1920x1080 frame takes a sweep of dozens of crops; with one crop about the lost box,
+    # one at the last place held and one more a frame, only the proposal reaches the target
+    # where it came back.
     wide = (1920, 1080)
     ground = (texture(1, wide, blur=31).astype(np.float32) * 0.5 + 64).astype(np.uint8)
     back_at = (1700.0, 900.0)
@@ -369,7 +386,7 @@ def test_the_search_goes_first_where_the_first_patch_matches(demo_dir) -> None:
               + [frame(None) for _ in range(12)] + [frame(back_at) for _ in range(8)])
     results = {}
     for proposals in (1, 0):
-        tracker = Tracker(demo_dir, constants={**DEMO, "search_tiles": 2,
+        tracker = Tracker(demo_dir, constants={**DEMO, "search_tiles": 3,
                                                "search_proposals": proposals})
         results[proposals] = _track(tracker, frames)
     found = [r.present for r in results[1]]
@@ -428,12 +445,11 @@ def test_mtt_run_flags_absent_frames_and_writes_nan_rows(lt_model_dir, tmp_path)
     assert f"target lost on {absent} of 44 frames" in result.output
     rows = (tmp_path / "boxes.txt").read_text().splitlines()
     assert [row == "nan,nan,nan,nan" for row in rows] == [not p for p in present]
-    # By default the box where the target was last held.
+    # By default the lost target's box (where the search follows it).
     result = CliRunner().invoke(run_main, args)
     assert result.exit_code == 0, result.output
     rows = (tmp_path / "boxes.txt").read_text().splitlines()
-    lost = present.index(False)
-    assert rows[lost] == rows[lost + 1] and "nan" not in rows[lost]
+    assert len(rows) == len(present) and not any("nan" in row for row in rows)
 
 
 def test_the_filter_judges_a_box_only_once_it_knows_the_target() -> None:

@@ -96,7 +96,7 @@ class CvTracker:
 
     def update(self, frame: np.ndarray) -> tuple[bool, IntBox]:
         """Track one frame: ``(ok, (x, y, w, h))`` with the box rounded to integers; ``ok`` is
-        False while the target is lost (the box is then where it was last held)."""
+        False while the target is lost (the box is then where its search follows it)."""
         if not self._initialised:
             raise RuntimeError("call init(frame, bbox) before update(frame)")
         image = _as_bgr(frame)

@@ -53,7 +53,7 @@ LOG_EVERY_S = 10.0
 
 _INIT_COLOUR = (0, 255, 255)  # BGR yellow: the user's box
 _TRACK_COLOUR = (0, 255, 0)  # BGR green: the tracker's box
-_LOST_COLOUR = (0, 0, 255)  # red: the box where a lost target was last held
+_LOST_COLOUR = (0, 0, 255)  # red: the box of a lost target, where its search follows it
 
 
 @dataclass
@@ -187,7 +187,7 @@ class _Outputs:
     def __init__(self, output: Path | None, json_path: Path | None, video: Path | None,
                  absent_rows: str = "last") -> None:
         self.boxes = _TextOutput("--output", output) if output else None
-        # What an --output line holds while the target is lost: the last box (readable by
+        # What an --output line holds while the target is lost: the tracker's box (readable by
         # every OTB tool) or NaN (the target's absence, as OTB ground truth marks it).
         self.absent_rows = absent_rows
         self.json = _TextOutput("--json", json_path) if json_path else None
@@ -565,8 +565,8 @@ def _on_bad_frame(index: int, reason: str) -> None:
 @click.option("--absent", "absent_rows", type=click.Choice(["last", "nan"]), default="last",
               show_default=True,
               help="What an --output line holds while the target is lost (a model exported "
-                   "with --constant presence=1): the box where it was last held, or "
-                   "nan,nan,nan,nan.")
+                   "with --constant presence=1): the tracker's box (where its search "
+                   "follows it from where it was lost), or nan,nan,nan,nan.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress on stderr.")
 @user_errors(PROG)
 def run_main(
@@ -595,9 +595,9 @@ def run_main(
     confidence is null on the init frame and on skipped frames; latency_ms is
     the tracker's time for the frame (on the init frame: template embedding).
     present is false while the model's presence rule says the target is lost
-    (--constant presence=1 at export, as the demo-lt preset has); the box is then
-    where it was last held, and presence is the score the rule decides on (1:
-    the target's usual confidence).
+    (--constant presence=1 at export, as the demo-lt preset has); the box then
+    follows the network's answer about where it was lost, and presence is the
+    score the rule decides on (1: the target's usual confidence).
 
     --gt scores the run with the OTB protocol: precision at 20 px (centre
     error) and success AUC (IoU); frames whose ground truth is NaN or empty are
