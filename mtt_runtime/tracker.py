@@ -512,8 +512,8 @@ class Tracker:
         presence = lost_update(s.presence, confidence, center, size, self.constants, sweep,
                                confirmed)
         if not presence.present:
-            return replace(s, center=np.asarray(followed, np.float64).copy(), frames=s.frames + 1,
-                           background=background, presence=presence)
+            return replace(s, center=followed.copy(), frames=s.frames + 1, background=background,
+                           presence=presence)
         return replace(s, center=center.copy(), size=size.copy(), frames=s.frames + 1,
                        velocity=np.zeros(2), background=background,
                        aids=self.aids.resume(frame, s.aids, center, size), presence=presence)

@@ -172,8 +172,7 @@ def test_a_target_given_up_in_view_is_still_boxed_where_it_moves(demo_dir) -> No
                  "target_flow": 0}
     frames = [_frame((START[0] + 6 * t, START[1])) for t in range(26)]
     results = _track(Tracker(demo_dir, constants=constants), frames)
-    assert [r.present for r in results[:3]] == [True, False, False]
-    assert not any(r.present for r in results[1:])
+    assert results[0].present and not any(r.present for r in results[1:])
     for t in (10, 18, 25):
         box = results[t - 1].box
         centre = (box[0] + (box[2] - 1) / 2, box[1] + (box[3] - 1) / 2)
