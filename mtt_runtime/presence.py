@@ -17,8 +17,13 @@ follows the last box into (``Aid.continues``: the target's flow), as it followed
 since the last good one (``trail``), is not weak where the network still scores it at
 ``VOUCHED_CONFIDENCE`` of the reference when an aid refuses it, or at ``FOLLOWED_CONFIDENCE``
 when only its running score is low: the target changed its look faster than the filter learns
-it, or turned from the network's view of it, and is still there. The score reported while lost
-is the best candidate's confidence over the reference.
+it, or turned from the network's view of it, and is still there. While lost the box follows the
+network's answer in a crop about it, and the score reported is that answer's confidence over
+the reference, so that each frame's score is the score of the box it reports. While that answer
+stays strong and moves less than ``CANDIDATE_REACH`` a frame (``Presence.following``), it is the
+thing the target was lost on, and a candidate near it is judged as one near where the target was
+last held: a target given up under a shake or a turn is found again where it still is, while a
+box that jumped to a look-alike, or lost its hold when the target went, never is.
 
 The rule's constants are tracking constants (``constants.py``), so a model's manifest carries
 them and ``mtt-export --constant`` sets them.
@@ -62,7 +67,7 @@ class Presence:
     """One target's presence: what the rule decided and what it counts."""
 
     present: bool
-    # The running score while held, the best candidate's confidence while lost, each over the
+    # The running score while held, the followed box's confidence while lost, each over the
     # reference (1 is the target's usual confidence).
     score: float
     reference: float  # the target's usual confidence (0: none measured yet)
@@ -81,6 +86,10 @@ class Presence:
     # (``Aid.continues``). A box reached across a break (a camera cut, a look-alike after the
     # target left) is never vouched for, however smoothly the frames after it follow it.
     trail: bool = True
+    # While lost: whether the box has followed one thing since the loss, each frame's answer in
+    # the crop about it at least ``found_above`` of the reference and within ``CANDIDATE_REACH``
+    # of the box before it.
+    following: bool = True
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Its snapshot form: named arrays, those not measured left out."""
@@ -88,7 +97,7 @@ class Presence:
                "reference": np.array(self.reference),
                "weak": np.array(self.weak), "found": np.array(self.found),
                "lost_for": np.array(self.lost_for), "sweep": np.array(self.sweep),
-               "trail": np.array(self.trail)}
+               "trail": np.array(self.trail), "following": np.array(self.following)}
         for name in ("last_center", "last_size", "candidate"):
             value = getattr(self, name)
             if value is not None:
@@ -100,9 +109,13 @@ class Presence:
         """The presence whose ``arrays`` these are; ValueError for any that it cannot be."""
         counts, pairs = ("weak", "found", "lost_for", "sweep"), ("last_center", "last_size",
                                                                  "candidate")
-        check_array_names(arrays, ("present", "score", "reference", *counts), (*pairs, "trail"))
-        trail = arrays.get("trail", np.array(True))  # snapshots from before it: unbroken
-        for name, flag in (("present", arrays["present"]), ("trail", trail)):
+        check_array_names(arrays, ("present", "score", "reference", *counts),
+                          (*pairs, "trail", "following"))
+        # Snapshots from before these flags: unbroken.
+        trail = arrays.get("trail", np.array(True))
+        following = arrays.get("following", np.array(True))
+        for name, flag in (("present", arrays["present"]), ("trail", trail),
+                           ("following", following)):
             if flag.shape != () or flag.dtype != np.bool_:
                 raise ValueError(f"{name} {flag!r} is not a flag")
         present = arrays["present"]
@@ -124,7 +137,7 @@ class Presence:
         return cls(bool(present), float(arrays["score"]), float(arrays["reference"]),
                    *(int(arrays[k]) for k in ("weak", "found")),
                    *(arrays.get(k) for k in pairs), int(arrays["lost_for"]),
-                   int(arrays["sweep"]), bool(trail))
+                   int(arrays["sweep"]), bool(trail), bool(following))
 
 
 def held() -> Presence:
@@ -169,19 +182,23 @@ def held_update(state: Presence, confidence: float, center: np.ndarray, size: np
 
 
 def lost_update(state: Presence, confidence: float, center: np.ndarray, size: np.ndarray,
-                c: TrackingConstants, next_sweep: int, confirmed: bool = True) -> Presence:
+                c: TrackingConstants, next_sweep: int, *, followed_confidence: float,
+                followed_step: float, confirmed: bool = True) -> Presence:
     """The presence after a frame searched while lost, its best candidate the box (center,
     size) with ``confidence``: found again (present, held at the candidate) on the
     ``found_frames``-th frame in a row with a strong candidate near the last one, else still
-    lost. A candidate an aid refuses (``confirmed`` False) never counts."""
-    confidence = confidence if math.isfinite(confidence) else 0.0
-    relative = confidence / state.reference if state.reference > 0.0 else 0.0
-    base = replace(state, score=relative, lost_for=state.lost_for + 1, sweep=next_sweep)
-    if relative < c.found_above or not confirmed:
-        return replace(base, found=0, candidate=None)
+    lost, scored by the followed box (``followed_confidence``, its box moved ``followed_step``
+    pixels this frame). A candidate an aid refuses (``confirmed`` False) never counts."""
+    relative = _relative(state, confidence)
     assert state.last_size is not None
     reach = CANDIDATE_REACH * math.sqrt(max(float(state.last_size[0] * state.last_size[1]),
                                             1.0))
+    followed = _relative(state, followed_confidence)
+    base = replace(state, score=followed, lost_for=state.lost_for + 1, sweep=next_sweep,
+                   following=(state.following and followed >= c.found_above
+                              and followed_step <= reach))
+    if relative < c.found_above or not confirmed:
+        return replace(base, found=0, candidate=None)
     continues = (state.candidate is not None
                  and math.dist(state.candidate, center) <= reach)
     found = state.found + 1 if continues else 1
@@ -190,3 +207,11 @@ def lost_update(state: Presence, confidence: float, center: np.ndarray, size: np
                         last_center=np.asarray(center, np.float64).copy(),
                         last_size=np.asarray(size, np.float64).copy())
     return replace(base, found=found, candidate=np.asarray(center, np.float64).copy())
+
+
+def _relative(state: Presence, confidence: float) -> float:
+    """``confidence`` over the target's usual one (0 where it is not finite or none is
+    measured)."""
+    if not math.isfinite(confidence) or state.reference <= 0.0:
+        return 0.0
+    return confidence / state.reference

@@ -161,9 +161,9 @@ class TrackResult:
     memory_updated: bool
     timings: dict[str, float] = field(default_factory=dict)  # seconds per stage, whole frame
     # Whether the tracker says the target is in view on this frame (always, without the
-    # presence rule), and the score that says it: the rule's running score, the best search
-    # candidate's confidence while lost, the confidence without the rule. While lost, ``box``
-    # is where the search follows the target (``Tracker._search_crops``).
+    # presence rule), and the score that says it: the rule's running score, the confidence of
+    # the box it reports while lost, the confidence without the rule. While lost, ``box`` is
+    # where the search follows the target (``Tracker._search_crops``).
     present: bool = True
     presence: float = float("nan")
 
@@ -385,7 +385,8 @@ class Tracker:
                                                    centers, sizes)
             new_states[i] = self._searched(states[i], frame, centers[best], sizes[best],
                                            float(confidences[best]), crops[rows[0]].sweep,
-                                           seen.background, confirmed, centers[rows[0]])
+                                           seen.background, confirmed, centers[rows[0]],
+                                           float(confidences[rows[0]]))
         results = []
         timings["decode_update"] = time.perf_counter() - t3
         for i, st in enumerate(new_states):
@@ -489,9 +490,11 @@ class Tracker:
         assert p.last_center is not None and p.last_size is not None
         reach = NEAR_LAST_HELD * float(np.sqrt(max(p.last_size[0] * p.last_size[1], 1.0)))
         for row in strong[:CANDIDATES_ASKED]:
-            # Near where it was last held, the target is more likely than any look-alike: the
-            # aids judge such a candidate as they judge a held box.
-            near = float(np.hypot(*(centers[row] - p.last_center))) <= reach
+            # Near where it was last held, or near the box that has followed it since
+            # (``Presence.following``), the target is more likely than any look-alike: the aids
+            # judge such a candidate as they judge a held box.
+            near = (float(np.hypot(*(centers[row] - p.last_center))) <= reach
+                    or (p.following and float(np.hypot(*(centers[row] - s.center))) <= reach))
             verdict = self.aids.confirms(frame, s.aids, centers[row], sizes[row],
                                          candidate=not near)
             # On the network's word alone, only a candidate as confident as the target held;
@@ -503,14 +506,17 @@ class Tracker:
 
     def _searched(self, s: TargetState, frame: np.ndarray, center: np.ndarray,
                   size: np.ndarray, confidence: float, sweep: int,
-                  background: ZoomFrame | None, confirmed: bool, followed: np.ndarray
-                  ) -> TargetState:
+                  background: ZoomFrame | None, confirmed: bool, followed: np.ndarray,
+                  followed_confidence: float) -> TargetState:
         """A lost target's next state after its best candidate (center, size, confidence):
         found again, it resumes there with the network state it was lost with; else it stays
         lost, nothing of it learnt, its box moved to ``followed`` (the answer in the crop about
-        its box)."""
+        its box, scored ``followed_confidence``)."""
+        assert s.presence is not None
         presence = lost_update(s.presence, confidence, center, size, self.constants, sweep,
-                               confirmed)
+                               followed_confidence=followed_confidence,
+                               followed_step=float(np.hypot(*(followed - s.center))),
+                               confirmed=confirmed)
         if not presence.present:
             return replace(s, center=followed.copy(), frames=s.frames + 1, background=background,
                            presence=presence)

@@ -101,20 +101,46 @@ def test_lost_frames_weak_frames_in_a_row_lose_it_at_its_last_held_box() -> None
     np.testing.assert_array_equal(p.last_center, [5.0, 6.0])
 
 
+def _searched(state: Presence, confidence: float, center, size=ONE, sweep: int = 4,
+              followed_confidence: float = 1.0, followed_step: float = 0.0) -> Presence:
+    return lost_update(state, confidence, np.array(center, np.float64), size, RULE, sweep,
+                       followed_confidence=followed_confidence, followed_step=followed_step)
+
+
 def test_a_candidate_must_hold_found_frames_in_a_row_near_the_last() -> None:
     lost = Presence(False, 0.1, 2.0, last_center=ZERO, last_size=np.array([10.0, 10.0]))
-    first = lost_update(lost, 1.9, np.array([100.0, 100.0]), ONE, RULE, 3)
-    assert not first.present and first.found == 1 and first.score == pytest.approx(0.95)
+    first = _searched(lost, 1.9, [100.0, 100.0], sweep=3)
+    assert not first.present and first.found == 1
     assert first.sweep == 3 and first.lost_for == 1
     # The next frame's candidate 30 px away (3 of the target's sizes): another object.
-    jumped = lost_update(first, 1.9, np.array([130.0, 100.0]), ONE, RULE, 4)
+    jumped = _searched(first, 1.9, [130.0, 100.0])
     assert not jumped.present and jumped.found == 1
-    found = lost_update(first, 1.9, np.array([104.0, 103.0]), np.array([9.0, 8.0]), RULE, 4)
-    assert found.present and found.reference == 2.0
+    found = _searched(first, 1.9, [104.0, 103.0], np.array([9.0, 8.0]))
+    assert found.present and found.reference == 2.0 and found.score == pytest.approx(0.95)
     np.testing.assert_array_equal(found.last_center, [104.0, 103.0])
     np.testing.assert_array_equal(found.last_size, [9.0, 8.0])
-    weak = lost_update(first, 1.7, np.array([104.0, 103.0]), ONE, RULE, 4)  # 0.85 < 0.9
+    weak = _searched(first, 1.7, [104.0, 103.0])  # 0.85 < 0.9
     assert not weak.present and weak.found == 0 and weak.candidate is None
+
+
+def test_while_lost_the_score_is_the_followed_box_s_and_its_hold_breaks_once() -> None:
+    lost = Presence(False, 0.1, 2.0, last_center=ZERO, last_size=np.array([10.0, 10.0]))
+    # The score is the followed box's, whatever the best candidate scored.
+    followed = _searched(lost, 1.98, [100.0, 100.0], followed_confidence=1.9, followed_step=9.0)
+    assert followed.score == pytest.approx(0.95) and followed.following
+    # A followed answer under found_above (0.9 of the reference), or a step past the target's
+    # size (10 px), breaks the hold, and it stays broken.
+    for confidence, step in ((1.7, 0.0), (2.0, 11.0)):
+        broken = _searched(followed, 0.0, ZERO, followed_confidence=confidence,
+                           followed_step=step)
+        assert not broken.following
+        assert not _searched(broken, 0.0, ZERO, followed_confidence=2.0).following
+    # It rides in a snapshot; one without it (older) is unbroken, and a non-flag is refused.
+    arrays = broken.arrays()
+    assert not Presence.from_arrays(arrays).following
+    assert Presence.from_arrays({k: v for k, v in arrays.items() if k != "following"}).following
+    with pytest.raises(ValueError, match="following"):
+        Presence.from_arrays({**arrays, "following": np.array(1)})
 
 
 def test_the_search_covers_the_frame_nearest_first_and_wraps_round() -> None:
@@ -344,6 +370,15 @@ def test_a_candidate_no_aid_judges_counts_lower_near_where_the_target_was_held(d
         row, confirmed = tracker._best_candidate(state, frame, [0, 1], np.array([1.6, 0.2]),
                                                  [center, np.array(START)], sizes)
         assert row == 0 and confirmed is counted
+    # Four sizes away, beside the box that has followed the target there since it was lost,
+    # it counts as it would near the last held box; once that hold broke, it does not.
+    far = np.array(START) + 4 * SIZE
+    moved = replace(state, center=far + 10.0)
+    for following in (True, False):
+        lost = replace(moved, presence=replace(moved.presence, following=following))
+        row, confirmed = tracker._best_candidate(lost, frame, [0, 1], np.array([1.6, 0.2]),
+                                                 [far, np.array(START)], sizes)
+        assert row == 0 and confirmed is following
 
 
 def test_the_first_patch_is_matched_over_the_whole_frame_best_first() -> None:
