@@ -550,6 +550,20 @@ def test_real_val_hold_draws_the_hold_conditions_apart_from_every_other_suite() 
     assert not seeds & others
 
 
+def test_real_val_shake_turn_draws_its_two_conditions_apart_from_every_other_suite() -> None:
+    from mtt_runtime.realdata.split import VAL
+    from mtt_runtime.realdata.suites import REAL_SUITES, SHAKE_TURN_CONDITIONS
+
+    split, entries = REAL_SUITES["real-val-shake-turn"]
+    assert split == VAL and len(entries) == 48 * len(SHAKE_TURN_CONDITIONS) == 96
+    assert {e.name.rsplit("_", 1)[0] for e in entries} == {"pan_shake", "turn_grow"}
+    seeds = {e.spec.seed for e in entries}
+    assert len(seeds) == len(entries)
+    others = {e.spec.seed for name, (_, rest) in REAL_SUITES.items()
+              if name != "real-val-shake-turn" for e in rest}
+    assert not seeds & others
+
+
 def test_split_reads_the_manifest_or_says_make_data(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="make data"):
         read_manifest(tmp_path)

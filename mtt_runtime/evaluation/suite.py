@@ -38,8 +38,8 @@ Suites:
 ``tiny``
     Two sequences of 5 frames at 160x120, for tests and smoke runs (one leaves the view, so its
     ground truth has NaN rows).
-``real-val``, ``real-val-96``, ``real-val-hold``, ``real``, ``real-96``, ``real-lt-val``,
-``real-lt-val-32``, ``real-lt``
+``real-val``, ``real-val-96``, ``real-val-hold``, ``real-val-shake-turn``, ``real``,
+``real-96``, ``real-lt-val``, ``real-lt-val-32``, ``real-lt``
     Real imagery (photographs, real video, photographed cutouts) from the files ``make data``
     fetches, each suite drawing only from its own held-out split of source files:
     :mod:`mtt_runtime.realdata.suites`.

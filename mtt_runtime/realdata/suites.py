@@ -1,6 +1,6 @@
-"""The real-imagery suites: ``real-val``, ``real-val-96`` and ``real-val-hold`` (for
-choosing), ``real`` (the benchmark) and ``real-96``; for long-term tracking ``real-lt-val``
-and ``real-lt-val-32`` (for choosing) and ``real-lt``.
+"""The real-imagery suites: ``real-val``, ``real-val-96``, ``real-val-hold`` and
+``real-val-shake-turn`` (for choosing), ``real`` (the benchmark) and ``real-96``; for
+long-term tracking ``real-lt-val`` and ``real-lt-val-32`` (for choosing) and ``real-lt``.
 
 ``real`` and ``real-val`` are 16 conditions twice over (32 sequences, 80 to 150 frames),
 ``real-val-96`` and ``real-96`` the same conditions six times over (``real-val``'s and
@@ -14,7 +14,8 @@ night, real video as the ground, large targets filling a third of a 176x144 fram
 at once.
 ``real-val-hold`` is the eight conditions where a held target is hardest to keep
 (``HOLD_CONDITIONS``) twelve times over from the val split, for the presence rule's cost on
-targets that never leave.
+targets that never leave; ``real-val-shake-turn`` is pan-and-shake and turn-and-grow 48 times
+over (``SHAKE_TURN_CONDITIONS``), where that cost is rare per draw.
 
 ``real-lt`` (from the test split) and ``real-lt-val`` (from the val split) are 16 long-term
 conditions once each (300 to 540 frames, 6390 frames in all, seeds 800101-800116 and
@@ -115,6 +116,11 @@ HOLD_CONDITIONS = ("turn_grow", "fast_blur", "pan_shake", "lookalike_stamp", "lo
                    "passes_behind", "video_lookalike_crop", "hard_mix")
 
 
+# Where the presence rule loses held targets of real: a camera shake blurs the target under
+# the filter, a turn changes its look faster than the filter learns it.
+SHAKE_TURN_CONDITIONS = ("pan_shake", "turn_grow")
+
+
 def _away(*plan: tuple[str, int, int]) -> tuple[Absence, ...]:
     return tuple(Absence(kind, start, frames) for kind, start, frames in plan)
 
@@ -173,6 +179,10 @@ REAL_SUITES: dict[str, tuple[str, tuple[RealSuiteSequence, ...]]] = {
     # rule keeps a held target, which real-val-96 sees on a few sequences only.
     "real-val-hold": (VAL, _suite(dict(zip("ghijklmnopqr", range(660_000, 780_000, 10_000),
                                            strict=True)), HOLD_CONDITIONS)),
+    # Pan-and-shake and turn-and-grow 48 times over: the two conditions where real's held
+    # targets are lost, each failure rare enough per draw that a dozen draws may miss it.
+    "real-val-shake-turn": (VAL, _suite({f"s{k}": 830_000 + 1000 * k for k in range(48)},
+                                        SHAKE_TURN_CONDITIONS)),
     "real": (TEST, _suite({"t1": 600_000, "t2": 610_000})),
     # real's 32 plus four more draws of each condition, from the test split.
     "real-96": (TEST, _suite({"t1": 600_000, "t2": 610_000, "t3": 620_000, "t4": 630_000,
